@@ -1,0 +1,51 @@
+"""Clothing regions of the body surface: which albedo (skin, top, bottom, shoes, hair) each face wears.
+
+Derived from the body-part segmentation, plus a hair cap on the head computed in the body frame.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline import skeleton
+
+REGIONS: list[str] = ["skin", "top", "bottom", "shoes", "hair"]
+REGION_IDS = {name: i for i, name in enumerate(REGIONS)}
+
+_PART_REGION = {
+    "head": "skin", "neck": "skin", "forearm.L": "skin", "forearm.R": "skin", "hand.L": "skin", "hand.R": "skin",
+    "torso": "top", "upper_arm.L": "top", "upper_arm.R": "top",
+    "pelvis": "bottom", "thigh.L": "bottom", "thigh.R": "bottom", "shin.L": "bottom", "shin.R": "bottom",
+    "foot.L": "shoes", "foot.R": "shoes",
+}
+
+
+def face_regions(vertices_body: np.ndarray, faces: np.ndarray, face_parts: np.ndarray, joints_body: dict) -> np.ndarray:
+    """(F,) region ids from the REST-pose body (so regions follow any pose).
+
+    vertices_body (V, 3) rest pose in the body frame; joints_body: evaluation joint name -> (3,)
+    rest-pose position. Clothing edges are straight cuts (waist plane, sleeve and trouser hems
+    across the limb axis), not the jagged part borders.
+    """
+    part_region = np.zeros(len(skeleton.BODY_PART_NAMES) + 1, dtype=np.int32)
+    for name, region in _PART_REGION.items():
+        part_region[skeleton.BODY_PART_IDS[name]] = REGION_IDS[region]
+    regions = part_region[face_parts]
+    centre = vertices_body[faces].mean(1)  # (F, 3)
+    P = skeleton.BODY_PART_IDS
+    torso_like = np.isin(face_parts, [P["torso"], P["pelvis"], P["thigh.L"], P["thigh.R"]])
+    waist = 0.5 * (joints_body["Pelvis"][2] + joints_body["Spine"][2])
+    regions[torso_like & (centre[:, 2] >= waist)] = REGION_IDS["top"]
+    regions[torso_like & (centre[:, 2] < waist)] = REGION_IDS["bottom"]
+    for side in ("L", "R"):
+        shoulder, elbow = joints_body[f"{side} Shoulder"], joints_body[f"{side} Elbow"]
+        arm = np.isin(face_parts, [P[f"upper_arm.{side}"], P[f"forearm.{side}"]])
+        axis = elbow - shoulder
+        t = (centre - shoulder) @ axis / (axis @ axis)  # 0 at the shoulder, 1 at the elbow
+        regions[arm & (t < 0.8)] = REGION_IDS["top"]
+        regions[arm & (t >= 0.8)] = REGION_IDS["skin"]
+    rel = centre - joints_body["Head"]
+    head = face_parts == skeleton.BODY_PART_IDS["head"]
+    # crown above the forehead, and the back of the head down to the nape
+    hair = head & ((rel[:, 2] > 0.045) | ((rel[:, 1] > 0.02) & (rel[:, 2] > -0.06)))
+    regions[hair] = REGION_IDS["hair"]
+    return regions

@@ -1,0 +1,232 @@
+"""``hmr-studio``: the one command line, composing pipeline/ (specs, body, ground truth) and studio/ (Blender).
+
+Bad input (scene file, --view, --seed) is reported as one line naming the key and value, with exit
+code 2, before anything is written. Blender is imported only after validation.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import pathlib
+import sys
+import time
+
+EXIT_BAD_INPUT = 2
+
+
+class UsageError(ValueError):
+    pass
+
+
+_VIEW_KEYS = {"name": "name", "az": "azimuth_deg", "azimuth": "azimuth_deg", "h": "height_m", "height": "height_m",
+              "d": "distance_m", "distance": "distance_m", "look_at": "look_at"}
+
+
+def parse_view(text: str):
+    """``--view az=45,h=1.2,d=0.7[,name=N][,look_at=Joint]`` -> ViewSpec (validated)."""
+    from pipeline.scene_spec import ViewSpec, parse_scene
+
+    fields: dict = {}
+    for item in filter(None, text.split(",")):
+        if "=" not in item:
+            raise UsageError(f"--view: expected key=value, keys {', '.join(sorted(set(_VIEW_KEYS)))} (got {item!r})")
+        k, v = (s.strip() for s in item.split("=", 1))
+        if k not in _VIEW_KEYS:
+            raise UsageError(f"--view: unknown key {k!r}; expected one of {', '.join(sorted(set(_VIEW_KEYS)))} (got {text!r})")
+        key = _VIEW_KEYS[k]
+        if key in ("name", "look_at"):
+            fields[key] = v
+        else:
+            try:
+                fields[key] = float(v)
+            except ValueError:
+                raise UsageError(f"--view: {k} must be a number (got {v!r})") from None
+    if "name" not in fields:
+        fields["name"] = "az{:03.0f}_h{:.2f}_d{:.2f}".format(
+            fields.get("azimuth_deg", 0.0) % 360, fields.get("height_m", ViewSpec.height_m), fields.get("distance_m", ViewSpec.distance_m)
+        )
+    # validate through the same rules as a scene file
+    spec = parse_scene({"views": [fields]}, source="--view")
+    return spec.views[0]
+
+
+def _spec_from_args(args):
+    from pipeline.scene_spec import load_scene
+
+    spec = load_scene(args.scene)
+    if args.seed is not None:
+        if args.seed < 0:
+            raise UsageError(f"--seed: must be >= 0 (got {args.seed})")
+        spec = dataclasses.replace(spec, seed=args.seed)
+    if args.view:
+        extra = tuple(parse_view(v) for v in args.view)
+        names = [v.name for v in spec.views]
+        for v in extra:
+            if v.name in names:
+                raise UsageError(f"--view: view name {v.name!r} already exists (got {v.name!r})")
+            names.append(v.name)
+        spec = dataclasses.replace(spec, views=spec.views + extra)
+    render = spec.render
+    if args.engine:
+        render = dataclasses.replace(render, engine=args.engine)
+    if args.samples is not None:
+        if args.samples < 1:
+            raise UsageError(f"--samples: must be >= 1 (got {args.samples})")
+        render = dataclasses.replace(render, samples=args.samples)
+    return dataclasses.replace(spec, render=render)
+
+
+def _gt_record(resolved, model) -> dict:
+    from pipeline import skeleton
+    from pipeline.placement import penetration_depth, support_gap
+
+    p = resolved.params
+    body = resolved.body
+    d = p.to_dict(0)
+    verts = resolved.human_vertices
+    return {
+        "scene": resolved.spec.name,
+        "seed": resolved.spec.seed,
+        "pose_name": resolved.pose_name,
+        "units": "metres; angles in radians (pose_deg in degrees); world Z-up",
+        "pose": d["pose"],
+        "pose_deg": {k: [math.degrees(a) for a in v] for k, v in d["pose"].items()},
+        "pose_joint_bones": skeleton.POSE_JOINTS,
+        "global_orient": d["global_orient"],
+        "world_from_body_rotation": resolved.placement.rotation.tolist(),
+        "transl": [float(x) for x in resolved.placement.translation],
+        "phenotype": d["phenotype"],
+        "joints3d": {n: [float(x) for x in body.joints[0, i]] for i, n in enumerate(skeleton.EVAL_JOINT_NAMES)},
+        "keypoints3d": {n: [float(x) for x in body.keypoints[0, i]] for i, n in enumerate(skeleton.COCO_KEYPOINT_NAMES)},
+        "placement": {
+            "support": resolved.placement.support,
+            "support_height_m": resolved.placement.support_height,
+            "support_gap_m": support_gap(verts, model.vertex_parts, resolved.placement),
+            "penetration_m": penetration_depth(verts, resolved.placement),
+            "furniture": [
+                {"name": b.name, "center": list(b.center), "size": list(b.size), "yaw_rad": b.yaw_rad}
+                for b in resolved.placement.furniture
+            ],
+        },
+        "mesh": {"file": "human.ply", "num_vertices": int(len(verts)), "num_faces": int(len(model.faces))},
+    }
+
+
+def cmd_render(args) -> int:
+    from pipeline.scene_spec import SpecError, dump_scene, to_dict
+
+    try:
+        spec = _spec_from_args(args)
+        from pipeline.body_model import BodyModel
+        from pipeline.scene_resolve import resolve_scene
+
+        model = BodyModel()
+        resolved = resolve_scene(spec, model)
+    except (SpecError, UsageError) as e:
+        print(f"hmr-studio: error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+    out = pathlib.Path(args.out)
+    scene_text = dump_scene(resolved.spec)
+    if out.exists() and not out.is_dir():
+        print(f"hmr-studio: error: --out: {out} exists and is not a directory (got {str(out)!r})", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if (out / "scene.yaml").exists() and (out / "scene.yaml").read_text() != scene_text:
+        print(f"hmr-studio: error: --out: {out} holds a different scene (scene.yaml differs); "
+              f"use another directory (got {str(out)!r})", file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+    from studio import dataset_writer as dw
+    from studio.world import BlenderWorld
+
+    out.mkdir(parents=True, exist_ok=True)
+    dw.atomic_write_bytes(out / "scene.yaml", scene_text.encode())
+    dw.atomic_write_bytes(out / "gt.json", dw.json_bytes(_gt_record(resolved, model)))
+    dw.atomic_write_bytes(out / "human.ply", dw.ply_bytes(resolved.human_vertices, model.faces, model.vertex_parts))
+
+    todo = [v for v in resolved.spec.views if not dw.view_complete(out / "views" / v.name)]
+    for v in resolved.spec.views:
+        if v not in todo:
+            print(f"view {v.name}: already complete, kept")
+    if not todo:
+        return 0
+    world = BlenderWorld(resolved, model)
+    joints = resolved.body.joints[0].double().numpy()
+    kps = resolved.body.keypoints[0].double().numpy()
+    for v in todo:
+        cam = resolved.cameras[v.name]
+        obs = world.observe(cam)
+        labels = dw.view_labels(v.name, obs, joints, kps, to_dict(v))
+        dw.write_view(out / "views", v.name, obs, labels)
+        n_in = int(obs.joints.in_frame.sum())
+        print(
+            f"view {v.name}: rgb {obs.timings['rgb']:.2f} s, gt {obs.timings['gt']:.2f} s, "
+            f"{n_in}/{len(joints)} joints in frame, {int(obs.vertex_visibility.sum())} vertices visible"
+        )
+    print(f"wrote {out}")
+    return 0
+
+
+def cmd_validate(args) -> int:
+    from pipeline.scene_spec import SpecError
+
+    try:
+        spec = _spec_from_args(args)
+        from pipeline.scene_resolve import resolve_scene
+
+        resolve_scene(spec)
+    except (SpecError, UsageError) as e:
+        print(f"hmr-studio: error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    print(f"{args.scene}: ok")
+    return 0
+
+
+def cmd_list(args) -> int:
+    from pipeline.scene_spec import preset_names
+
+    print("scene presets:", ", ".join(preset_names()))
+    from pipeline import pose_library
+
+    lib = pose_library.load_pose_library()
+    for name, entry in lib.items():
+        print(f"  {name:32s} {entry.description}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="hmr-studio", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+
+    def scene_args(sp):
+        sp.add_argument("--scene", default="standing", help="preset name or scene YAML file (default: standing)")
+        sp.add_argument("--seed", type=int, default=None, help="overrides the scene's seed")
+        sp.add_argument("--view", action="append", default=[], metavar="az=DEG,h=M,d=M[,name=N][,look_at=JOINT]",
+                        help="add a view (repeatable)")
+        sp.add_argument("--engine", choices=("cycles", "workbench"), default=None)
+        sp.add_argument("--samples", type=int, default=None, help="Cycles samples per pixel")
+
+    r = sub.add_parser("render", help="build a scene in Blender and write renders with exact ground truth")
+    scene_args(r)
+    r.add_argument("--out", required=True, help="output directory (re-running resumes unfinished views)")
+    r.set_defaults(func=cmd_render)
+    v = sub.add_parser("validate", help="check a scene file without rendering")
+    scene_args(v)
+    v.set_defaults(func=cmd_validate)
+    ls = sub.add_parser("list", help="list scene presets and library poses")
+    ls.set_defaults(func=cmd_list)
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    t0 = time.perf_counter()
+    rc = args.func(args)
+    if rc == 0 and args.command == "render":
+        print(f"done in {time.perf_counter() - t0:.1f} s")
+    return rc
+
+
+if __name__ == "__main__":
+    sys.exit(main())
