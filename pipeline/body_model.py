@@ -9,9 +9,11 @@ frame (+Z up, the person faces -Y, the person's left is +X, origin at the root b
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import os
+import sys
 from typing import Sequence
 
 import numpy as np
@@ -91,9 +93,31 @@ def default_cache_dir() -> str:
     return os.environ.get("ANNY_CACHE_DIR", os.path.join(os.path.expanduser("~"), ".cache", "anny"))
 
 
+@contextlib.contextmanager
+def _quiet_native_stderr():
+    """Silence what native libraries print on fd 2 while they initialise (warp's missing-CUDA note)."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "w") as devnull:
+            os.dup2(devnull.fileno(), 2)
+            yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
 @functools.lru_cache(maxsize=None)
 def _load_anny():
     """Anny is slow to build the first time (its cache): load it once per process."""
+    with _quiet_native_stderr():
+        try:  # Anny's skinning kernels use warp, which otherwise prints a banner at start-up
+            import warp
+
+            warp.config.log_level = warp.LOG_WARNING
+            warp.init()
+        except ImportError:  # pragma: no cover - warp is a dependency of anny
+            pass
     import anny
 
     model = anny.Anny()

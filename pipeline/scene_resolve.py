@@ -70,29 +70,31 @@ class ResolvedScene:
         return self.meshes[self.human_index].vertices
 
 
-def _resolve_pose(spec: SceneSpec, rng: np.random.Generator) -> tuple[str, torch.Tensor]:
-    from pipeline import pose_library, samplers
+def _resolve_pose(spec: SceneSpec, rng: np.random.Generator, src: str) -> tuple[str, torch.Tensor]:
+    from pipeline import pose_library
 
     human = spec.human
     group = SUPPORT_GROUP[human.support]
     if isinstance(human.pose, dict):
-        return "custom", _custom_pose(human.pose)
+        return "custom", _custom_pose(human.pose, src)
     if human.pose == "random":
+        from pipeline import samplers
+
         return "random", torch.as_tensor(samplers.sample_pose(rng, group, 1)[0], dtype=torch.float32)
     try:
         entry = pose_library.get_pose(human.pose)
     except KeyError as e:
         msg = e.args[0] if e.args else "unknown pose"
-        raise SpecError(f"scene: human.pose: {msg} (got {human.pose!r})") from None
+        raise SpecError(f"{src}: human.pose: {msg} (got {human.pose!r})") from None
     if entry.group != group:
         raise SpecError(
-            f"scene: human.pose: {human.pose!r} is a {entry.group} pose but human.support is "
+            f"{src}: human.pose: {human.pose!r} is a {entry.group} pose but human.support is "
             f"{human.support} (needs a {group} pose) (got {human.pose!r})"
         )
     return human.pose, torch.as_tensor(entry.angles, dtype=torch.float32)
 
 
-def _custom_pose(joints: dict) -> torch.Tensor:
+def _custom_pose(joints: dict, src: str) -> torch.Tensor:
     """A pose given in the scene file: joint name -> [x, y, z] degrees, within the joint limits."""
     from pipeline.joint_limits import default_joint_limits
 
@@ -101,25 +103,25 @@ def _custom_pose(joints: dict) -> torch.Tensor:
         key = f"human.pose.{name}"
         if name not in skeleton.POSE_JOINTS:
             raise SpecError(
-                f"scene: {key}: unknown joint; expected one of {', '.join(skeleton.POSE_JOINT_NAMES)} (got {value!r})"
+                f"{src}: {key}: unknown joint; expected one of {', '.join(skeleton.POSE_JOINT_NAMES)} (got {value!r})"
             )
         ok = isinstance(value, (list, tuple)) and len(value) == 3 and all(
             isinstance(a, (int, float)) and not isinstance(a, bool) and math.isfinite(a) for a in value
         )
         if not ok:
-            raise SpecError(f"scene: {key}: must be a list of 3 angles in degrees (got {value!r})")
+            raise SpecError(f"{src}: {key}: must be a list of 3 angles in degrees (got {value!r})")
         angles[skeleton.POSE_JOINT_NAMES.index(name)] = torch.tensor([math.radians(a) for a in value])
     bad = default_joint_limits().violations(angles)
     if bad:
         v = bad[0]
         raise SpecError(
-            f"scene: human.pose.{v.joint}: {v.axis} angle outside the joint limits "
+            f"{src}: human.pose.{v.joint}: {v.axis} angle outside the joint limits "
             f"[{v.lower_deg:.1f}, {v.upper_deg:.1f}] deg (got {v.value_deg:.1f})"
         )
     return angles.float()
 
 
-def _resolve_phenotype(spec: SceneSpec, rng: np.random.Generator) -> torch.Tensor:
+def _resolve_phenotype(spec: SceneSpec, rng: np.random.Generator, src: str) -> torch.Tensor:
     from pipeline import samplers
 
     ph = spec.human.phenotype
@@ -128,19 +130,19 @@ def _resolve_phenotype(spec: SceneSpec, rng: np.random.Generator) -> torch.Tenso
         for key in ph:
             if key not in PHENOTYPE_NAMES:
                 raise SpecError(
-                    f"scene: human.phenotype.{key}: unknown phenotype; expected one of {', '.join(PHENOTYPE_NAMES)} (got {ph[key]!r})"
+                    f"{src}: human.phenotype.{key}: unknown phenotype; expected one of {', '.join(PHENOTYPE_NAMES)} (got {ph[key]!r})"
                 )
         for name in PHENOTYPE_NAMES:
             v = ph.get(name, 0.5)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= float(v) <= 1.0:
-                raise SpecError(f"scene: human.phenotype.{name}: must be a number in [0, 1] (got {v!r})")
+                raise SpecError(f"{src}: human.phenotype.{name}: must be a number in [0, 1] (got {v!r})")
             values.append(float(v))
         return torch.tensor([values], dtype=torch.float32)
     if ph == "neutral":
         return torch.full((1, len(PHENOTYPE_NAMES)), 0.5)
     if ph == "paper":
         return torch.as_tensor(np.asarray(samplers.sample_phenotype(rng, 1)), dtype=torch.float32).reshape(1, -1)
-    raise SpecError(f"scene: human.phenotype: must be 'paper', 'neutral' or a mapping (got {ph!r})")
+    raise SpecError(f"{src}: human.phenotype: must be 'paper', 'neutral' or a mapping (got {ph!r})")
 
 
 def _room_meshes(spec: SceneSpec, center_xy) -> list[SceneMesh]:
@@ -162,7 +164,7 @@ def _room_meshes(spec: SceneSpec, center_xy) -> list[SceneMesh]:
     return out
 
 
-def view_camera(view: ViewSpec, spec: SceneSpec, root_world: np.ndarray, joints: dict[str, np.ndarray]) -> Camera:
+def view_camera(view: ViewSpec, spec: SceneSpec, root_world: np.ndarray, joints: dict[str, np.ndarray], src: str = "scene") -> Camera:
     """Camera of a view: on a circle of radius distance_m about the body root, at height_m."""
     intr = Intrinsics.from_hfov(spec.camera.image_size[0], spec.camera.image_size[1], spec.camera.hfov_rad)
     yaw = math.radians(spec.human.yaw_deg)
@@ -173,7 +175,7 @@ def view_camera(view: ViewSpec, spec: SceneSpec, root_world: np.ndarray, joints:
     if isinstance(view.look_at, str):
         if view.look_at not in joints:
             raise SpecError(
-                f"scene: views[{view.name}].look_at: unknown joint; expected one of {', '.join(joints)} "
+                f"{src}: views[{view.name}].look_at: unknown joint; expected one of {', '.join(joints)} "
                 f"or [x, y, z] (got {view.look_at!r})"
             )
         target = joints[view.look_at]
@@ -182,14 +184,17 @@ def view_camera(view: ViewSpec, spec: SceneSpec, root_world: np.ndarray, joints:
     return Camera(intr, look_at(eye, target))
 
 
-def resolve_scene(spec: SceneSpec, body_model: BodyModel | None = None) -> ResolvedScene:
-    """Make every choice of ``spec`` (seeded), pose and place the body, build geometry and cameras."""
+def resolve_scene(spec: SceneSpec, body_model: BodyModel | None = None, source: str = "scene") -> ResolvedScene:
+    """Make every choice of ``spec`` (seeded), pose and place the body, build geometry and cameras.
+
+    Errors are :class:`SpecError` naming ``source`` (the scene file), the key and the value."""
+    src = source
     model = body_model or BodyModel()
     seq = np.random.SeedSequence(spec.seed)
     rng_pose = np.random.default_rng(seq.spawn(_STREAM_POSE + 1)[_STREAM_POSE])
     rng_phen = np.random.default_rng(seq.spawn(_STREAM_PHENOTYPE + 1)[_STREAM_PHENOTYPE])
-    pose_name, angles = _resolve_pose(spec, rng_pose)
-    phenotype = _resolve_phenotype(spec, rng_phen)
+    pose_name, angles = _resolve_pose(spec, rng_pose, src)
+    phenotype = _resolve_phenotype(spec, rng_phen, src)
 
     local = BodyParams(
         pose=angles.reshape(1, skeleton.NUM_POSE_JOINTS, 3),
@@ -214,7 +219,7 @@ def resolve_scene(spec: SceneSpec, body_model: BodyModel | None = None) -> Resol
         else:
             placement = plc.place_on_bed(v_local, h.position, yaw, spec.bed.height, spec.bed.size)
     except plc.PlacementError as e:
-        raise SpecError(f"scene: {e}") from None
+        raise SpecError(f"{src}: {e}") from None
 
     params = BodyParams(
         pose=local.pose,
@@ -239,7 +244,7 @@ def resolve_scene(spec: SceneSpec, body_model: BodyModel | None = None) -> Resol
 
     joints = {n: body.joints[0, i].double().numpy() for i, n in enumerate(skeleton.EVAL_JOINT_NAMES)}
     root = placement.translation
-    cameras = {v.name: view_camera(v, spec, root, joints) for v in spec.views}
+    cameras = {v.name: view_camera(v, spec, root, joints, src) for v in spec.views}
 
     resolved_human = dataclasses.replace(
         h,

@@ -51,6 +51,13 @@ def parse_view(text: str):
     return spec.views[0]
 
 
+def _scene_source(name_or_path: str) -> str:
+    from pipeline.scene_spec import SCENES_DIR
+
+    p = pathlib.Path(name_or_path)
+    return str(p) if p.suffix or p.exists() else str(SCENES_DIR / f"{name_or_path}.yaml")
+
+
 def _spec_from_args(args):
     from pipeline.scene_spec import load_scene
 
@@ -122,7 +129,7 @@ def cmd_render(args) -> int:
         from pipeline.scene_resolve import resolve_scene
 
         model = BodyModel()
-        resolved = resolve_scene(spec, model)
+        resolved = resolve_scene(spec, model, _scene_source(args.scene))
     except (SpecError, UsageError) as e:
         print(f"hmr-studio: error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -175,7 +182,7 @@ def cmd_validate(args) -> int:
         spec = _spec_from_args(args)
         from pipeline.scene_resolve import resolve_scene
 
-        resolve_scene(spec)
+        resolve_scene(spec, source=_scene_source(args.scene))
     except (SpecError, UsageError) as e:
         print(f"hmr-studio: error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -5,19 +5,19 @@ poses:
   supine:
     description: "lying on the back, arms at the sides, legs straight"
     joints:
-      shoulder.L:  [0, 34, 0]
-      shoulder.R:  [0, -34, 0]
-      elbow.L:     [16.3, -1, 14.6]
-      elbow.R:     [16.3, 1, -14.6]
+      shoulder.L:  [5, 34, 0]
+      shoulder.R:  [5, -34, 0]
+      elbow.L:     [27.1, -4, 24.2]
+      elbow.R:     [27.1, 4, -24.2]
       ankle.L:     [20, 0, 5]
       ankle.R:     [20, 0, -5]
   one_knee_up:
     description: "on the back, left knee bent with the foot flat on the mattress"
     joints:
-      shoulder.L:  [0, 34, 0]
-      shoulder.R:  [0, -34, 0]
-      elbow.L:     [16.3, -1, 14.6]
-      elbow.R:     [16.3, 1, -14.6]
+      shoulder.L:  [5, 34, 0]
+      shoulder.R:  [5, -34, 0]
+      elbow.L:     [27.1, -4, 24.2]
+      elbow.R:     [27.1, 4, -24.2]
       hip.L:       [-50, 0, 0]
       knee.L:      [95, 0, 0]
       ankle.L:     [45, 0, 0]
@@ -36,8 +36,8 @@ poses:
     joints:
       shoulder.L:  [0, -125, 0]
       shoulder.R:  [0, 125, 0]
-      elbow.L:     [20, -1.8, 17.9]
-      elbow.R:     [20, 1.8, -17.9]
+      elbow.L:     [28.5, -4.6, 25.4]
+      elbow.R:     [28.5, 4.6, -25.4]
       ankle.L:     [20, 0, 5]
       ankle.R:     [20, 0, -5]
   knees_up:

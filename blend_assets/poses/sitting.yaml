@@ -86,10 +86,10 @@ poses:
   arms_crossed:
     description: "sitting upright, arms folded across the chest"
     joints:
-      shoulder.L:  [-43.5, 50, -62.2]
-      shoulder.R:  [-47.9, -42.4, 64.9]
-      elbow.L:     [-11.4, 5.8, -48]
-      elbow.R:     [-5, -9.5, 31.6]
+      shoulder.L:  [-14.5, 20.9, -50.7]
+      shoulder.R:  [-16, -19.6, 55.9]
+      elbow.L:     [-22.5, 4.8, -41.9]
+      elbow.R:     [-13.7, -12, 21.6]
       hip.L:       [-90, 0, 4]
       hip.R:       [-90, 0, -4]
       knee.L:      [90, 0, 0]

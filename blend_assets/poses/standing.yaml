@@ -96,10 +96,10 @@ poses:
   arms_crossed:
     description: "arms folded across the chest"
     joints:
-      shoulder.L:  [-43.5, 50, -62.2]
-      shoulder.R:  [-47.9, -42.4, 64.9]
-      elbow.L:     [-11.4, 5.8, -48]
-      elbow.R:     [-5, -9.5, 31.6]
+      shoulder.L:  [-14.5, 20.9, -50.7]
+      shoulder.R:  [-16, -19.6, 55.9]
+      elbow.L:     [-22.5, 4.8, -41.9]
+      elbow.R:     [-13.7, -12, 21.6]
   waving:
     description: "right hand raised beside the head, waving; left arm relaxed"
     joints:
@@ -110,9 +110,9 @@ poses:
   phone_call:
     description: "left hand held at the left ear, right arm relaxed"
     joints:
-      shoulder.L:  [-80.3, -27.2, -52.9]
+      shoulder.L:  [-52.5, -1.9, -36.2]
       shoulder.R:  [0, -34, 0]
-      elbow.L:     [-66.8, -29.9, -46]
+      elbow.L:     [-69.5, -42.3, -60.5]
       elbow.R:     [16.3, 1, -14.6]
   looking_over_shoulder:
     description: "trunk and head turned to the left, arms relaxed"

@@ -1,0 +1,68 @@
+"""Bad input: one line naming the key and the value, exit code 2, nothing written."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+GOOD = """
+name: t
+human:
+  pose: standing/neutral
+  support: floor
+views:
+  - {name: front, azimuth_deg: 0, height_m: 1.1, distance_m: 0.7}
+"""
+
+CASES = {
+    "unknown_key": (GOOD.replace("support: floor", "support: floor\n  colour: red"), ["human.colour", "'red'"]),
+    "wrong_type": (GOOD.replace("height_m: 1.1", "height_m: tall"), ["views[0].height_m", "'tall'"]),
+    "missing_pose": (GOOD.replace("standing/neutral", "standing/moonwalk"), ["human.pose", "'standing/moonwalk'"]),
+    "negative_distance": (GOOD.replace("distance_m: 0.7", "distance_m: -0.7"), ["views[0].distance_m", "-0.7"]),
+    "pose_for_other_support": (GOOD.replace("support: floor", "support: chair"), ["human.pose", "'standing/neutral'"]),
+    "bad_yaml": ("human: [unclosed\n", ["not valid YAML"]),
+}
+
+
+def _run(args, tmp_path):
+    env = dict(os.environ)
+    return subprocess.run(
+        [sys.executable, "-m", "studio.cli", *args], capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300
+    )
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_bad_scene_file(case, tmp_path):
+    text, needles = CASES[case]
+    scene = tmp_path / "scene.yaml"
+    scene.write_text(textwrap.dedent(text))
+    out = tmp_path / "out"
+    proc = _run(["render", "--scene", str(scene), "--out", str(out)], tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    lines = [l for l in proc.stderr.splitlines() if l.strip() and not _is_library_noise(l)]
+    assert len(lines) == 1, proc.stderr
+    assert str(scene) in lines[0] or "YAML" in lines[0]
+    for n in needles:
+        assert n in lines[0], lines[0]
+    assert not out.exists() or not any(out.iterdir())
+
+
+def test_bad_view_argument(tmp_path):
+    out = tmp_path / "out"
+    proc = _run(["render", "--scene", "standing", "--view", "az=10,d=-1", "--out", str(out)], tmp_path)
+    assert proc.returncode == 2
+    line = [l for l in proc.stderr.splitlines() if l.strip() and not _is_library_noise(l)]
+    assert len(line) == 1 and "distance_m" in line[0] and "-1" in line[0]
+    assert not out.exists()
+
+
+def test_unknown_preset(tmp_path):
+    proc = _run(["render", "--scene", "flying", "--out", str(tmp_path / "o")], tmp_path)
+    assert proc.returncode == 2 and "flying" in proc.stderr and "standing" in proc.stderr
+
+
+def _is_library_noise(line: str) -> bool:
+    return False
