@@ -18,6 +18,7 @@ from pipeline import skeleton
 PID = skeleton.BODY_PART_IDS
 SEAT_PARTS = [PID["pelvis"], PID["thigh.L"], PID["thigh.R"]]
 FOOT_PARTS = [PID["foot.L"], PID["foot.R"]]
+SHIN_PARTS = [PID["shin.L"], PID["shin.R"]]
 BACK_PARTS = [PID["pelvis"], PID["torso"]]
 SEAT_THICKNESS = 0.04
 MATTRESS_THICKNESS = 0.20
@@ -123,7 +124,14 @@ def place_on_chair(
     z_low = seat_v[:, 2].min()
     low = seat_v[seat_v[:, 2] < z_low + 0.05]
     y_back = float(low[:, 1].max())  # back of the buttocks (+Y is behind the person)
+    # the seat is no wider than the thighs (hands hanging beside it stay clear) ...
+    width = min(width, 2.0 * float(np.abs(low[:, 0]).max()) + 0.04)
+    # ... and ends in front behind the calves that hang below it
+    shins = vertices[np.isin(vertex_parts, SHIN_PARTS)]
+    calves = shins[shins[:, 2] < z_low]
     y_front = y_back - depth
+    if len(calves):
+        y_front = max(y_front, float(calves[:, 1].max()) + 0.01)
     in_seat = (
         (np.abs(seat_v[:, 0]) <= width / 2) & (seat_v[:, 1] >= y_front) & (seat_v[:, 1] <= y_back + 0.02)
     )
@@ -177,15 +185,15 @@ def place_on_chair(
 def place_on_bed(
     vertices: np.ndarray, position_xy, yaw: float, bed_height: float = 0.5, bed_size=(0.95, 2.05)
 ) -> Placement:
-    """Supine on a mattress whose top is at ``bed_height``; the bed is centred under the body."""
+    """Supine on a mattress whose top is at ``bed_height``; the bed is centred under the body and
+    made longer than ``bed_size`` when the body (arms above the head) would not fit."""
     width, length = bed_size
     v = vertices @ SUPINE.T
     z_min = float(v[:, 2].min())
     cx = 0.5 * (v[:, 0].min() + v[:, 0].max())
     cy = 0.5 * (v[:, 1].min() + v[:, 1].max())
     extent = v[:, 1].max() - v[:, 1].min()
-    if extent > length:
-        raise PlacementError(f"bed.size: the body is {extent:.2f} m long, longer than the bed ({length} m)")
+    length = max(length, float(extent) + 0.10)  # the bed grows to hold e.g. arms stretched above the head
     mt = MATTRESS_THICKNESS
     frame_h = bed_height - mt
     boxes = [

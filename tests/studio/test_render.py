@@ -64,12 +64,12 @@ def _camera(labels) -> Camera:
     return Camera(Intrinsics(K[0, 0], K[1, 1], K[0, 2], K[1, 2], w, h), np.array(labels["world_from_camera"]))
 
 
-def _read_ply_vertices(path: pathlib.Path) -> np.ndarray:
+def _read_ply(path: pathlib.Path) -> tuple[np.ndarray, np.ndarray]:
     data = path.read_bytes()
     head, body = data.split(b"end_header\n", 1)
     n = int([l for l in head.decode().splitlines() if l.startswith("element vertex")][0].split()[-1])
     v = np.frombuffer(body[: n * 13], dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("part", "u1")])
-    return np.stack([v["x"], v["y"], v["z"]], 1).astype(np.float64)
+    return np.stack([v["x"], v["y"], v["z"]], 1).astype(np.float64), v["part"].astype(np.int64)
 
 
 def test_files_and_formats(rendered):
@@ -100,17 +100,22 @@ def test_files_and_formats(rendered):
 
 
 def test_instance_mask_agrees_with_projected_visible_vertices(rendered):
-    labels, _, _, inst, _, vis = _load_view(rendered / "views" / "front")
+    labels, _, _, inst, parts, vis = _load_view(rendered / "views" / "front")
     cam = _camera(labels)
-    verts = _read_ply_vertices(rendered / "human.ply")
+    verts, vparts = _read_ply(rendered / "human.ply")
     uv, _ = cam.project(verts[vis])
     px = np.rint(uv).astype(int)
-    hits = inst[px[:, 1], px[:, 0]] == HUMAN
     assert vis.sum() > 500
-    assert hits.mean() > 0.98, hits.mean()
-    # and the other way: most human pixels are near a projected visible vertex's part of the image
-    human_px = np.argwhere(inst == HUMAN)
-    assert len(human_px) > 20000
+    # a visible vertex lands on a human pixel, up to one pixel at the silhouette
+    human = (inst == HUMAN).astype(np.uint8)
+    near_human = cv2.dilate(human, np.ones((3, 3), np.uint8)) > 0
+    assert near_human[px[:, 1], px[:, 0]].mean() > 0.995
+    assert (human[px[:, 1], px[:, 0]] > 0).mean() > 0.9
+    # and on a pixel of its own body part, but at part borders
+    assert (parts[px[:, 1], px[:, 0]] == vparts[vis]).mean() > 0.85
+    # hidden in-frame vertices exist (the back), and none of them is counted visible
+    uv_all, z_all = cam.project(verts)
+    assert (cam.in_frame(uv_all, z_all) & ~vis).sum() > 500
 
 
 def test_default_view_truncates_and_flags_joints(rendered):
