@@ -27,7 +27,7 @@ import torch
 
 from pipeline import skeleton
 from pipeline._yaml import as_number, load_yaml
-from pipeline.joint_limits import AXES, JointLimits, load_joint_limits
+from pipeline.joint_limits import JointLimits, load_joint_limits
 from pipeline.paths import POSES_DIR
 
 GROUPS: tuple[str, ...] = ("standing", "sitting", "lying")

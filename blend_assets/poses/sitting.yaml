@@ -59,7 +59,7 @@ poses:
       spine_upper: [8, -8, 0]
       neck:        [0, 5, 0]
       shoulder.L:  [-3.3, 36.3, -6.6]
-      shoulder.R:  [-15, -40, 0]
+      shoulder.R:  [-10, -10, 0]
       elbow.L:     [-12.3, 2.8, -25.2]
       elbow.R:     [23.5, 2.8, -21.1]
       hip.L:       [-90, 0, 4]

@@ -209,3 +209,24 @@ def test_same_seed_same_files_with_cycles(tmp_path):
     c = tmp_path / "c"
     assert cli.main(["render", "--scene", "sitting", "--seed", "8", "--samples", "4", "--out", str(c)]) == 0
     assert _files(c)["gt.json"] != fa["gt.json"]  # another seed, another person
+
+
+def test_interrupted_run_resumes(tmp_path):
+    """A view folder appears only complete; re-running renders what is missing and keeps the rest."""
+    out = tmp_path / "o"
+    args = ["render", "--scene", "standing", "--engine", "workbench", "--out", str(out)]
+    assert cli.main(args) == 0
+    kept = (out / "views" / "front" / "rgb.png").stat().st_mtime_ns
+    before = _files(out / "views" / "front_left")
+    # simulate a run killed while writing front_left: a half-assembled hidden folder, no final folder
+    import shutil
+
+    shutil.rmtree(out / "views" / "front_left")
+    (out / "views" / ".front_left.partial").mkdir()
+    (out / "views" / ".front_left.partial" / "rgb.png").write_bytes(b"half")
+    assert cli.main(args) == 0
+    assert (out / "views" / "front" / "rgb.png").stat().st_mtime_ns == kept
+    assert _files(out / "views" / "front_left") == before
+    assert not (out / "views" / ".front_left.partial").exists()
+    # another scene into the same directory is refused, nothing overwritten
+    assert cli.main(["render", "--scene", "sitting", "--engine", "workbench", "--out", str(out)]) == 2
