@@ -8,7 +8,10 @@ import numpy as np
 
 from pipeline import skeleton
 
-REGIONS: list[str] = ["skin", "top", "bottom", "shoes", "hair"]
+REGIONS: list[str] = ["skin", "top", "bottom", "shoes", "hair", "waist", "sleeve"]
+# "waist" and "sleeve" faces straddle a clothing edge: the renderer picks top/bottom (waist) or
+# top/skin (sleeve) per pixel from the sign of a per-vertex field (see clothing_fields), so the
+# edge is a smooth curve instead of the triangles' zigzag.
 REGION_IDS = {name: i for i, name in enumerate(REGIONS)}
 
 _PART_REGION = {
@@ -36,6 +39,9 @@ def face_regions(vertices_body: np.ndarray, faces: np.ndarray, face_parts: np.nd
     waist = 0.5 * (joints_body["Pelvis"][2] + joints_body["Spine"][2])
     regions[torso_like & (centre[:, 2] >= waist)] = REGION_IDS["top"]
     regions[torso_like & (centre[:, 2] < waist)] = REGION_IDS["bottom"]
+    fields = clothing_fields(vertices_body, joints_body)
+    f_waist = fields["waist"][faces]
+    regions[torso_like & (f_waist.min(1) < 0) & (f_waist.max(1) >= 0)] = REGION_IDS["waist"]
     for side in ("L", "R"):
         shoulder, elbow = joints_body[f"{side} Shoulder"], joints_body[f"{side} Elbow"]
         arm = np.isin(face_parts, [P[f"upper_arm.{side}"], P[f"forearm.{side}"]])
@@ -43,9 +49,28 @@ def face_regions(vertices_body: np.ndarray, faces: np.ndarray, face_parts: np.nd
         t = (centre - shoulder) @ axis / (axis @ axis)  # 0 at the shoulder, 1 at the elbow
         regions[arm & (t < 0.8)] = REGION_IDS["top"]
         regions[arm & (t >= 0.8)] = REGION_IDS["skin"]
+        f_sleeve = fields["sleeve"][faces]
+        regions[arm & (f_sleeve.min(1) < 0) & (f_sleeve.max(1) >= 0)] = REGION_IDS["sleeve"]
     rel = centre - joints_body["Head"]
     head = face_parts == skeleton.BODY_PART_IDS["head"]
     # crown above the forehead, and the back of the head down to the nape
     hair = head & ((rel[:, 2] > 0.045) | ((rel[:, 1] > 0.02) & (rel[:, 2] > -0.06)))
     regions[hair] = REGION_IDS["hair"]
     return regions
+
+
+def clothing_fields(vertices_body: np.ndarray, joints_body: dict) -> dict[str, np.ndarray]:
+    """Per-vertex signed fields (V,) of the rest-pose body whose zero sets are the clothing edges.
+
+    waist: height above the waist plane [m] (> 0 wears the top, < 0 the bottom);
+    sleeve: position along the upper arm past the sleeve hem, in arm lengths (> 0 is skin).
+    """
+    waist = 0.5 * (joints_body["Pelvis"][2] + joints_body["Spine"][2])
+    sleeve = np.full(len(vertices_body), -1.0)
+    for side, sign in (("L", 1.0), ("R", -1.0)):
+        shoulder, elbow = joints_body[f"{side} Shoulder"], joints_body[f"{side} Elbow"]
+        axis = elbow - shoulder
+        t = (vertices_body - shoulder) @ axis / (axis @ axis)
+        on_side = sign * vertices_body[:, 0] > 0
+        sleeve[on_side] = t[on_side] - 0.8
+    return {"waist": vertices_body[:, 2] - waist, "sleeve": sleeve}

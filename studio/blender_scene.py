@@ -38,6 +38,26 @@ def _material(name: str, color, roughness: float = 0.6, specular: float = 0.3) -
     return mat
 
 
+def _edge_material(name: str, below, above, field: str, roughness: float) -> bpy.types.Material:
+    """Colour ``below`` where the interpolated vertex attribute ``field`` is < 0, else ``above``."""
+    mat = _material(name, below, roughness)
+    nodes, links = mat.node_tree.nodes, mat.node_tree.links
+    attr = nodes.new("ShaderNodeAttribute")
+    attr.attribute_type = "GEOMETRY"
+    attr.attribute_name = field
+    step = nodes.new("ShaderNodeMath")
+    step.operation = "GREATER_THAN"
+    step.inputs[1].default_value = 0.0
+    mix = nodes.new("ShaderNodeMix")
+    mix.data_type = "RGBA"
+    mix.inputs["A"].default_value = (*below, 1.0)
+    mix.inputs["B"].default_value = (*above, 1.0)
+    links.new(attr.outputs["Fac"], step.inputs[0])
+    links.new(step.outputs["Value"], mix.inputs["Factor"])
+    links.new(mix.outputs["Result"], mat.node_tree.nodes["Principled BSDF"].inputs["Base Color"])
+    return mat
+
+
 def add_mesh(name: str, vertices: np.ndarray, faces: np.ndarray, materials: list, face_material=None, smooth=False):
     """A mesh object in the world frame (identity transform: vertices are world coordinates)."""
     mesh = bpy.data.meshes.new(name)
@@ -86,19 +106,31 @@ def _add_lights(spec: SceneSpec, center: np.ndarray) -> None:
     bpy.context.scene.world = world
 
 
-def build_scene(resolved: ResolvedScene, face_regions: np.ndarray) -> dict[str, bpy.types.Object]:
-    """Create every object of the scene; returns name -> object. ``face_regions`` (F,) clothing ids."""
+def build_scene(resolved: ResolvedScene, face_regions: np.ndarray, fields: dict[str, np.ndarray]) -> dict[str, bpy.types.Object]:
+    """Create every object of the scene; returns name -> object.
+
+    face_regions (F,) ids into ``appearance.REGIONS``; fields: per-vertex clothing-edge fields.
+    """
     reset()
     spec = resolved.spec
     app = spec.human.appearance
     colors = {"skin": app.skin, "top": app.top, "bottom": app.bottom, "shoes": app.shoes, "hair": app.hair}
     rough = {"skin": 0.5, "top": 0.85, "bottom": 0.8, "shoes": 0.4, "hair": 0.7}
-    human_mats = [_material(f"human_{r}", colors[r], rough[r]) for r in REGIONS]
+    edges = {"waist": ("bottom", "top"), "sleeve": ("top", "skin")}
+    human_mats = [
+        _edge_material(f"human_{r}", colors[edges[r][0]], colors[edges[r][1]], f"hmr_{r}", rough[edges[r][0]])
+        if r in edges else _material(f"human_{r}", colors[r], rough[r])
+        for r in REGIONS
+    ]
     objects = {}
     shared: dict[tuple, bpy.types.Material] = {}
     for i, m in enumerate(resolved.meshes):
         if i == resolved.human_index:
-            objects[m.name] = add_mesh(m.name, m.vertices, m.faces, human_mats, face_regions, smooth=True)
+            obj = add_mesh(m.name, m.vertices, m.faces, human_mats, face_regions, smooth=True)
+            for key, values in fields.items():
+                attr = obj.data.attributes.new(f"hmr_{key}", "FLOAT", "POINT")
+                attr.data.foreach_set("value", np.asarray(values, dtype=np.float32))
+            objects[m.name] = obj
             continue
         key = tuple(m.color)
         if key not in shared:

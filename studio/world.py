@@ -12,7 +12,7 @@ import torch
 
 from pipeline import ground_truth as gtm
 from pipeline import skeleton
-from pipeline.appearance import face_regions
+from pipeline.appearance import clothing_fields, face_regions
 from pipeline.body_model import BodyModel, BodyParams
 from pipeline.camera import Camera
 from pipeline.observation import Observation
@@ -27,14 +27,14 @@ class BlenderWorld:
     def __init__(self, resolved: ResolvedScene, body_model: BodyModel):
         self.resolved = resolved
         self.body_model = body_model
-        regions = self._regions(resolved, body_model)
-        self.objects = blender_scene.build_scene(resolved, regions)
+        regions, fields = self._regions(resolved, body_model)
+        self.objects = blender_scene.build_scene(resolved, regions, fields)
         render.configure(resolved.spec.render, resolved.spec.seed)
         self.caster = RayCaster([(m.vertices, m.faces) for m in resolved.meshes])
         self.instance_ids = [m.instance_id for m in resolved.meshes]
 
     @staticmethod
-    def _regions(resolved: ResolvedScene, model: BodyModel) -> np.ndarray:
+    def _regions(resolved: ResolvedScene, model: BodyModel) -> tuple[np.ndarray, dict]:
         """Clothing regions from the rest-pose body of this phenotype (they follow the pose)."""
         rest = BodyParams.neutral(1)
         rest.phenotype = resolved.params.phenotype
@@ -42,7 +42,7 @@ class BlenderWorld:
             out = model(rest)
         v = out.vertices[0].double().numpy()
         joints = {n: out.joints[0, i].double().numpy() for i, n in enumerate(skeleton.EVAL_JOINT_NAMES)}
-        return face_regions(v, model.faces, model.face_parts, joints)
+        return face_regions(v, model.faces, model.face_parts, joints), clothing_fields(v, joints)
 
     def observe(self, camera: Camera) -> Observation:
         t0 = time.perf_counter()
