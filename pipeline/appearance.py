@@ -35,22 +35,15 @@ def face_regions(vertices_body: np.ndarray, faces: np.ndarray, face_parts: np.nd
     regions = part_region[face_parts]
     centre = vertices_body[faces].mean(1)  # (F, 3)
     P = skeleton.BODY_PART_IDS
-    torso_like = np.isin(face_parts, [P["torso"], P["pelvis"], P["thigh.L"], P["thigh.R"]])
-    waist = 0.5 * (joints_body["Pelvis"][2] + joints_body["Spine"][2])
-    regions[torso_like & (centre[:, 2] >= waist)] = REGION_IDS["top"]
-    regions[torso_like & (centre[:, 2] < waist)] = REGION_IDS["bottom"]
     fields = clothing_fields(vertices_body, joints_body)
-    f_waist = fields["waist"][faces]
+    torso_like = np.isin(face_parts, [P["torso"], P["pelvis"], P["thigh.L"], P["thigh.R"]])
+    f_waist = fields["waist"][faces]  # (F, 3); the fields are linear, so their mean is the centroid's
+    regions[torso_like] = np.where(f_waist[torso_like].mean(1) >= 0, REGION_IDS["top"], REGION_IDS["bottom"])
     regions[torso_like & (f_waist.min(1) < 0) & (f_waist.max(1) >= 0)] = REGION_IDS["waist"]
-    for side in ("L", "R"):
-        shoulder, elbow = joints_body[f"{side} Shoulder"], joints_body[f"{side} Elbow"]
-        arm = np.isin(face_parts, [P[f"upper_arm.{side}"], P[f"forearm.{side}"]])
-        axis = elbow - shoulder
-        t = (centre - shoulder) @ axis / (axis @ axis)  # 0 at the shoulder, 1 at the elbow
-        regions[arm & (t < 0.8)] = REGION_IDS["top"]
-        regions[arm & (t >= 0.8)] = REGION_IDS["skin"]
-        f_sleeve = fields["sleeve"][faces]
-        regions[arm & (f_sleeve.min(1) < 0) & (f_sleeve.max(1) >= 0)] = REGION_IDS["sleeve"]
+    arm = np.isin(face_parts, [P[f"{k}.{s}"] for k in ("upper_arm", "forearm") for s in ("L", "R")])
+    f_sleeve = fields["sleeve"][faces]
+    regions[arm] = np.where(f_sleeve[arm].mean(1) < 0, REGION_IDS["top"], REGION_IDS["skin"])
+    regions[arm & (f_sleeve.min(1) < 0) & (f_sleeve.max(1) >= 0)] = REGION_IDS["sleeve"]
     rel = centre - joints_body["Head"]
     head = face_parts == skeleton.BODY_PART_IDS["head"]
     # crown above the forehead, and the back of the head down to the nape

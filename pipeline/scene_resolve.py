@@ -190,9 +190,8 @@ def resolve_scene(spec: SceneSpec, body_model: BodyModel | None = None, source: 
     Errors are :class:`SpecError` naming ``source`` (the scene file), the key and the value."""
     src = source
     model = body_model or BodyModel()
-    seq = np.random.SeedSequence(spec.seed)
-    rng_pose = np.random.default_rng(seq.spawn(_STREAM_POSE + 1)[_STREAM_POSE])
-    rng_phen = np.random.default_rng(seq.spawn(_STREAM_PHENOTYPE + 1)[_STREAM_PHENOTYPE])
+    rng_pose = np.random.default_rng([spec.seed, _STREAM_POSE])
+    rng_phen = np.random.default_rng([spec.seed, _STREAM_PHENOTYPE])
     pose_name, angles = _resolve_pose(spec, rng_pose, src)
     phenotype = _resolve_phenotype(spec, rng_phen, src)
 

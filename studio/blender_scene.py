@@ -12,7 +12,7 @@ import numpy as np
 
 from pipeline.appearance import REGIONS
 from pipeline.camera import Camera
-from pipeline.scene_resolve import ResolvedScene, SceneMesh
+from pipeline.scene_resolve import ResolvedScene
 from pipeline.scene_spec import SceneSpec
 
 # OpenCV camera axes (x right, y down, z forward) to Blender's (x right, y up, looking along -z)
@@ -170,6 +170,3 @@ def set_camera(camera: Camera, name: str = "camera") -> bpy.types.Object:
     scene.render.pixel_aspect_y = 1.0
     return obj
 
-
-def mesh_of(resolved: ResolvedScene, name: str) -> SceneMesh:
-    return next(m for m in resolved.meshes if m.name == name)
