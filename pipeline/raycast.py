@@ -47,6 +47,11 @@ class RayCaster:
             self._keep.append((v, f))
             TriangleMesh(self._scene, v, f)
 
+    def triangle(self, mesh: int, tri: int) -> np.ndarray:
+        """(3, 3) float64 corners of triangle ``tri`` of mesh ``mesh``, as Embree holds them."""
+        v, f = self._keep[mesh]
+        return v[f[tri]].astype(np.float64)
+
     def cast(self, origins: np.ndarray, directions: np.ndarray, t_min: float = 0.0) -> RayHits:
         """First hits of rays ``origin + t * direction`` with ``t > t_min``. origins (N, 3) or (3,)."""
         directions = np.ascontiguousarray(directions, dtype=np.float32)

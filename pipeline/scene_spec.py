@@ -120,6 +120,79 @@ class RenderSpec:
 
 
 @dataclasses.dataclass(frozen=True)
+class RobotSpec:
+    """The robot (the HSR by default). When enabled, every view's camera is the robot's head camera,
+    placed by the camera IK (``pipeline.robot.ik``); a view the robot cannot reach is an error.
+    ``arm``: the arm's joint values while the camera looks ("stow" = the description's stow pose,
+    or a mapping joint name -> value in radians / metres)."""
+
+    enabled: bool = _field(False)
+    description: str = _field("hsr", doc="a name under blend_assets/robots/ or a URDF path")
+    arm: Union[str, dict] = _field("stow")
+    color: RGB = _field((0.92, 0.92, 0.92), lo=0.0, hi=1.0)
+    accent_color: RGB = _field((0.10, 0.10, 0.12), lo=0.0, hi=1.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class LidarSpec:
+    """The robot's 2D LiDAR (base_range_sensor_link): a fan of beams in the sensor's x-y plane."""
+
+    num_beams: int = _field(721, lo=2, hi=100000)
+    fov_rad: tuple[float, float] = _field((-2.1, 2.1), doc="first and last beam angle [rad]")
+    range_m: tuple[float, float] = _field((0.05, 20.0), lo=0.0, doc="min, max range [m]")
+    noise_sigma_m: float = _field(0.02, lo=0.0, doc="Gaussian range noise [m] (the paper's figure)")
+    dropout: float = _field(0.0, lo=0.0, hi=1.0, doc="probability that a beam returns nothing")
+
+
+@dataclasses.dataclass(frozen=True)
+class TouchSpec:
+    """The touch sensor (wrist force sensor, palm surface)."""
+
+    noise_sigma_m: float = _field(0.02, lo=0.0, doc="Gaussian contact-position noise [m] (HSR hand accuracy)")
+    standoff_m: float = _field(0.10, positive=True, doc="palm starts this far before the target [m]")
+    max_travel_m: float = _field(0.20, positive=True, doc="furthest the palm moves along the approach [m]")
+
+
+@dataclasses.dataclass(frozen=True)
+class BlanketSpec:
+    """A blanket dropped by Blender cloth simulation onto the person, then baked to a static mesh.
+
+    ``cover`` picks the body span it is centred on (along the body's long axis): "legs" (knees to
+    ankles), "lower_body" (pelvis to ankles) or "full" (neck to ankles). ``size`` is (across the
+    body, along the body) [m]."""
+
+    enabled: bool = _field(False)
+    cover: str = _field("lower_body", choices=("legs", "lower_body", "full"))
+    size: tuple[float, float] = _field((1.6, 1.3), positive=True, doc="across, along the body [m]")
+    thickness: float = _field(0.004, positive=True, doc="cloth collision thickness [m]")
+    mass_kg_per_m2: float = _field(0.4, positive=True)
+    tension_stiffness: float = _field(15.0, positive=True)
+    bending_stiffness: float = _field(0.5, positive=True)
+    drop_height: float = _field(0.12, positive=True, doc="above the body's highest point [m]")
+    resolution: int = _field(60, lo=4, hi=400, doc="grid vertices per side")
+    frames: int = _field(40, lo=1, hi=1000)
+    quality: int = _field(5, lo=1, hi=80, doc="cloth solver steps per frame")
+    wrinkle: float = _field(0.01, lo=0.0, doc="seeded initial height jitter [m]")
+    color: RGB = _field((0.55, 0.16, 0.14), lo=0.0, hi=1.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class AssistSpec:
+    """Standing aid: the robot's palm follows a lifting trajectory, so a touch can only be placed
+    where that trajectory meets the person. The trajectory is a straight line of ``num_waypoints``
+    palm positions from ``start`` to ``end``, offsets [m] in the person's frame (x = the person's
+    left, y = their back, z = up) from the evaluation joint ``anchor``; at each waypoint the palm
+    moves along ``approach`` (same frame) until it touches."""
+
+    enabled: bool = _field(False)
+    anchor: str = _field("Pelvis")
+    start: tuple[float, float, float] = _field((-0.12, -0.30, 0.05))
+    end: tuple[float, float, float] = _field((-0.12, -0.30, 0.45))
+    num_waypoints: int = _field(9, lo=2, hi=1000)
+    approach: tuple[float, float, float] = _field((0.0, 1.0, 0.0))
+
+
+@dataclasses.dataclass(frozen=True)
 class SceneSpec:
     name: str = _field("scene")
     seed: int = _field(0, lo=0)
@@ -131,6 +204,11 @@ class SceneSpec:
     camera: CameraSpec = _field(factory=CameraSpec)
     views: tuple[ViewSpec, ...] = _field(factory=lambda: (ViewSpec(),))
     render: RenderSpec = _field(factory=RenderSpec)
+    robot: RobotSpec = _field(factory=RobotSpec)
+    lidar: LidarSpec = _field(factory=LidarSpec)
+    touch: TouchSpec = _field(factory=TouchSpec)
+    blanket: BlanketSpec = _field(factory=BlanketSpec)
+    assist: AssistSpec = _field(factory=AssistSpec)
 
 
 # ----------------------------------------------------------------------------------------------

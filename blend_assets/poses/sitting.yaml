@@ -117,3 +117,18 @@ poses:
       hip.R:       [-90, 0, -4]
       knee.L:      [90, 0, 0]
       knee.R:      [90, 0, 0]
+  rising:
+    description: "sit-to-stand: trunk pitched forwards over the feet, arms reaching forwards for support"
+    joints:
+      spine_lower: [22, 0, 0]
+      spine_mid:   [14, 0, 0]
+      spine_upper: [8, 0, 0]
+      neck:        [-22, 0, 0]
+      shoulder.L:  [-55, 30, -10]
+      shoulder.R:  [-55, -30, 10]
+      elbow.L:     [20, -1.8, 17.9]
+      elbow.R:     [20, 1.8, -17.9]
+      hip.L:       [-100, 0, 4]
+      hip.R:       [-100, 0, -4]
+      knee.L:      [95, 0, 0]
+      knee.R:      [95, 0, 0]
