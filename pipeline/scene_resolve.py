@@ -37,6 +37,7 @@ class SceneMesh:
     faces: np.ndarray
     kind: str
     color: tuple[float, float, float] = (0.8, 0.8, 0.8)
+    smooth: bool = False
 
     @property
     def instance_id(self) -> int:
@@ -52,8 +53,11 @@ class ResolvedScene:
     params:     the body's parameters (batch of one), world placement included
     body:       the posed body in the world
     placement:  support, furniture boxes
-    meshes:     all scene geometry; ``meshes[human_index]`` is the human
-    cameras:    view name -> Camera
+    meshes:     the static scene geometry; ``meshes[human_index]`` is the human
+    cameras:    view name -> Camera (the robot's head camera when the scene has a robot)
+    robot:      the robot (``pipeline.robot.Robot``) or None; see ``pipeline.scene_robot``
+    robot_states: view name -> the robot's state (``RobotState``) when it takes that view
+    extras:     reports of the steps that built the scene (e.g. "blanket": penetration statistics)
     """
 
     spec: SceneSpec
@@ -64,6 +68,9 @@ class ResolvedScene:
     meshes: list[SceneMesh]
     human_index: int
     cameras: dict[str, Camera]
+    robot: object | None = None
+    robot_states: dict = dataclasses.field(default_factory=dict)
+    extras: dict = dataclasses.field(default_factory=dict)
 
     @property
     def human_vertices(self) -> np.ndarray:
@@ -164,9 +171,9 @@ def _room_meshes(spec: SceneSpec, center_xy) -> list[SceneMesh]:
     return out
 
 
-def view_camera(view: ViewSpec, spec: SceneSpec, root_world: np.ndarray, joints: dict[str, np.ndarray], src: str = "scene") -> Camera:
-    """Camera of a view: on a circle of radius distance_m about the body root, at height_m."""
-    intr = Intrinsics.from_hfov(spec.camera.image_size[0], spec.camera.image_size[1], spec.camera.hfov_rad)
+def view_eye_target(view: ViewSpec, spec: SceneSpec, root_world: np.ndarray, joints: dict[str, np.ndarray], src: str = "scene") -> tuple[np.ndarray, np.ndarray]:
+    """A view's optical centre (3,) and look-at target (3,): on a circle of radius distance_m
+    about the body root, at height_m above the floor."""
     yaw = math.radians(spec.human.yaw_deg)
     az = yaw + math.radians(view.azimuth_deg)
     direction = np.array([math.sin(az), -math.cos(az), 0.0])  # az = 0: the person's front (-Y at yaw 0)
@@ -178,9 +185,16 @@ def view_camera(view: ViewSpec, spec: SceneSpec, root_world: np.ndarray, joints:
                 f"{src}: views[{view.name}].look_at: unknown joint; expected one of {', '.join(joints)} "
                 f"or [x, y, z] (got {view.look_at!r})"
             )
-        target = joints[view.look_at]
+        target = np.asarray(joints[view.look_at], dtype=np.float64)
     else:
         target = np.asarray(view.look_at, dtype=np.float64)
+    return eye, target
+
+
+def view_camera(view: ViewSpec, spec: SceneSpec, root_world: np.ndarray, joints: dict[str, np.ndarray], src: str = "scene") -> Camera:
+    """A free camera (no robot) at the view's eye, looking at its target without roll."""
+    intr = Intrinsics.from_hfov(spec.camera.image_size[0], spec.camera.image_size[1], spec.camera.hfov_rad)
+    eye, target = view_eye_target(view, spec, root_world, joints, src)
     return Camera(intr, look_at(eye, target))
 
 

@@ -135,7 +135,7 @@ def build_scene(resolved: ResolvedScene, face_regions: np.ndarray, fields: dict[
         key = tuple(m.color)
         if key not in shared:
             shared[key] = _material(f"mat_{len(shared)}", m.color, 0.7)
-        objects[m.name] = add_mesh(m.name, m.vertices, m.faces, [shared[key]])
+        objects[m.name] = add_mesh(m.name, m.vertices, m.faces, [shared[key]], smooth=m.smooth)
     _add_lights(spec, resolved.placement.translation)
     return objects
 
@@ -170,3 +170,36 @@ def set_camera(camera: Camera, name: str = "camera") -> bpy.types.Object:
     scene.render.pixel_aspect_y = 1.0
     return obj
 
+
+
+def add_robot(link_meshes: dict[str, list[tuple[np.ndarray, np.ndarray, tuple]]]) -> dict[str, bpy.types.Object]:
+    """One object per robot link, its vertices in the link frame (pose it with :func:`pose_robot`).
+
+    link_meshes: link -> list of (vertices (N, 3) in the link frame, faces (M, 3), colour)."""
+    objects = {}
+    mats: dict[tuple, bpy.types.Material] = {}
+    for link, pieces in link_meshes.items():
+        verts, faces, mat_index, colors = [], [], [], []
+        offset = 0
+        for v, f, color in pieces:
+            key = tuple(color)
+            if key not in mats:
+                mats[key] = _material(f"robot_{len(mats)}", color, roughness=0.35, specular=0.5)
+            if key not in colors:
+                colors.append(key)
+            verts.append(v)
+            faces.append(f + offset)
+            mat_index.append(np.full(len(f), colors.index(key)))
+            offset += len(v)
+        obj = add_mesh(f"robot/{link}", np.concatenate(verts), np.concatenate(faces), [mats[c] for c in colors],
+                       np.concatenate(mat_index))
+        objects[link] = obj
+    return objects
+
+
+def pose_robot(objects: dict[str, bpy.types.Object], world_from_link: dict[str, np.ndarray]) -> None:
+    """Set each link object's world matrix (the rigid-link transforms of the forward kinematics)."""
+    from mathutils import Matrix
+
+    for link, obj in objects.items():
+        obj.matrix_world = Matrix(np.asarray(world_from_link[link], dtype=np.float64).tolist())

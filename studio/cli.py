@@ -125,11 +125,17 @@ def cmd_render(args) -> int:
 
     try:
         spec = _spec_from_args(args)
+        touch_target = parse_vector(args.touch, "--touch") if args.touch else None
+        touch_approach = parse_vector(args.approach, "--approach", unit=True) if args.approach else None
+        if touch_approach is not None and touch_target is None:
+            raise UsageError(f"--approach: needs --touch (got {args.approach!r})")
+        if touch_target is not None and not spec.robot.enabled:
+            raise UsageError(f"--touch: the scene has no robot (robot.enabled is false) (got {args.touch!r})")
         from pipeline.body_model import BodyModel
-        from pipeline.scene_resolve import resolve_scene
+        from studio.scene_build import build_resolved
 
         model = BodyModel()
-        resolved = resolve_scene(spec, model, _scene_source(args.scene))
+        resolved = build_resolved(spec, model, _scene_source(args.scene))
     except (SpecError, UsageError) as e:
         print(f"hmr-studio: error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -152,18 +158,27 @@ def cmd_render(args) -> int:
     dw.atomic_write_bytes(out / "gt.json", dw.json_bytes(_gt_record(resolved, model)))
     dw.atomic_write_bytes(out / "human.ply", dw.ply_bytes(resolved.human_vertices, model.faces, model.vertex_parts))
 
+    if "blanket" in resolved.extras:
+        st = resolved.extras["blanket"]
+        cached = " (cached)" if st.get("cached") else ""
+        print(f"blanket: {st['seconds']['total']:.1f} s simulation{cached}, max penetration into the body "
+              f"{1000 * st['before_fix']['max_penetration_m']:.1f} mm before the fix, "
+              f"{1000 * st['after_fix']['max_penetration_m']:.1f} mm after")
     todo = [v for v in resolved.spec.views if not dw.view_complete(out / "views" / v.name)]
     for v in resolved.spec.views:
         if v not in todo:
             print(f"view {v.name}: already complete, kept")
-    if not todo:
+    robot_files = resolved.robot is not None and not all(
+        (out / f).exists() for f in ["robot.json", "lidar.npz"] + (["touch.json"] if touch_target is not None else [])
+        + (["assist.json"] if resolved.spec.assist.enabled else [])
+    )
+    if not todo and not robot_files:
         return 0
     world = BlenderWorld(resolved, model)
     joints = resolved.body.joints[0].double().numpy()
     kps = resolved.body.keypoints[0].double().numpy()
     for v in todo:
-        cam = resolved.cameras[v.name]
-        obs = world.observe(cam)
+        obs = world.observe_view(v.name)
         labels = dw.view_labels(v.name, obs, joints, kps, to_dict(v))
         dw.write_view(out / "views", v.name, obs, labels)
         n_in = int(obs.joints.in_frame.sum())
@@ -171,8 +186,96 @@ def cmd_render(args) -> int:
             f"view {v.name}: rgb {obs.timings['rgb']:.2f} s, gt {obs.timings['gt']:.2f} s, "
             f"{n_in}/{len(joints)} joints in frame, {int(obs.vertex_visibility.sum())} vertices visible"
         )
+    if resolved.robot is not None:
+        _write_robot_outputs(out, resolved, world, touch_target, touch_approach)
     print(f"wrote {out}")
     return 0
+
+
+def parse_vector(text: str, flag: str, unit: bool = False):
+    """``X,Y,Z`` -> (3,) float array; ``unit`` normalises it (and rejects zero)."""
+    import numpy as np
+
+    parts = [p.strip() for p in text.split(",")]
+    try:
+        v = np.array([float(p) for p in parts], dtype=np.float64)
+    except ValueError:
+        raise UsageError(f"{flag}: expected three numbers X,Y,Z (got {text!r})") from None
+    if v.shape != (3,) or not np.all(np.isfinite(v)):
+        raise UsageError(f"{flag}: expected three finite numbers X,Y,Z (got {text!r})")
+    if unit:
+        n = float(np.linalg.norm(v))
+        if n < 1e-9:
+            raise UsageError(f"{flag}: must not be the zero vector (got {text!r})")
+        v = v / n
+    return v
+
+
+def _default_approach(resolved, state, target):
+    """Into the body along the nearest human vertex normal, if the target is on the person
+    (within 5 cm); else horizontally from the robot's base towards the target."""
+    import numpy as np
+    import trimesh
+
+    verts = resolved.human_vertices
+    d = np.linalg.norm(verts - target, axis=1)
+    i = int(np.argmin(d))
+    if d[i] < 0.05:
+        mesh = trimesh.Trimesh(verts, resolved.meshes[resolved.human_index].faces, process=False)
+        return -np.asarray(mesh.vertex_normals[i], dtype=np.float64)
+    a = np.array([target[0] - state.base[0], target[1] - state.base[1], 0.0])
+    return a / max(np.linalg.norm(a), 1e-9)
+
+
+def _write_robot_outputs(out, resolved, world, touch_target, touch_approach) -> None:
+    """robot.json (every view's robot state), lidar.npz (a scan from the first view's base pose,
+    with the leg detector's result), touch.json (--touch) and assist.json (standing aid)."""
+    import numpy as np
+
+    from pipeline.leg_detector import detect_legs
+    from pipeline.scene_robot import assist_trajectory, robot_record
+    from studio import dataset_writer as dw
+
+    spec = resolved.spec
+    first = spec.views[0].name
+    state0 = resolved.robot_states[first]
+    record = {"views": {v.name: robot_record(resolved, v.name) for v in spec.views}, "scan_view": first}
+    dw.atomic_write_bytes(out / "robot.json", dw.json_bytes(record))
+
+    rng = np.random.default_rng([spec.seed, 11])
+    scan = world.scan(rng, state0)
+    legs = detect_legs(scan)
+    arrays = scan.to_npz_dict()
+    arrays["leg_mask"] = legs.leg_mask
+    arrays["leg_centers_world"] = np.array([c.center_world for c in legs.clusters if c.accepted]).reshape(-1, 3)
+    arrays["cluster_confidence"] = np.array([c.confidence for c in legs.clusters])
+    arrays["cluster_diameter_m"] = np.array([c.diameter_m for c in legs.clusters])
+    arrays["cluster_accepted"] = np.array([c.accepted for c in legs.clusters], dtype=bool)
+    dw.atomic_write_bytes(out / "lidar.npz", dw.npz_bytes(arrays))
+    n_acc = int(sum(c.accepted for c in legs.clusters))
+    print(f"lidar: {int(scan.valid.sum())}/{len(scan.ranges)} returns, {len(legs.clusters)} clusters, "
+          f"{n_acc} legs accepted ({int(legs.leg_mask.sum())} leg points)")
+
+    if touch_target is not None:
+        approach = touch_approach if touch_approach is not None else _default_approach(resolved, state0, touch_target)
+        contact, ik = world.touch(touch_target, approach, np.random.default_rng([spec.seed, 12]), state=state0)
+        rec = {"target": touch_target.tolist(), "contact": contact.to_dict(), "ik": {
+            "success": ik.success, "reason": ik.reason, "joints": dict(ik.state.joints),
+            "base": list(ik.state.base), "position_error_m": ik.position_error_m}}
+        dw.atomic_write_bytes(out / "touch.json", dw.json_bytes(rec))
+        print(f"touch: {'contact' if contact.success else 'failed'} ({contact.reason or 'ok'})")
+
+    if spec.assist.enabled:
+        waypoints, approach = assist_trajectory(resolved)
+        rng = np.random.default_rng([spec.seed, 13])
+        touches = []
+        for k, w in enumerate(waypoints):
+            contact, ik = world.touch(w + spec.touch.standoff_m * approach, approach, rng, state=state0)
+            touches.append({"waypoint": k, "palm_target": w.tolist(), "contact": contact.to_dict(),
+                            "ik_success": ik.success, "ik_reason": ik.reason})
+        dw.atomic_write_bytes(out / "assist.json", dw.json_bytes({"approach": approach.tolist(), "touches": touches}))
+        ok = sum(t["contact"]["success"] for t in touches)
+        print(f"assist: {ok}/{len(touches)} waypoints touched the person along the lifting trajectory")
 
 
 def cmd_validate(args) -> int:
@@ -180,9 +283,10 @@ def cmd_validate(args) -> int:
 
     try:
         spec = _spec_from_args(args)
-        from pipeline.scene_resolve import resolve_scene
+        from pipeline.body_model import BodyModel
+        from studio.scene_build import build_resolved
 
-        resolve_scene(spec, source=_scene_source(args.scene))
+        build_resolved(spec, BodyModel(), _scene_source(args.scene), simulate_blanket=False)
     except (SpecError, UsageError) as e:
         print(f"hmr-studio: error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -217,6 +321,9 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("render", help="build a scene in Blender and write renders with exact ground truth")
     scene_args(r)
     r.add_argument("--out", required=True, help="output directory (re-running resumes unfinished views)")
+    r.add_argument("--touch", default=None, metavar="X,Y,Z", help="touch this world point with the palm (writes touch.json)")
+    r.add_argument("--approach", default=None, metavar="AX,AY,AZ",
+                   help="touch approach direction (default: into the body along its normal)")
     r.set_defaults(func=cmd_render)
     v = sub.add_parser("validate", help="check a scene file without rendering")
     scene_args(v)

@@ -11,7 +11,9 @@ bed:
   height: 0.5
 views:
   - {name: bedside, azimuth_deg: 90.0, height_m: 1.2, distance_m: 0.7, look_at: Spine}
-  - {name: bedside_head, azimuth_deg: 135.0, height_m: 1.3, distance_m: 0.7, look_at: Thorax}
+  - {name: bedside_head, azimuth_deg: 115.0, height_m: 1.25, distance_m: 0.8, look_at: Thorax}
+robot:
+  enabled: true
 render:
   engine: cycles
   samples: 16

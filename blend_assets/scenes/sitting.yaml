@@ -12,6 +12,8 @@ chair:
 views:
   - {name: front, azimuth_deg: 0.0, height_m: 1.0, distance_m: 0.7, look_at: Spine}
   - {name: front_right, azimuth_deg: -45.0, height_m: 1.2, distance_m: 0.7, look_at: Pelvis}
+robot:
+  enabled: true
 render:
   engine: cycles
   samples: 16

@@ -10,6 +10,8 @@ human:
 views:
   - {name: front, azimuth_deg: 0.0, height_m: 1.1, distance_m: 0.7, look_at: Spine}
   - {name: front_left, azimuth_deg: 45.0, height_m: 1.25, distance_m: 0.7, look_at: Pelvis}
+robot:
+  enabled: true
 render:
   engine: cycles
   samples: 16

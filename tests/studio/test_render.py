@@ -198,7 +198,7 @@ def _files(d: pathlib.Path) -> dict[str, bytes]:
 
 
 def test_same_seed_same_files_with_cycles(tmp_path):
-    args = ["render", "--scene", "sitting", "--seed", "7", "--samples", "4", "--view", "az=20,h=1.0,d=0.7,name=extra"]
+    args = ["render", "--scene", "sitting", "--seed", "7", "--samples", "4", "--view", "az=90,h=1.1,d=0.75,name=extra"]
     a, b = tmp_path / "a", tmp_path / "b"
     assert cli.main(args + ["--out", str(a)]) == 0
     assert cli.main(args + ["--out", str(b)]) == 0
