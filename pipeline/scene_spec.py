@@ -186,8 +186,8 @@ class AssistSpec:
 
     enabled: bool = _field(False)
     anchor: str = _field("Pelvis")
-    start: tuple[float, float, float] = _field((-0.12, -0.30, 0.05))
-    end: tuple[float, float, float] = _field((-0.12, -0.30, 0.45))
+    start: tuple[float, float, float] = _field((-0.12, -0.35, 0.15))
+    end: tuple[float, float, float] = _field((-0.12, -0.35, 0.45))
     num_waypoints: int = _field(9, lo=2, hi=1000)
     approach: tuple[float, float, float] = _field((0.0, 1.0, 0.0))
 

@@ -187,7 +187,7 @@ def cmd_render(args) -> int:
             f"{n_in}/{len(joints)} joints in frame, {int(obs.vertex_visibility.sum())} vertices visible"
         )
     if resolved.robot is not None:
-        _write_robot_outputs(out, resolved, world, touch_target, touch_approach)
+        _write_robot_outputs(out, resolved, world, touch_target, touch_approach, args.touch_base)
     print(f"wrote {out}")
     return 0
 
@@ -227,7 +227,7 @@ def _default_approach(resolved, state, target):
     return a / max(np.linalg.norm(a), 1e-9)
 
 
-def _write_robot_outputs(out, resolved, world, touch_target, touch_approach) -> None:
+def _write_robot_outputs(out, resolved, world, touch_target, touch_approach, touch_base="free") -> None:
     """robot.json (every view's robot state), lidar.npz (a scan from the first view's base pose,
     with the leg detector's result), touch.json (--touch) and assist.json (standing aid)."""
     import numpy as np
@@ -258,10 +258,15 @@ def _write_robot_outputs(out, resolved, world, touch_target, touch_approach) -> 
 
     if touch_target is not None:
         approach = touch_approach if touch_approach is not None else _default_approach(resolved, state0, touch_target)
-        contact, ik = world.touch(touch_target, approach, np.random.default_rng([spec.seed, 12]), state=state0)
-        rec = {"target": touch_target.tolist(), "contact": contact.to_dict(), "ik": {
+        arm = tuple(resolved.robot.config.touch_free_joints)
+        free = arm if touch_base == "fixed" else ("base_x", "base_y", "base_yaw") + arm
+        contact, ik = world.touch(touch_target, approach, np.random.default_rng([spec.seed, 12]), state=state0,
+                                  free_joints=free)
+        rec = {"target": touch_target.tolist(), "approach_requested": approach.tolist(), "touch_base": touch_base,
+               "free_joints": list(free), "contact": contact.to_dict(), "ik": {
             "success": ik.success, "reason": ik.reason, "joints": dict(ik.state.joints),
-            "base": list(ik.state.base), "position_error_m": ik.position_error_m}}
+            "base": list(ik.state.base), "position_error_m": ik.position_error_m,
+            "angle_error_rad": ik.angle_error_rad}}
         dw.atomic_write_bytes(out / "touch.json", dw.json_bytes(rec))
         print(f"touch: {'contact' if contact.success else 'failed'} ({contact.reason or 'ok'})")
 
@@ -269,10 +274,13 @@ def _write_robot_outputs(out, resolved, world, touch_target, touch_approach) -> 
         waypoints, approach = assist_trajectory(resolved)
         rng = np.random.default_rng([spec.seed, 13])
         touches = []
+        # the hand supports the person: the base may drive (x, y, yaw) while the arm follows the path
+        free = ("base_x", "base_y", "base_yaw") + tuple(resolved.robot.config.touch_free_joints)
         for k, w in enumerate(waypoints):
-            contact, ik = world.touch(w + spec.touch.standoff_m * approach, approach, rng, state=state0)
+            contact, ik = world.touch(w + spec.touch.standoff_m * approach, approach, rng, state=state0, free_joints=free)
             touches.append({"waypoint": k, "palm_target": w.tolist(), "contact": contact.to_dict(),
-                            "ik_success": ik.success, "ik_reason": ik.reason})
+                            "ik_success": ik.success, "ik_reason": ik.reason,
+                            "base": list(ik.state.base), "joints": dict(ik.state.joints)})
         dw.atomic_write_bytes(out / "assist.json", dw.json_bytes({"approach": approach.tolist(), "touches": touches}))
         ok = sum(t["contact"]["success"] for t in touches)
         print(f"assist: {ok}/{len(touches)} waypoints touched the person along the lifting trajectory")
@@ -322,6 +330,8 @@ def build_parser() -> argparse.ArgumentParser:
     scene_args(r)
     r.add_argument("--out", required=True, help="output directory (re-running resumes unfinished views)")
     r.add_argument("--touch", default=None, metavar="X,Y,Z", help="touch this world point with the palm (writes touch.json)")
+    r.add_argument("--touch-base", choices=("free", "fixed"), default="free",
+                   help="free: the base may drive for the touch (the images are taken); fixed: only the arm moves")
     r.add_argument("--approach", default=None, metavar="AX,AY,AZ",
                    help="touch approach direction (default: into the body along its normal)")
     r.set_defaults(func=cmd_render)

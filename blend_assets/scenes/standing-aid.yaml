@@ -14,8 +14,8 @@ chair:
 assist:
   enabled: true
   anchor: Pelvis
-  start: [-0.12, -0.35, 0.05]
-  end: [-0.12, -0.35, 0.50]
+  start: [-0.12, -0.35, 0.15]
+  end: [-0.12, -0.35, 0.45]
   num_waypoints: 9
   approach: [0.0, 1.0, 0.0]
 views:

@@ -24,6 +24,11 @@ CASES = {
     "negative_distance": (GOOD.replace("distance_m: 0.7", "distance_m: -0.7"), ["views[0].distance_m", "-0.7"]),
     "pose_for_other_support": (GOOD.replace("support: floor", "support: chair"), ["human.pose", "'standing/neutral'"]),
     "bad_yaml": ("human: [unclosed\n", ["not valid YAML"]),
+    "unknown_robot": (GOOD + "robot: {enabled: true, description: r2d2}\n", ["robot.description", "'r2d2'"]),
+    "robot_arm_joint": (GOOD + "robot: {enabled: true, arm: {elbow_joint: 0.2}}\n", ["robot.arm.elbow_joint", "0.2"]),
+    "robot_cannot_reach": (GOOD.replace("height_m: 1.1", "height_m: 2.4") + "robot: {enabled: true}\n",
+                           ["views[front]", "cannot take this view", "height_m=2.4"]),
+    "blanket_resolution": (GOOD + "blanket: {enabled: true, resolution: 2}\n", ["blanket.resolution", "2"]),
 }
 
 
@@ -66,3 +71,13 @@ def test_unknown_preset(tmp_path):
 
 def _is_library_noise(line: str) -> bool:
     return False
+
+
+@pytest.mark.parametrize("touch, needle", [("1,2", "--touch: expected three finite numbers"), ("a,b,c", "--touch: expected three numbers")])
+def test_bad_touch_argument(touch, needle, tmp_path):
+    out = tmp_path / "out"
+    proc = _run(["render", "--scene", "standing", f"--touch={touch}", "--out", str(out)], tmp_path)
+    assert proc.returncode == 2
+    lines = [l for l in proc.stderr.splitlines() if l.strip()]
+    assert len(lines) == 1 and needle in lines[0] and touch in lines[0], proc.stderr
+    assert not out.exists()

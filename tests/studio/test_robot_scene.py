@@ -142,15 +142,52 @@ def test_bad_robot_arm_is_a_clear_error(model):
 
 
 @pytest.fixture(scope="module")
-def blanket_render(tmp_path_factory):
+def blanket_render(tmp_path_factory, model):
+    """The blanket preset (cloth simulated, cached by its inputs) with a touch on the near thigh."""
+    from pipeline.scene_resolve import resolve_scene
+
+    resolved = resolve_scene(load_scene("blanket"), model)
+    v = resolved.human_vertices
+    thigh = np.flatnonzero(model.vertex_parts == _part("thigh.L"))
+    target = v[thigh[np.argmax(v[thigh, 0] + 0.5 * v[thigh, 2])]]  # upper outer side, towards the robot
     out = tmp_path_factory.mktemp("robot") / "blanket"
-    rc = cli.main(["render", "--scene", "blanket", "--engine", "workbench", "--out", str(out)])
+    rc = cli.main(["render", "--scene", "blanket", "--engine", "workbench", "--out", str(out),
+                   "--touch=" + ",".join(f"{x:.5f}" for x in target), "--approach=-1,0,-0.5"])
     assert rc == 0
-    return out
+    return out, target
+
+
+def test_touch_through_the_blanket_feels_the_blanket(blanket_render):
+    out, target = blanket_render
+    rec = json.loads((out / "touch.json").read_text())
+    c = rec["contact"]
+    assert c["success"], rec
+    assert c["hit_instance"] == INSTANCE_IDS["blanket"]
+    # the blanket lies on the skin: felt a little before the body surface, on the approach side
+    approach = np.array(c["approach"])
+    gap = float(np.dot(target - np.array(c["point_true"]), approach))
+    assert 0.0 < gap < 0.04, gap
+
+
+def test_standing_aid_touches_along_the_lifting_trajectory(tmp_path):
+    out = tmp_path / "aid"
+    assert cli.main(["render", "--scene", "standing-aid", "--engine", "workbench", "--out", str(out)]) == 0
+    rec = json.loads((out / "assist.json").read_text())
+    touches = rec["touches"]
+    approach = np.array(rec["approach"])
+    felt = [t for t in touches if t["contact"]["success"]]
+    assert len(felt) >= 6, [t["contact"]["reason"] for t in touches]
+    for t in felt:
+        assert t["contact"]["hit_instance"] == INSTANCE_IDS["human"]
+        # the contact lies on the palm's path from its waypoint (within the IK's approach cone)
+        p = np.array(t["contact"]["point_true"]) - np.array(t["palm_target"])
+        along = float(np.dot(p, approach))
+        assert 0.0 < along <= 0.2 + 1e-6
+        assert np.linalg.norm(p - along * approach) < along * np.tan(0.61) + 0.005
 
 
 def test_blanket_scene_rejects_every_leg(blanket_render):
-    scan = np.load(blanket_render / "lidar.npz")
+    scan = np.load(blanket_render[0] / "lidar.npz")
     assert scan["valid"].sum() > 100
     assert len(scan["leg_centers_world"]) == 0
     assert not scan["leg_mask"].any()
@@ -160,8 +197,8 @@ def test_blanket_is_rendered_and_covers_the_legs(blanket_render):
     import cv2
 
     for view in ("bedside", "bedside_feet"):
-        inst = cv2.imread(str(blanket_render / "views" / view / "instance.png"), cv2.IMREAD_UNCHANGED)
+        inst = cv2.imread(str(blanket_render[0] / "views" / view / "instance.png"), cv2.IMREAD_UNCHANGED)
         assert (inst == INSTANCE_IDS["blanket"]).sum() > 5000
-    labels = json.loads((blanket_render / "views" / "bedside" / "labels.json").read_text())
+    labels = json.loads((blanket_render[0] / "views" / "bedside" / "labels.json").read_text())
     for j in ("R Knee", "L Knee", "R Ankle", "L Ankle"):
         assert labels["joints"][j]["occluded"], j

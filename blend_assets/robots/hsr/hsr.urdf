@@ -84,8 +84,8 @@
 
   <link name="head_tilt_link">
     <visual name="head_neck">
-      <origin xyz="-0.1005 0 0.04" rpy="0 0 0"/>
-      <geometry><box size="0.03 0.06 0.08"/></geometry>
+      <origin xyz="-0.12 0 0.04" rpy="0 0 0"/>
+      <geometry><box size="0.07 0.14 0.10"/></geometry>
       <material name="hsr_dark"/>
     </visual>
     <visual name="head_shell">
@@ -99,8 +99,8 @@
       <material name="hsr_dark"/>
     </visual>
     <collision name="head_neck">
-      <origin xyz="-0.1005 0 0.04" rpy="0 0 0"/>
-      <geometry><box size="0.03 0.06 0.08"/></geometry>
+      <origin xyz="-0.12 0 0.04" rpy="0 0 0"/>
+      <geometry><box size="0.07 0.14 0.10"/></geometry>
     </collision>
     <collision name="head_shell">
       <origin xyz="-0.1605 0 0.165" rpy="0 0 0"/>
