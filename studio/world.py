@@ -70,6 +70,44 @@ class BlenderWorld:
         blender_scene.pose_robot(self.robot_objects, self.robot.fk(state))
         self.geometry = scene_with_robot(self.resolved, state)
 
+    # --- pipeline.robot_world.RobotWorld ------------------------------------------------------
+    def plan_view(self, eye: np.ndarray, target: np.ndarray):
+        """Camera IK for a viewpoint against the static scene (the robot's map and the person it
+        sees); the arm poses of the description are tried as for scene views."""
+        from pipeline.camera import Intrinsics
+        from pipeline.robot.ik import camera_ik
+        from pipeline.scene_robot import MAX_ARM_VIEW_FRACTION, obstacles_for, robot_view_fraction
+
+        if self._obstacles is None:
+            self._obstacles = obstacles_for(self.resolved)
+        spec = self.resolved.spec
+        intr = Intrinsics.from_hfov(spec.camera.image_size[0], spec.camera.image_size[1], spec.camera.hfov_rad)
+        stow = dict(self.robot.stow_state().joints)
+        best, best_frac, res = None, np.inf, None
+        for arm in [stow] + [{**stow, **a} for a in self.robot.config.camera_arm_poses]:
+            res = camera_ik(self.robot, np.asarray(eye, float), np.asarray(target, float), obstacles=self._obstacles, arm=arm)
+            if not res.success:
+                continue
+            frac = robot_view_fraction(self.resolved, self.robot, res.state, intr)
+            if frac < best_frac:
+                best, best_frac = res, frac
+            if frac <= MAX_ARM_VIEW_FRACTION:
+                break
+        return best or res
+
+    def capture(self, state) -> Observation:
+        """Move the robot to ``state`` and take an image with its head camera (RGB + ground truth)."""
+        from pipeline.camera import Intrinsics
+
+        spec = self.resolved.spec
+        intr = Intrinsics.from_hfov(spec.camera.image_size[0], spec.camera.image_size[1], spec.camera.hfov_rad)
+        self.set_robot_state(state)
+        return self.observe(self.robot.camera(state, intr))
+
+    def map_meshes(self) -> list:
+        """The static surroundings the robot knows (furniture, room, blanket): not the person."""
+        return [(m.name, m.vertices, m.faces) for i, m in enumerate(self.resolved.meshes) if i != self.resolved.human_index]
+
     def observe_view(self, name: str) -> Observation:
         """The robot takes view ``name`` of the scene (its solved state) and the camera looks."""
         if self.robot is not None:
