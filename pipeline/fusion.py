@@ -7,12 +7,13 @@ Fusion", eq. 11-14), and the closest-sample (CS) baseline.
 
 Design (docs/estimator.md, "Sensor fusion", has the reasoning and the measured numbers):
 
-* **Global offset** (:func:`global_offset`): eq. 11-12 taken as a fixed point. ``iters=1`` and
-  ``nearest="vertex"`` is the paper's single step; the default iterates it (translation-only ICP
-  over all samples and measurements at once, nearest *surface* points, a point-to-plane /
-  point-to-point blend), so a body translated by a known vector is recovered to < 1 mm instead of
-  only its normal components. The samples are then shifted by ``-t_offset`` so they meet the
-  measurements.
+* **Global offset** (:func:`global_offset`): ``method="paper"`` is eq. 11-12 literally (one step,
+  nearest vertices); ``method="icp"`` iterates it to its fixed point (translation-only
+  point-to-plane ICP with a Gaussian prior on the offset), which recovers a rigidly translated body
+  to ~1 mm. :func:`fuse` uses the paper's single step on the ML mesh by default: when the *pose* is
+  wrong (the usual case) the iterated fit explains pose error by translation and slides along the
+  legs (measured: +4 cm in z, ML error 21 -> 35 mm instead of 26 -> 21 mm). The samples are then
+  shifted by ``-t_offset`` so they meet the measurements.
 * **Local optimisation** (:func:`fuse`): every sample (and the image's ML pose, as one extra
   candidate) is optimised in one batched torch graph. The data term uses the distance from each
   measurement to the sample's down-sampled surface (``pipeline.surface_distance``).
@@ -29,9 +30,10 @@ Design (docs/estimator.md, "Sensor fusion", has the reasoning and the measured n
   sigma_mesh stays meaningful for the next active measurement). ``prior="density"`` is the paper's
   ``-log p(theta, beta | I)`` for every sample (all samples drift towards one mode). The ML
   candidate always uses ``-log p`` and the unperturbed measurements: it is the MAP estimate.
-  The translation's density is evaluated before the shift by ``t_offset`` (the offset corrects the
-  camera's depth ambiguity and is not charged to the density, as in the paper, whose ProHMR density
-  has no translation).
+  By default the density sees the shifted translation (``free_offset=False``): the offset is a
+  starting point, and a wrong one is pulled back by the image's translation uncertainty (our
+  density, unlike ProHMR's, has the translation, and its covariance is the depth ambiguity);
+  ``free_offset=True`` is the paper's behaviour (the offset is not charged).
 * **Parameters**: pose, global orientation and translation (63 numbers) by default; the phenotype
   is held at each sample's value (``optimise_phenotype=True`` optimises all 69). Reason: sparse
   points barely identify 6 shape numbers (their spread is already covered by the samples and the
@@ -78,6 +80,7 @@ class SurfaceForward:
 
     ``rest_state(phenotype)`` -> per-sample constants (differentiable w.r.t. the phenotype);
     ``vertices(state, pose, global_orient, transl)`` -> (S, n, 3) world vertices (float32 by default).
+    Exact to float32 rounding (< 1 um, tests/pipeline/test_fusion.py).
     """
 
     def __init__(self, model: BodyModel, surface: DownsampledSurface | None = None, dtype=torch.float32):
@@ -124,11 +127,26 @@ class SurfaceForward:
         w_idx = a.vertex_bone_indices[self._vi].long()  # (n, 9)
         w = a.vertex_bone_weights[self._vi]  # (n, 9)
         nz = w > 0
-        self._pair_vertex = torch.arange(len(self._vi))[:, None].expand_as(w_idx)[nz]  # (P,) kept vertex
-        self._pair_bone = w_idx[nz]  # (P,) bone
-        self._pair_w = w[nz]  # (P,) weight
-        # flat slot of each pair in u (n, nodes): vertex * nodes + effective bone
-        self._pair_slot = self._pair_vertex * (1 + len(posed)) + self._eff[self._pair_bone]
+        N = 1 + len(posed)
+        pv = torch.arange(len(self._vi))[:, None].expand_as(w_idx)[nz]  # (P,) kept vertex of each pair
+        pb = w_idx[nz]  # (P,) bone
+        pw = w[nz]  # (P,) weight
+        # pairs grouped by bone (one batched product per bone in rest_state)
+        o = torch.argsort(pb * len(self._vi) + pv)
+        pv, pb, pw = pv[o], pb[o], pw[o]
+        self._pair_vertex, self._pair_bone, self._pair_w = pv, pb, pw
+        bones, counts = torch.unique_consecutive(pb, return_counts=True)
+        ends = torch.cumsum(counts, 0)
+        self._bone_segments = [(int(b), int(e - c), int(e)) for b, c, e in zip(bones, counts, ends)]
+        # the (kept vertex, effective bone) slots that carry weight (~2.5 per vertex, at most 6),
+        # ordered by effective bone (one batched product per effective bone in ``vertices``)
+        slot = self._eff[pb] * len(self._vi) + pv
+        uniq, self._pair_slot = torch.unique(slot, return_inverse=True)
+        self._slot_node = uniq // len(self._vi)
+        self._slot_vertex = uniq % len(self._vi)
+        nodes, ncounts = torch.unique_consecutive(self._slot_node, return_counts=True)
+        nends = torch.cumsum(ncounts, 0)
+        self._node_segments = [(int(a_), int(e - c), int(e)) for a_, c, e in zip(nodes, ncounts, nends)]
         self._tmpl = a.template_vertices[self._vi]  # (n, 3)
         C = a.blendshapes.shape[0]
         self._bs = a.blendshapes[:, self._vi].reshape(C, -1)  # (C, n * 3)
@@ -171,12 +189,15 @@ class SurfaceForward:
         G = U[None] @ R.transpose(-1, -2)
         t0 = w_ref - (G @ h[..., None])[..., 0]
         # per (kept vertex, bone) pair with a weight: w T0_j v_rest, summed onto the effective bones
-        pv, pb = self._pair_vertex, self._pair_bone
-        pj = (G[:, pb] @ rest_v[:, pv, :, None])[..., 0] + t0[:, pb]  # (S, P, 3)
+        pv = self._pair_vertex
+        rv = rest_v[:, pv]  # (S, P, 3)
+        pj = torch.cat(
+            [torch.baddbmm(t0[:, b, None, :], rv[:, s0:s1], G[:, b].transpose(1, 2)) for b, s0, s1 in self._bone_segments], 1
+        )  # (S, P, 3): T0_j v_rest
         wj = self._pair_w[None, :, None].expand(S, -1, 1)
         vals = torch.cat([pj * wj, wj], -1)  # (S, P, 4)
-        u = torch.zeros(S, n * self.num_nodes, 4, dtype=dt).index_add(1, self._pair_slot, vals)
-        u = u.reshape(S, n, self.num_nodes, 4)
+        nslot = self._slot_vertex.shape[0]
+        u = torch.zeros(S, nslot, 4, dtype=dt).index_add(1, self._pair_slot, vals)  # (S, Q, 4)
         heads = w_ref[:, self._posed]  # (S, 19, 3) reference-pose heads of the posed joints
         return {"u": u.to(self.dtype), "heads": heads.to(self.dtype)}
 
@@ -194,13 +215,424 @@ class SurfaceForward:
             p = self._eff_parent[i]
             Zr[i] = Zr[p] @ D[:, i - 1]
             Zt[i] = (Zr[p] @ t_local[:, i - 1, :, None])[..., 0] + Zt[p]
-        Z = torch.cat([torch.stack(Zr, 1), torch.stack(Zt, 1)[..., None]], -1)  # (S, 20, 3, 4)
-        u = state["u"]  # (S, n, 20, 4)
-        n = u.shape[1]
-        v = torch.bmm(u.reshape(S, n, -1), Z.permute(0, 1, 3, 2).reshape(S, -1, 3))  # (S, n, 3)
+        Zr, Zt = torch.stack(Zr, 1), torch.stack(Zt, 1)  # (S, 20, 3, 3), (S, 20, 3)
+        Z = torch.cat([Zr, Zt[..., None]], -1).transpose(-1, -2)  # (S, 20, 4, 3): [Z_a]^T
+        u = state["u"]  # (S, Q, 4) per (vertex, effective bone) slot: weighted T0 v_rest, weight
+        contrib = torch.cat([torch.bmm(u[:, s0:s1], Z[:, a_]) for a_, s0, s1 in self._node_segments], 1)
+        n = self._vi.shape[0]
+        v = torch.zeros(S, n, 3, dtype=dt).index_add(1, self._slot_vertex, contrib)
         R_p = axis_angle_to_matrix(global_orient.to(dt))
         return v @ R_p.transpose(-1, -2) + transl.to(dt)[:, None, :]
 
     def __call__(self, params: BodyParams) -> torch.Tensor:
         state = self.rest_state(params.phenotype)
         return self.vertices(state, params.pose, params.global_orient, params.transl)
+
+
+_FORWARDS: dict[int, tuple[BodyModel, DownsampledSurface, SurfaceForward]] = {}
+
+
+def surface_forward(model: BodyModel, surface: DownsampledSurface | None = None) -> SurfaceForward:
+    """The (cached per model and surface) :class:`SurfaceForward`."""
+    surface = surface or downsampled_surface()
+    key = (id(model), id(surface))
+    hit = _FORWARDS.get(key)
+    if hit is None or hit[0] is not model or hit[1] is not surface:
+        hit = (model, surface, SurfaceForward(model, surface))
+        _FORWARDS[key] = hit
+    return hit[2]
+
+
+# ----------------------------------------------------------------------------------------------
+# global offset (eq. 11-12)
+
+
+def _as_points(points, dtype=torch.float32) -> torch.Tensor:
+    if isinstance(points, SurfacePoints):
+        points = points.points
+    return torch.as_tensor(np.asarray(points) if not torch.is_tensor(points) else points).to(dtype).reshape(-1, 3)
+
+
+def global_offset(
+    dist_vertices: torch.Tensor,
+    points,
+    surface: DownsampledSurface | None = None,
+    method: str = "icp",
+    iters: int = 10,
+    blend: float = 0.1,
+    sigma_m=0.01,
+    prior_cov: torch.Tensor | None = None,
+    prior_center: torch.Tensor | None = None,
+    point_var=None,
+    tol_m: float = 5e-4,
+) -> torch.Tensor:
+    """t_offset (3,) float64 of paper eq. 11-12: shifting every sample by ``-t_offset`` makes them
+    meet the measurements.
+
+    dist_vertices: (S, V, 3) full Anny vertices or (S, n, 3) kept vertices of ``surface``
+    points:        (K, 3) measurements (or a ``SurfacePoints``); ``sigma_m`` scalar or (K,) [m]
+    method:
+      * ``"paper"``: one step, t = mean over samples and measurements of (w_k - m_k), w_k the nearest
+        vertex of each sample (eq. 11-12 literally);
+      * ``"icp"`` (default): the same equation solved to its fixed point by Gauss-Newton on the
+        translation (translation-only ICP over all samples at once), w_k the nearest *surface*
+        point, each residual r = w_k - m_k weighted by ``n n^T + blend I`` (n the closest triangle's
+        normal: point-to-plane, so tangential offsets are found too, with a little point-to-point
+        where the normals leave a direction free) and by ``1 / (sigma_k^2 + v_k)``, v_k the spread
+        of the samples' closest points to m_k (a point where the samples disagree says little
+        about a common offset); ``point_var`` (K,) [m^2], if given, replaces v_k (``fuse`` passes the
+        samples' spread there while aligning the ML mesh alone). ``prior_cov`` (3, 3) adds the Gaussian prior
+        ``(t - prior_center)^T prior_cov^-1 (t - prior_center)`` (``fuse`` passes the image
+        density's translation covariance): without it a translation-only fit of badly posed
+        samples can slide far along a limb.
+    """
+    pts = _as_points(points, torch.float64)
+    V = dist_vertices.detach().double()
+    K = pts.shape[0]
+    if K == 0:
+        return torch.zeros(3, dtype=torch.float64)
+    if method == "paper":
+        _, w = nearest_vertex(V, pts)
+        return (w - pts[None]).reshape(-1, 3).mean(0)
+    if method != "icp":
+        raise ValueError(f"unknown offset method {method!r}; expected 'icp' or 'paper'")
+    surface = surface or downsampled_surface()
+    vi, faces, _ = surface.torch_tensors()
+    if V.shape[1] != surface.num_vertices:
+        V = V[:, vi]
+    S = V.shape[0]
+    sig2 = torch.as_tensor(sigma_m, dtype=torch.float64).expand(K) ** 2
+    tri = V[:, faces]  # (S, F, 3, 3)
+    fn = torch.linalg.cross(tri[:, :, 1] - tri[:, :, 0], tri[:, :, 2] - tri[:, :, 0])
+    fn = fn / fn.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    eye = torch.eye(3, dtype=torch.float64)
+    Lam = torch.zeros(3, 3, dtype=torch.float64) if prior_cov is None else torch.linalg.inv(prior_cov.double())
+    c = torch.zeros(3, dtype=torch.float64) if prior_center is None else prior_center.double()
+    t = torch.zeros(3, dtype=torch.float64)
+    for _ in range(max(1, int(iters))):
+        # meshes shifted by -t vs points m  <=>  meshes vs points m + t
+        _, w, face = point_to_surface(V, pts + t, surface, return_faces=True)
+        r = w - (pts + t)  # (S, K, 3) = w' - m on the shifted meshes
+        if point_var is None:
+            spread = ((w - w.mean(0, keepdim=True)) ** 2).sum(-1).mean(0) / 3.0  # (K,)
+        else:
+            spread = torch.as_tensor(point_var, dtype=torch.float64).expand(K)
+        wk = (1.0 / (S * (sig2 + spread)))[None, :, None, None]  # (1, K, 1, 1)
+        n = fn[torch.arange(S)[:, None], face]  # (S, K, 3)
+        Wm = (n[..., :, None] * n[..., None, :] + blend * eye) * wk  # (S, K, 3, 3)
+        A = Wm.sum((0, 1)) + Lam
+        b = (Wm @ r[..., None]).sum((0, 1))[:, 0] - Lam @ (t - c)
+        delta = torch.linalg.solve(A, b)
+        t = t + delta
+        if float(delta.norm()) < tol_m:
+            break
+    return t
+
+
+# ----------------------------------------------------------------------------------------------
+# fusion (eq. 13-14)
+
+
+@dataclasses.dataclass
+class FusionResult:
+    """Outcome of one fusion update.
+
+    samples:    BodyParams (S): the optimised samples (translation shifted by -t_offset, pose clamped
+                to the joint limits)
+    ml:         BodyParams (1): the candidate with the lowest posterior objective ``loss`` (the
+                optimised image ML pose, or one of the samples): the ML pose after fusion
+    t_offset:   (3,) float64 the global offset of this update [m] (eq. 11)
+    loss:       (S,) float64 posterior objective of each optimised sample:
+                ``1/2 (x + o - mean)^T P (x + o - mean)`` (= -log p(x + o | I) up to its constant;
+                o = the accumulated offset) + the data term with the unperturbed measurements
+    ml_loss:    the same for ``ml``
+    ml_source:  "ml" (the optimised image ML pose won) or "sample <i>"
+    timings:    seconds: "rest", "offset", "optimise", "final", "total"
+    iterations: objective evaluations of the optimiser (all samples at once)
+    diagnostics: mean point-to-surface distance [m] over samples before / after, settings, ...
+    """
+
+    samples: BodyParams
+    ml: BodyParams
+    t_offset: torch.Tensor
+    loss: torch.Tensor
+    ml_loss: float
+    ml_source: str
+    timings: dict
+    iterations: int
+    diagnostics: dict = dataclasses.field(default_factory=dict)
+
+
+def _measurement_sigmas(measurements: SurfacePoints, floor: float) -> torch.Tensor:
+    s = np.asarray(measurements.sigma_m, dtype=np.float64)
+    s = np.where(np.isfinite(s), s, floor)
+    return torch.as_tensor(np.maximum(s, floor))
+
+
+def _noise(S: int, K: int, seed: int) -> torch.Tensor:
+    """(S, K, 3) standard normal draws, column k from its own generator (seed, k): the draw of a
+    measurement does not change when more measurements are added later."""
+    cols = []
+    for k in range(K):
+        g = torch.Generator().manual_seed(int(seed) * 1_000_003 + 7919 * k + 1)
+        cols.append(torch.randn(S, 3, generator=g, dtype=torch.float64))
+    return torch.stack(cols, 1) if cols else torch.zeros(S, 0, 3, dtype=torch.float64)
+
+
+def _fusion_state(dist: PoseDistribution) -> tuple[torch.Tensor, torch.Tensor]:
+    """(anchor (S, 69) in the image frame, accumulated offset (3,)) from an earlier fusion, or the
+    samples themselves and 0."""
+    st = dist.diagnostics.get("fusion_state") if dist.diagnostics else None
+    if st is not None and st["anchor"].shape[0] == dist.num_samples:
+        return st["anchor"].double(), st["t_offset_total"].double()
+    return params_to_vector(dist.samples).double(), torch.zeros(3, dtype=torch.float64)
+
+
+def fuse(
+    model: BodyModel,
+    dist: PoseDistribution,
+    measurements: SurfacePoints,
+    alpha: float = 0.01,
+    method: str = "sf",
+    iters: int = 15,
+    data_term: str = "gaussian",
+    prior: str = "sample",
+    optimise_phenotype: bool = False,
+    perturb: bool = True,
+    sigma_floor_m: float = 0.005,
+    offset: str = "paper",
+    offset_from: str = "ml",
+    free_offset: bool = False,
+    include_ml: bool = True,
+    clamp_limits: bool = True,
+    seed: int = 0,
+    surface: DownsampledSurface | None = None,
+) -> FusionResult:
+    """Fuse surface measurements into ``dist`` (paper Sec. "Sensor Fusion"); see the module docstring.
+
+    method:    "sf" (offset + local optimisation, the paper's SF), "offset" (offset only) or "cs"
+               (the closest-sample baseline: no offset, no optimisation, ml = :func:`closest_sample`)
+    iters:     L-BFGS iterations (``max_iter`` of one ``torch.optim.LBFGS.step``, strong Wolfe, lr 1)
+    offset:    "paper" (default: one step of eq. 11-12, nearest vertices), "icp" (iterated, see
+               :func:`global_offset`) or "none"; ``offset_from`` "ml" (the paper's text: V_ML, default)
+               or "samples" (eq. 11's expectation over the samples)
+    free_offset: False (default): the density sees the shifted translation (the offset is only the
+               starting point); True: the paper's behaviour, the offset is not charged to the density
+    data_term: "gaussian" (sum_k d_k^2 / 2 sigma_k^2, default) or "paper" (alpha / K sum_k d_k)
+    prior:     "sample" (each sample anchored at its image-density draw, measurements perturbed by
+               its noise draw: randomise-then-optimise) or "density" (-log p(theta | I) for all)
+    perturb:   with prior="sample", perturb each sample's measurements by N(0, sigma_k^2)
+    include_ml: optimise the image ML pose too (density prior, unperturbed points) as a candidate
+    seed:      measurement-noise draws (deterministic)
+    """
+    if data_term not in DATA_TERMS:
+        raise ValueError(f"unknown data_term {data_term!r}; expected one of {DATA_TERMS}")
+    if prior not in PRIORS:
+        raise ValueError(f"unknown prior {prior!r}; expected one of {PRIORS}")
+    if method not in ("sf", "offset", "cs"):
+        raise ValueError(f"unknown method {method!r}; expected 'sf', 'offset' or 'cs'")
+    t_start = time.perf_counter()
+    timings: dict[str, float] = {}
+    surface = surface or downsampled_surface()
+    fwd = surface_forward(model, surface)
+    K = len(measurements)
+    S = dist.num_samples
+    pts = _as_points(measurements, torch.float32)
+    sig = _measurement_sigmas(measurements, sigma_floor_m)
+    anchor, o_prev = _fusion_state(dist)
+
+    def data_cost(d: torch.Tensor) -> torch.Tensor:  # (R, K) distances -> (R,)
+        d = d.double()
+        if data_term == "gaussian":
+            return (0.5 * d**2 / sig[None] ** 2).sum(-1)
+        return alpha / max(K, 1) * d.sum(-1)
+
+    chol = torch.linalg.cholesky(dist.precision)
+    mean = dist.mean
+
+    def mahalanobis(xfull: torch.Tensor) -> torch.Tensor:  # (R, 69) image frame -> (R,)
+        y = (xfull - mean) @ chol
+        return 0.5 * (y * y).sum(-1)
+
+    if method == "cs" or K == 0:
+        best = closest_sample(model, dist, measurements, surface=surface) if K else dist.ml
+        timings["total"] = time.perf_counter() - t_start
+        zero = torch.zeros(S, dtype=torch.float64)
+        return FusionResult(dist.samples, best, torch.zeros(3, dtype=torch.float64), zero, float("nan"),
+                            "closest sample" if K else "ml", timings, 0, {"method": method, "K": K})
+
+    # candidates: [ml, samples]
+    X0 = params_to_vector(dist.samples).double()
+    if include_ml:
+        X0 = torch.cat([params_to_vector(dist.ml).double(), X0], 0)
+    R = X0.shape[0]
+    r0 = 1 if include_ml else 0
+    t = time.perf_counter()
+    with torch.no_grad():
+        state = fwd.rest_state(X0[:, SLICES["phenotype"]])
+        p0 = vector_to_params(X0)
+        V0 = fwd.vertices(state, p0.pose, p0.global_orient, p0.transl)
+    timings["rest"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    cov_t = dist.covariance[SLICES["transl"], SLICES["transl"]]
+    if offset == "none":
+        t_off = torch.zeros(3, dtype=torch.float64)
+    else:
+        if offset_from == "ml":  # the paper's text: nearest vertices of V_ML
+            if include_ml:
+                Voff = V0[:1]
+            else:
+                with torch.no_grad():
+                    pm = dist.ml
+                    Voff = fwd.vertices(fwd.rest_state(pm.phenotype.double()), pm.pose, pm.global_orient, pm.transl)
+        elif offset_from == "samples":  # the paper's eq. 11: expectation over the samples
+            Voff = V0[r0:]
+        else:
+            raise ValueError(f"unknown offset_from {offset_from!r}; expected 'ml' or 'samples'")
+        with torch.no_grad():  # sigma_mesh-like spread of the samples' surfaces at each measurement
+            _, wq = point_to_surface(V0[r0:], pts, surface)
+            pvar = ((wq.double() - wq.double().mean(0, keepdim=True)) ** 2).sum(-1).mean(0) / 3.0
+        t_off = global_offset(Voff, pts, surface, method=offset, sigma_m=sig, prior_cov=cov_t, prior_center=-o_prev,
+                              point_var=pvar if offset_from == "ml" else None)
+    timings["offset"] = time.perf_counter() - t
+    o_total = o_prev + t_off if free_offset else torch.zeros(3, dtype=torch.float64)
+    o_vec = torch.zeros(PARAM_DIM, dtype=torch.float64)
+    o_vec[SLICES["transl"]] = o_total
+    X0s = X0.clone()
+    X0s[:, SLICES["transl"]] -= t_off  # the samples meet the measurements
+    with torch.no_grad():
+        d_before = point_to_surface(V0[r0:], pts, surface)[0].double().mean().item()
+
+    # per-candidate measurement points: ml unperturbed, samples perturbed (RML)
+    pts_rows = pts[None].expand(R, -1, -1).double().clone()
+    if prior == "sample" and perturb:
+        pts_rows[r0:] += _noise(S, K, seed) * sig[None, :, None]
+    pts_rows = pts_rows.float()
+
+    nopt = PARAM_DIM if optimise_phenotype else _OPT_DIM
+    P = dist.precision[:nopt, :nopt]
+    L = torch.linalg.cholesky(P)
+    Minv_T = torch.linalg.solve_triangular(L.T, torch.eye(nopt, dtype=torch.float64), upper=True)  # L^-T
+    if optimise_phenotype:
+        tail = None
+    else:
+        tail = X0s[:, nopt:]  # phenotype, fixed
+
+    def full_x(z: torch.Tensor) -> torch.Tensor:
+        xo = X0s[:, :nopt] + z @ Minv_T.T
+        return xo if tail is None else torch.cat([xo, tail], 1)
+
+    def candidate_costs(x: torch.Tensor, pts_r: torch.Tensor, st: dict | None, use_prior: str):
+        p = vector_to_params(x)
+        if st is None:
+            st = fwd.rest_state(p.phenotype.clamp(0.0, 1.0))
+        verts = fwd.vertices(st, p.pose, p.global_orient, p.transl)
+        d, _ = point_to_surface(verts, pts_r, surface)
+        data = data_cost(d)
+        dens = mahalanobis(x + o_vec)
+        if use_prior == "sample":  # each sample anchored at its image-density draw (image frame)
+            y = (x[r0:] + o_vec - anchor) @ chol
+            pr = torch.cat([dens[:r0], 0.5 * (y * y).sum(-1)])
+        else:
+            pr = dens
+        return pr + data, d
+
+    iterations = 0
+    t = time.perf_counter()
+    if method == "sf":
+        z = torch.zeros(R, nopt, dtype=torch.float64, requires_grad=True)
+        opt = torch.optim.LBFGS([z], lr=1.0, max_iter=int(iters), history_size=10, line_search_fn="strong_wolfe",
+                                tolerance_grad=1e-6, tolerance_change=1e-10)
+        st_fixed = None if optimise_phenotype else state
+
+        def closure():
+            nonlocal iterations
+            iterations += 1
+            opt.zero_grad()
+            cost, _ = candidate_costs(full_x(z), pts_rows, st_fixed, prior)
+            total = cost.sum()
+            total.backward()
+            return total
+
+        if iters > 0:
+            opt.step(closure)
+        X = full_x(z.detach())
+    else:
+        X = X0s
+    timings["optimise"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    X = X.detach().clone()
+    if clamp_limits:
+        from pipeline.joint_limits import default_joint_limits
+
+        p = vector_to_params(X)
+        X = params_to_vector(BodyParams(default_joint_limits().clamp(p.pose), p.global_orient, p.transl,
+                                        p.phenotype.clamp(0.0, 1.0))).double()
+    with torch.no_grad():
+        st_final = state if not optimise_phenotype else None
+        post, d_after = candidate_costs(X, pts[None].expand(R, -1, -1), st_final, "density")
+    best = int(torch.argmin(post))
+    timings["final"] = time.perf_counter() - t
+    timings["total"] = time.perf_counter() - t_start
+    dtype = dist.samples.pose.dtype
+    samples = vector_to_params(X[r0:]).to(dtype)
+    ml = vector_to_params(X[best : best + 1]).to(dtype)
+    return FusionResult(
+        samples=samples,
+        ml=ml,
+        t_offset=t_off,
+        loss=post[r0:].double(),
+        ml_loss=float(post[best]),
+        ml_source="ml" if (include_ml and best == 0) else f"sample {best - r0}",
+        timings=timings,
+        iterations=iterations,
+        diagnostics={
+            "method": method, "K": K, "S": S, "data_term": data_term, "prior": prior,
+            "optimise_phenotype": optimise_phenotype,
+            "mean_distance_before_m": d_before,
+            "mean_distance_after_m": float(d_after[r0:].double().mean()),
+            "t_offset_total": o_total,
+            "anchor": anchor,
+        },
+    )
+
+
+def posterior_after(dist: PoseDistribution, result: FusionResult) -> PoseDistribution:
+    """The distribution after a fusion update: samples and ml replaced by the fused ones (so
+    ``uncertainty.vertex_sigma`` gives the updated sigma_mesh), the density kept as the image
+    density p(theta, beta | I) (mean, precision). The measurement term is not folded into the
+    density: the next :func:`fuse` must be run with *all* measurements so far; it finds the samples'
+    image-density anchors and the accumulated offset in ``diagnostics["fusion_state"]`` and starts
+    from the fused samples."""
+    diag = dict(dist.diagnostics or {})
+    hist = list(diag.get("fusion_history", []))
+    hist.append({"K": result.diagnostics.get("K"), "t_offset": [float(v) for v in result.t_offset],
+                 "ml_loss": result.ml_loss, "ml_source": result.ml_source, "timings": dict(result.timings)})
+    diag["fusion_history"] = hist
+    if "anchor" in result.diagnostics:
+        diag["fusion_state"] = {"anchor": result.diagnostics["anchor"],
+                                "t_offset_total": result.diagnostics["t_offset_total"]}
+    return PoseDistribution(
+        samples=result.samples, ml=result.ml, mean=dist.mean, precision=dist.precision,
+        detector=dist.detector, diagnostics=diag,
+    )
+
+
+def closest_sample(
+    model: BodyModel, dist: PoseDistribution, measurements: SurfacePoints, surface: DownsampledSurface | None = None,
+    return_index: bool = False,
+):
+    """The paper's CS baseline: the sample whose (coarse) surface is closest to the measurements
+    (mean point-to-surface distance over them), without offset or optimisation. BodyParams (1)."""
+    surface = surface or downsampled_surface()
+    fwd = surface_forward(model, surface)
+    pts = _as_points(measurements, torch.float32)
+    with torch.no_grad():
+        p = dist.samples
+        V = fwd(p)
+        d, _ = point_to_surface(V, pts, surface)
+        i = int(torch.argmin(d.double().mean(1)))
+    best = dist.samples.index(i)
+    return (best, i) if return_index else best

@@ -200,3 +200,75 @@ def write_text(path, text: str) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_text(text)
     os.replace(tmp, path)
+
+
+def write_episode_report(out, episode, gt_joints: np.ndarray, gt_vertices: np.ndarray, meta: dict, wall_s: float) -> dict:
+    """``metrics.json``, ``report.md`` and the figures of one closed-loop episode under ``out``."""
+    out = pathlib.Path(out)
+    fig_dir = out / "figures"
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    metrics = episode.metrics(gt_joints)
+    t = episode.timings
+    metrics["timings_ms"] = {
+        k: {"mean": float(np.mean(v)), "std": float(np.std(v)), "n": len(v)} for k, v in t.items() if len(v)
+    }
+    metrics["wall_time_s"] = float(wall_s)
+    metrics["meta"] = meta
+    metrics["contacts"] = [
+        {"vertex": c["vertex"], "target": c["target"], **c["contact"].to_dict()} for c in episode.contacts
+    ]
+    if episode.view_candidates:
+        metrics["views"] = [
+            {"name": c.name, "azimuth_deg": c.azimuth_deg, "height_m": c.height_m, "score": float(s), "reachable": bool(r)}
+            for c, s, r in zip(episode.view_candidates, episode.view_scores, episode.view_reachable)
+        ]
+        metrics["view_chosen"] = None if episode.view_chosen is None else episode.view_candidates[episode.view_chosen].name
+    write_json(out / "metrics.json", metrics)
+
+    panels = []
+    for key, stage in (("initial", "initial"), ("camera", "camera")):
+        if key in episode.observations:
+            obs, det = episode.observations[key], episode.detections[key]
+            panels.append({"title": f"{key} view ({det.detector}: {int((det.confidence > 0).sum())} keypoints)",
+                           "rgb": obs.rgb, "camera": obs.camera, "gt_joints": gt_joints,
+                           "est_joints": episode.stage(stage).joints,
+                           "keypoints_uv": det.keypoints_uv, "keypoint_conf": det.confidence})
+    figs = []
+    if panels:
+        view_overlay(fig_dir / "views.png", panels)
+        figs.append(("The initial and the chosen view, ground truth (green) and estimate (magenta) projected", "views.png"))
+    shown = [s for s in episode.stages if s.name in ("initial", "camera", "final")]
+    sigma_heatmap(fig_dir / "sigma.png", [s.vertices for s in shown], [s.sigma for s in shown], [s.name for s in shown])
+    figs.append(("σ_mesh on the ML mesh by stage", "sigma.png"))
+    if episode.view_candidates:
+        view_scores(fig_dir / "view_scores.png", [c.name for c in episode.view_candidates], episode.view_scores,
+                    episode.view_reachable, -1 if episode.view_chosen is None else episode.view_chosen)
+        figs.append(("The 24 candidate viewpoints' scores (eq. 6)", "view_scores.png"))
+    if episode.scan is not None:
+        lidar_top_view(fig_dir / "lidar.png", episode.scan, episode.legs, gt_vertices, episode.stages[-1].vertices)
+        figs.append(("The LiDAR scan from above with the detected legs", "lidar.png"))
+    skeletons_3d(fig_dir / "skeletons.png", gt_joints,
+                 [(s.name, s.joints) for s in episode.stages if s.name in ("initial", "camera", "touch", "final")],
+                 episode.measurements.points, gt_vertices)
+    figs.append(("Ground truth against the estimates, with the touch and LiDAR points", "skeletons.png"))
+    stage_errors(fig_dir / "errors.png", metrics["stages"])
+    figs.append(("Absolute joint errors by stage", "errors.png"))
+
+    lines = [f"# Closed-loop demo: {meta.get('scene')} (detector: {meta.get('detector')}, start {meta.get('start')})", "",
+             f"Command: `{meta.get('command', '')}`  ", f"Wall time: {wall_s:.0f} s", "",
+             "Absolute world-frame joint errors in mm (no alignment, as in the paper's robot tables), "
+             "root-aligned MPJPE and PA-MPJPE:", "", stage_table_md(metrics["stages"]), ""]
+    if episode.view_candidates and episode.view_chosen is not None:
+        lines.append(f"Chosen viewpoint: **{metrics['view_chosen']}** "
+                     f"({int(np.sum(episode.view_reachable))}/{len(episode.view_candidates)} candidates reachable).")
+    n_ok = sum(c["contact"].success for c in episode.contacts)
+    lines.append(f"Touches: {n_ok}/{len(episode.contacts)} contacts. "
+                 f"LiDAR leg points: {0 if episode.legs is None else int(episode.legs.leg_mask.sum())}.")
+    lines.append("")
+    lines.append("Timings (mean ± std ms): " + ", ".join(
+        f"{k} {v['mean']:.1f} ± {v['std']:.1f} (n={v['n']})" for k, v in metrics["timings_ms"].items()))
+    lines.append("")
+    for caption, f in figs:
+        lines += [f"## {caption}", "", f"![{caption}](figures/{f})", ""]
+    write_text(out / "report.md", "\n".join(lines))
+    return metrics

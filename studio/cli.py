@@ -286,6 +286,88 @@ def _write_robot_outputs(out, resolved, world, touch_target, touch_approach, tou
         print(f"assist: {ok}/{len(touches)} waypoints touched the person along the lifting trajectory")
 
 
+def cmd_demo(args) -> int:
+    """The default scenario end to end: start view, estimate, active camera, touches, LiDAR, fusion."""
+    import dataclasses as dc
+
+    from pipeline.scene_spec import SpecError
+
+    t_start = time.perf_counter()
+    try:
+        spec = _spec_from_args(args)
+        if not 0 <= args.start < 8:
+            raise UsageError(f"--start: must be 0..7 (one of the 8 positions at 45 deg) (got {args.start})")
+        if args.touches < 0:
+            raise UsageError(f"--touches: must be >= 0 (got {args.touches})")
+        if args.num_samples < 2:
+            raise UsageError(f"--num-samples: must be >= 2 (got {args.num_samples})")
+        if not spec.robot.enabled:
+            spec = dc.replace(spec, robot=dc.replace(spec.robot, enabled=True))
+        if args.detector == "blazepose":
+            from pipeline.blazepose import BlazePoseDetector
+
+            detector = BlazePoseDetector()
+        else:
+            from pipeline.simulated_detector import SimulatedDetector
+
+            detector = SimulatedDetector(seed=spec.seed)
+        from pipeline.body_model import BodyModel
+        from studio.scene_build import build_resolved
+
+        model = BodyModel()
+        resolved = build_resolved(spec, model, _scene_source(args.scene))
+    except ImportError as e:
+        print(f"hmr-studio: error: --detector blazepose: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except (SpecError, UsageError) as e:
+        print(f"hmr-studio: error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+    from pipeline.closed_loop import ClosedLoop, LoopConfig
+    from pipeline.estimator import CameraEstimator
+    from pipeline.pose_prior import default_pose_prior
+    from pipeline.scene_resolve import SUPPORT_GROUP, view_eye_target
+    from pipeline.scene_spec import ViewSpec
+    from pipeline.report import write_episode_report
+    from studio.world import BlenderWorld
+
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    world = BlenderWorld(resolved, model)
+    from pipeline import skeleton
+
+    joints = {n: resolved.body.joints[0, i].double().numpy() for i, n in enumerate(skeleton.EVAL_JOINT_NAMES)}
+    start_view = ViewSpec(name=f"start{args.start}", azimuth_deg=45.0 * args.start, height_m=args.start_height,
+                          distance_m=0.7, look_at="Spine")
+    eye, target = view_eye_target(start_view, resolved.spec, resolved.placement.translation, joints)
+    plan = world.plan_view(eye, target)
+    if not plan.success:
+        print(f"hmr-studio: error: --start {args.start}: the robot cannot take the start view: {plan.reason}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    group = SUPPORT_GROUP[resolved.spec.human.support]
+    cfg = LoopConfig(num_samples=args.num_samples, num_touches=args.touches, touch_base=args.touch_base,
+                     support_hint="floor" if resolved.spec.human.support == "floor" else None, seed=resolved.spec.seed)
+    estimator = CameraEstimator(model, prior=default_pose_prior(group))
+    t0 = time.perf_counter()
+
+    def progress(msg: str) -> None:
+        print(f"[{time.perf_counter() - t0:6.1f} s] {msg}", flush=True)
+
+    loop = ClosedLoop(model, estimator, cfg, progress=progress)
+    episode = loop.run(world, detector, plan.state)
+    progress("writing the report")
+    meta = {"scene": resolved.spec.name, "seed": resolved.spec.seed, "detector": args.detector, "start": args.start,
+            "start_height_m": args.start_height, "touches": args.touches, "num_samples": args.num_samples,
+            "touch_base": args.touch_base, "command": "hmr-studio " + " ".join(sys.argv[1:])}
+    metrics = write_episode_report(out, episode, resolved.body.joints[0].double().numpy(), resolved.human_vertices,
+                                   meta, time.perf_counter() - t_start)
+    first, last = metrics["stages"][0], metrics["stages"][-1]
+    print(f"all-joint error: {first['errors_mm']['All']:.0f} mm initial -> {last['errors_mm']['All']:.0f} mm final "
+          f"(MPJPE {first['mpjpe_mm']:.0f} -> {last['mpjpe_mm']:.0f} mm, PA-MPJPE {first['pa_mpjpe_mm']:.0f} -> "
+          f"{last['pa_mpjpe_mm']:.0f} mm); wrote {out}")
+    return 0
+
+
 def cmd_validate(args) -> int:
     from pipeline.scene_spec import SpecError
 
@@ -338,6 +420,17 @@ def build_parser() -> argparse.ArgumentParser:
     v = sub.add_parser("validate", help="check a scene file without rendering")
     scene_args(v)
     v.set_defaults(func=cmd_validate)
+    d = sub.add_parser("demo", help="the closed loop end to end: estimate, active camera, touch, LiDAR, fusion; a report")
+    scene_args(d)
+    d.add_argument("--out", required=True, help="output directory (metrics.json, report.md, figures)")
+    d.add_argument("--detector", choices=("simulated", "blazepose"), default="simulated")
+    d.add_argument("--start", type=int, default=0, help="start position 0..7 (azimuth 45 deg x K around the person)")
+    d.add_argument("--start-height", type=float, default=1.0, help="start camera height [m]")
+    d.add_argument("--touches", type=int, default=3, help="number of touches")
+    d.add_argument("--num-samples", type=int, default=64, help="pose samples S")
+    d.add_argument("--touch-base", choices=("fixed", "free"), default="free",
+                   help="free: the base may drive for a touch once the image is taken; fixed: the arm only")
+    d.set_defaults(func=cmd_demo)
     ls = sub.add_parser("list", help="list scene presets and library poses")
     ls.set_defaults(func=cmd_list)
     return p
@@ -347,7 +440,7 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     t0 = time.perf_counter()
     rc = args.func(args)
-    if rc == 0 and args.command == "render":
+    if rc == 0 and args.command in ("render", "demo"):
         print(f"done in {time.perf_counter() - t0:.1f} s")
     return rc
 

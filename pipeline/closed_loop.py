@@ -1,0 +1,321 @@
+"""The closed loop of the seed paper, run against a :class:`pipeline.robot_world.RobotWorld`.
+
+One episode (the paper's order, one placement at a time):
+
+1. **initial**: the robot looks from its start pose; the detector and the camera estimator give
+   p(θ, β | I) as S samples; σ_mesh (eq. 4–5) on the samples.
+2. **camera**: score the candidate viewpoints (8 directions × 3 heights at 0.7 m around the
+   estimated person, each reachable by the camera IK) by Σ σ_i f_visible_i on the ML mesh (eq. 6),
+   take the best, capture it, re-estimate from the new image (initialised at the previous ML).
+3. **touch** ×k: i* = argmax σ_i Suc_i (eq. 8–9) with Suc_i from the robot's batched touch IK,
+   touch it in the world, fuse all measurements so far (eq. 11–14), update σ_mesh, repeat.
+4. **lidar**: the LiDAR senses its plane from where the base is (it cannot aim): scan, keep the
+   leg detector's accepted points, fuse.
+5. **final**: the ML pose after all fusions.
+
+Baselines (``method``): AM (active measurement, above) or RM (random reachable vertices for the
+touches); SF (sensor fusion) or CS (choose the sample closest to the measurements).
+
+Nothing here imports Blender: the world executes; the pipeline decides. Ground truth is only used
+by the caller for scoring (``gt_joints``).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import Callable
+
+import numpy as np
+import torch
+
+from pipeline import skeleton
+from pipeline.body_model import BodyModel, BodyParams
+from pipeline.measurements import SurfacePoints
+from pipeline.metrics import error_table
+
+
+# touch candidates must lie this far from the robot's map (floor, furniture) [m]
+MAP_CLEARANCE_M = 0.04
+
+
+@dataclasses.dataclass(frozen=True)
+class LoopConfig:
+    """Settings of one episode (defaults: the paper's)."""
+
+    num_samples: int = 64
+    view_heights: tuple[float, ...] = (1.0, 1.15, 1.3)
+    view_directions: int = 8
+    view_distance_m: float = 0.7
+    active_camera: bool = True
+    num_touches: int = 3
+    use_lidar: bool = True
+    touch_base: str = "fixed"          # "fixed": the camera step fixed the base; "free": it may drive
+    touch_candidates: int = 1024       # at most this many vertices' touch IK is tried (in σ order)
+    selection: str = "am"              # "am" (active) or "rm" (random reachable vertices)
+    fusion: str = "sf"                 # "sf" (sensor fusion) or "cs" (closest sample)
+    support_hint: str | None = None    # "floor" for a standing person
+    seed: int = 0
+
+
+@dataclasses.dataclass
+class Stage:
+    """The estimate after one step of the loop.
+
+    ml:       BodyParams (batch 1), the maximum-likelihood pose
+    joints:   (17, 3) evaluation joints of ``ml`` [m], world
+    vertices: (V, 3) ML mesh; sigma: (V,) σ_mesh [m²] of the current samples
+    info:     what the step did (chosen view, scores, contacts, scan, timings)"""
+
+    name: str
+    ml: BodyParams
+    joints: np.ndarray
+    vertices: np.ndarray
+    sigma: np.ndarray
+    info: dict = dataclasses.field(default_factory=dict)
+    seconds: float = 0.0
+
+
+@dataclasses.dataclass
+class Episode:
+    stages: list[Stage]
+    observations: dict            # name -> Observation ("initial", "camera")
+    detections: dict              # name -> Detection2D
+    measurements: SurfacePoints
+    contacts: list
+    scan: object | None = None
+    legs: object | None = None
+    view_candidates: list = dataclasses.field(default_factory=list)
+    view_scores: np.ndarray | None = None
+    view_reachable: np.ndarray | None = None
+    view_chosen: int | None = None
+    timings: dict = dataclasses.field(default_factory=dict)
+
+    def stage(self, name: str) -> Stage:
+        return next(s for s in self.stages if s.name == name)
+
+    def metrics(self, gt_joints: np.ndarray) -> dict:
+        """``metrics.json``: per stage, absolute errors (mm) per table joint, MPJPE, PA-MPJPE."""
+        out = []
+        for s in self.stages:
+            rec = {"name": s.name, **error_table(s.joints, gt_joints), "seconds": s.seconds}
+            out.append(rec)
+        return {"stages": out}
+
+
+def _forward(model: BodyModel, params: BodyParams):
+    with torch.no_grad():
+        return model(params.to(model.dtype) if hasattr(params, "to") else params)
+
+
+def _stage(name, model, dist, info, t0) -> Stage:
+    from pipeline.uncertainty import vertex_sigma
+
+    out = _forward(model, dist.ml)
+    return Stage(
+        name=name, ml=dist.ml,
+        joints=out.joints[0].double().numpy(), vertices=out.vertices[0].double().numpy(),
+        sigma=np.asarray(vertex_sigma(model, dist), dtype=np.float64), info=info,
+        seconds=time.perf_counter() - t0,
+    )
+
+
+def _vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    v = vertices
+    fn = np.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]])
+    n = np.zeros_like(v)
+    for k in range(3):
+        np.add.at(n, faces[:, k], fn)
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+
+
+def _heading(ml_joints: np.ndarray) -> float:
+    """The estimated person's yaw (0 = facing world −Y), from the hip line (left − right)."""
+    names = skeleton.EVAL_JOINT_NAMES
+    lr = ml_joints[names.index("L Hip")] - ml_joints[names.index("R Hip")]
+    return math.atan2(lr[1], lr[0])  # the left hip is at +X for a person facing −Y
+
+
+class ClosedLoop:
+    """Runs episodes against a world: ``run(world, detector, start_state)``."""
+
+    def __init__(self, model: BodyModel, estimator, config: LoopConfig = LoopConfig(),
+                 progress: Callable[[str], None] | None = None):
+        self.model = model
+        self.estimator = estimator
+        self.config = config
+        self.progress = progress or (lambda msg: None)
+        self.faces = np.asarray(model.faces)
+
+    # -- evidence ----------------------------------------------------------------------------
+    def _evidence(self, obs, detector, silhouette: bool = True):
+        from pipeline.detections import Evidence
+        from pipeline.simulated_detector import simulated_occluders, simulated_silhouette
+
+        det = detector.detect(obs)
+        sil = simulated_silhouette(obs) if (silhouette and obs.gt is not None) else None
+        occ = simulated_occluders(obs) if (silhouette and obs.gt is not None) else None
+        return Evidence(det, obs.camera, sil, occ), det
+
+    def _fit(self, evidence, init=None, seed_offset=0):
+        cfg = self.config
+        return self.estimator.fit(evidence, init=init, support_hint=cfg.support_hint,
+                                  num_samples=cfg.num_samples, seed=cfg.seed * 1000 + seed_offset)
+
+    # -- the episode -------------------------------------------------------------------------
+    def run(self, world, detector, start_state) -> Episode:
+        from pipeline import active_measurement as am
+        from pipeline.leg_detector import detect_legs
+
+        cfg = self.config
+        rng = np.random.default_rng([cfg.seed, 21])
+        timings: dict[str, list] = {"active_camera_ms": [], "active_touch_ms": [], "fusion_ms": [], "fit_s": []}
+        stages: list[Stage] = []
+        observations, detections = {}, {}
+
+        # 1. initial view
+        t0 = time.perf_counter()
+        self.progress("initial view: rendering")
+        obs = world.capture(start_state)
+        observations["initial"] = obs
+        ev, det = self._evidence(obs, detector)
+        detections["initial"] = det
+        self.progress(f"initial view: {det.detector} found {int((det.confidence > 0).sum())} keypoints"
+                      + ("" if det.person_found else f" ({det.message})") + "; fitting")
+        tf = time.perf_counter()
+        dist = self._fit(ev, seed_offset=1)
+        timings["fit_s"].append(time.perf_counter() - tf)
+        stages.append(_stage("initial", self.model, dist, {"person_found": det.person_found, "message": det.message}, t0))
+        camera_state = start_state
+
+        # 2. active camera
+        cand, scores, reachable, chosen = [], None, None, None
+        t0 = time.perf_counter()
+        if cfg.active_camera:
+            cur = stages[-1]
+            names = skeleton.EVAL_JOINT_NAMES
+            root = cur.joints[names.index("Pelvis")]
+            heading = _heading(cur.joints)
+            cand = am.candidate_views(
+                center_xy=root[:2], heights=cfg.view_heights, num_directions=cfg.view_directions,
+                distance_m=cfg.view_distance_m, look_at=cur.joints[names.index("Spine")], heading_rad=heading,
+            )
+            plans = [world.plan_view(c.eye, c.target) for c in cand]
+            reachable = np.array([p is not None and p.success for p in plans])
+            free_cams = am.candidate_cameras(cand, obs.camera.intrinsics)
+            cams = [world.robot.camera(p.state, obs.camera.intrinsics) if ok else fc
+                    for fc, p, ok in zip(free_cams, plans, reachable)]
+            ta = time.perf_counter()
+            scores = am.score_views(cur.vertices, self.faces, cur.sigma, cams)
+            timings["active_camera_ms"].append(1000 * (time.perf_counter() - ta))
+            if reachable.any():
+                chosen = int(np.argmax(np.where(reachable, scores, -np.inf)))
+                camera_state = plans[chosen].state
+                self.progress(f"active camera: {int(reachable.sum())}/{len(cand)} views reachable; "
+                              f"chose {cand[chosen].name}; rendering")
+                obs2 = world.capture(camera_state)
+                observations["camera"] = obs2
+                ev2, det2 = self._evidence(obs2, detector)
+                detections["camera"] = det2
+                tf = time.perf_counter()
+                dist = self._fit(ev2, init=dist.ml, seed_offset=2)
+                timings["fit_s"].append(time.perf_counter() - tf)
+            else:
+                self.progress("active camera: no candidate view is reachable; keeping the start view")
+        stages.append(_stage("camera", self.model, dist, {
+            "chosen": None if chosen is None else cand[chosen].name,
+            "reachable": None if reachable is None else int(reachable.sum()),
+        }, t0))
+
+        # 3. touches
+        measurements = SurfacePoints.empty() if hasattr(SurfacePoints, "empty") else SurfacePoints(
+            np.zeros((0, 3)), np.zeros(0, dtype="<U5"), np.zeros(0))
+        contacts = []
+        image_dist = dist
+        t0 = time.perf_counter()
+        arm = tuple(world.robot.config.touch_free_joints)
+        free = arm if cfg.touch_base == "fixed" else ("base_x", "base_y", "base_yaw") + arm
+        for k in range(cfg.num_touches):
+            cur = _stage("tmp", self.model, dist, {}, time.perf_counter())
+            normals = _vertex_normals(cur.vertices, self.faces)
+            ta = time.perf_counter()
+            choice = self._choose_touch(world, cur, normals, camera_state, free, measurements, rng)
+            timings["active_touch_ms"].append(1000 * (time.perf_counter() - ta))
+            if choice is None:
+                self.progress(f"touch {k + 1}: no reachable vertex")
+                break
+            contact, ik = world.touch(choice.point, choice.approach, rng, state=camera_state, free_joints=free)
+            contacts.append({"vertex": int(choice.vertex), "target": choice.point.tolist(), "contact": contact})
+            self.progress(f"touch {k + 1}: vertex {choice.vertex}: {contact.reason}")
+            if not contact.success:
+                continue
+            measurements = _append(measurements, contact.point[None], "touch", 0.02)
+            dist = self._fuse(image_dist, measurements, timings)
+        stages.append(_stage("touch", self.model, dist, {"num_contacts": int(sum(c["contact"].success for c in contacts))}, t0))
+
+        # 4. LiDAR from the camera step's base
+        scan = legs = None
+        t0 = time.perf_counter()
+        if cfg.use_lidar:
+            scan = world.scan(rng, state=camera_state)
+            legs = detect_legs(scan)
+            pts = scan.points_world[legs.leg_mask]
+            self.progress(f"lidar: {len(legs.clusters)} clusters, {sum(c.accepted for c in legs.clusters)} legs, {len(pts)} points")
+            if len(pts):
+                measurements = _append(measurements, pts, "lidar", 0.02)
+                dist = self._fuse(image_dist, measurements, timings)
+        stages.append(_stage("lidar", self.model, dist, {"leg_points": 0 if legs is None else int(legs.leg_mask.sum())}, t0))
+        final = dataclasses.replace(stages[-1], name="final", info={"num_measurements": len(measurements.points)})
+        stages.append(final)
+        return Episode(stages, observations, detections, measurements, contacts, scan, legs,
+                       cand, scores, reachable, chosen, timings)
+
+    def _choose_touch(self, world, cur: Stage, normals, start_state, free, measurements, rng):
+        from pipeline import active_measurement as am
+        from pipeline.robot.collision import Obstacles
+        from pipeline.robot.ik import touch_reachability
+
+        cfg = self.config
+        # (a blanket does not count: through it the hand still feels the body, ~1 cm out)
+        map_obstacles = Obstacles.from_meshes([m for m in world.map_meshes() if m[0] != "blanket"])
+        obstacles = Obstacles.from_meshes(world.map_meshes() + [("person_estimate", cur.vertices, self.faces)])
+        # a body point lying on the floor or on furniture cannot be told apart by touch (the hand
+        # would feel the support): only vertices clear of the map are candidates
+        clear = np.ones(len(cur.vertices), dtype=bool)
+        if map_obstacles.floor_z is not None:
+            clear &= cur.vertices[:, 2] > map_obstacles.floor_z + MAP_CLEARANCE_M
+        if map_obstacles.tree is not None:
+            d, _ = map_obstacles.tree.query(cur.vertices, k=1)
+            clear &= d > MAP_CLEARANCE_M
+
+        def reachable_fn(points: np.ndarray, approaches: np.ndarray):
+            return touch_reachability(world.robot, start_state, points, approaches, obstacles, 0.10, free)
+
+        measured = measurements.points if len(measurements.points) else None
+        # AM: argmax sigma_i Suc_i; RM: the same lazy search over random keys = a uniformly random
+        # reachable vertex (the paper's RM baseline draws among the kinematically possible ones)
+        keys = cur.sigma if cfg.selection == "am" else rng.random(len(cur.sigma))
+        choice = am.choose_touch_target(keys, cur.vertices, normals, reachable_fn, candidates=clear,
+                                        measured_points=measured, max_evaluations=cfg.touch_candidates)
+        return None if choice.vertex < 0 else choice
+
+    def _fuse(self, image_dist, measurements: SurfacePoints, timings):
+        from pipeline import fusion
+
+        t = time.perf_counter()
+        if self.config.fusion == "cs":
+            best = fusion.closest_sample(self.model, image_dist, measurements)
+            out = dataclasses.replace(image_dist, ml=best)
+        else:
+            res = fusion.fuse(self.model, image_dist, measurements)
+            out = fusion.posterior_after(image_dist, res)
+        timings["fusion_ms"].append(1000 * (time.perf_counter() - t))
+        return out
+
+
+def _append(m: SurfacePoints, points: np.ndarray, source: str, sigma: float) -> SurfacePoints:
+    return SurfacePoints(
+        np.concatenate([m.points, points]),
+        np.concatenate([np.asarray(m.source, dtype="<U5"), np.full(len(points), source, dtype="<U5")]),
+        np.concatenate([m.sigma_m, np.full(len(points), sigma)]),
+    )
