@@ -1,0 +1,151 @@
+"""The simulated world without Blender: a resolved scene with its robot, observed through exact
+ray-cast ground truth (no RGB), scanned by the simulated LiDAR and touched by the simulated palm.
+
+Implements :class:`pipeline.robot_world.RobotWorld`. :class:`studio.world.BlenderWorld` adds the
+rendered RGB on top; evaluations that need no image (the simulated detector reads the ground
+truth) run on this class alone, at ray-casting speed.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline import ground_truth as gtm
+from pipeline.body_model import BodyModel
+from pipeline.camera import Camera, Intrinsics
+from pipeline.observation import Observation
+from pipeline.raycast import RayCaster
+from pipeline.scene_resolve import ResolvedScene
+from pipeline.scene_robot import scene_with_robot
+
+
+class SimWorld:
+    """``observe(camera)`` gives ground truth with a black image; ``robot_state`` poses the robot."""
+
+    def __init__(self, resolved: ResolvedScene, body_model: BodyModel):
+        self.resolved = resolved
+        self.body_model = body_model
+        self.robot = resolved.robot
+        self.robot_state = None
+        self._obstacles = None
+        if self.robot is not None:
+            self.set_robot_state(resolved.robot_states[resolved.spec.views[0].name])
+        else:
+            self.geometry = scene_with_robot(resolved, None)
+
+    @property
+    def caster(self) -> RayCaster:
+        return self.geometry.caster
+
+    @property
+    def instance_ids(self) -> list[int]:
+        return self.geometry.instance_ids
+
+    @property
+    def intrinsics(self) -> Intrinsics:
+        spec = self.resolved.spec
+        return Intrinsics.from_hfov(spec.camera.image_size[0], spec.camera.image_size[1], spec.camera.hfov_rad)
+
+    def set_robot_state(self, state) -> None:
+        """Pose the robot (the ray-cast geometry) at ``state``."""
+        self.robot_state = state
+        self.geometry = scene_with_robot(self.resolved, state)
+
+    def obstacles(self):
+        from pipeline.scene_robot import obstacles_for
+
+        return self._obstacles
+
+    def plan_view(self, eye: np.ndarray, target: np.ndarray):
+        """Camera IK for a viewpoint against the static scene (the robot's map and the person it
+        sees); the arm poses of the description are tried as for scene views."""
+        from pipeline.robot.ik import camera_ik
+        from pipeline.scene_robot import MAX_ARM_VIEW_FRACTION, robot_view_fraction
+
+        intr = self.intrinsics
+        stow = dict(self.robot.stow_state().joints)
+        best, best_frac, res = None, np.inf, None
+        for arm in [stow] + [{**stow, **a} for a in self.robot.config.camera_arm_poses]:
+            res = camera_ik(self.robot, np.asarray(eye, float), np.asarray(target, float), obstacles=self.obstacles(), arm=arm)
+            if not res.success:
+                continue
+            frac = robot_view_fraction(self.resolved, self.robot, res.state, intr)
+            if frac < best_frac:
+                best, best_frac = res, frac
+            if frac <= MAX_ARM_VIEW_FRACTION:
+                break
+        return best or res
+
+    def capture(self, state) -> Observation:
+        """Move the robot to ``state`` and take an image with its head camera."""
+        self.set_robot_state(state)
+        return self.observe(self.robot.camera(state, self.intrinsics))
+
+    def map_meshes(self) -> list:
+        """The static surroundings the robot knows (furniture, room, blanket): not the person."""
+        return [(m.name, m.vertices, m.faces) for i, m in enumerate(self.resolved.meshes) if i != self.resolved.human_index]
+
+    def observe_view(self, name: str) -> Observation:
+        """The robot takes view ``name`` of the scene (its solved state) and the camera looks."""
+        if self.robot is not None:
+            self.set_robot_state(self.resolved.robot_states[name])
+        return self.observe(self.resolved.cameras[name])
+
+    def scan(self, rng: np.random.Generator, state=None):
+        """A 2D LiDAR scan from the robot's base sensor at ``state`` (default: its current state).
+
+        Beams hit everything but the base itself (the sensor sits in a notch of the base)."""
+        from studio.sensors import simulate_scan
+
+        state = state or self.robot_state
+        geo = scene_with_robot(self.resolved, state, exclude_links=("base_link",))
+        return simulate_scan(geo.caster, geo.instance_ids, self.robot.world_from_lidar(state), self.resolved.spec.lidar, rng)
+
+    def touch(self, point: np.ndarray, approach: np.ndarray, rng: np.random.Generator, state=None, free_joints=None):
+        """Drive the palm to ``point`` along ``approach`` (unit, into the surface) from ``state``.
+
+        The touch IK may move only ``free_joints`` (default: the arm; the base stays where the camera
+        step put it). Returns (TouchContact, IKResult); the robot is left posed at the touch."""
+        from pipeline.measurements import TouchContact
+        from pipeline.robot.ik import touch_ik
+        from studio.sensors import simulate_touch
+
+        state = state or self.robot_state
+        spec = self.resolved.spec.touch
+        approach = np.asarray(approach, dtype=np.float64)
+        approach = approach / np.linalg.norm(approach)
+        kwargs = {} if free_joints is None else {"free_joints": tuple(free_joints)}
+        ik = touch_ik(self.robot, np.asarray(point, dtype=np.float64), approach, standoff_m=spec.standoff_m,
+                      obstacles=self.obstacles(), start=state, **kwargs)
+        if not ik.success:
+            nan = np.full(3, np.nan)
+            return TouchContact(False, f"IK: {ik.reason}", nan, nan, approach, 0.0), ik
+        self.set_robot_state(ik.state)
+        palm = self.robot.world_from_palm(ik.state)[:3, 3]
+        # the palm moves along its own approach axis (within the IK's approach cone of the request)
+        axis = self.robot.palm_approach(ik.state)
+        geo = scene_with_robot(self.resolved, ik.state, exclude_links=self.robot.hand_links)
+        return simulate_touch(geo.caster, geo.instance_ids, palm, axis, spec, rng), ik
+
+    def observe(self, camera: Camera) -> Observation:
+        """Ground truth only (black RGB): what the simulated detector and segmenter read."""
+        import time
+
+        t0 = time.perf_counter()
+        obs = self.ground_truth(camera)
+        obs.timings = {"rgb": 0.0, "gt": time.perf_counter() - t0}
+        return obs
+
+    def ground_truth(self, camera: Camera) -> Observation:
+        """Exact passes, vertex visibility and joint/keypoint flags (no rendering)."""
+        r = self.resolved
+        human = r.human_index
+        images = gtm.render_passes(camera, self.caster, self.instance_ids, human, self.body_model.face_parts)
+        verts = r.human_vertices
+        vis = gtm.vertex_visibility(camera, self.caster, verts)
+        joints = gtm.point_flags(camera, self.caster, r.body.joints[0].double().numpy(), human, verts)
+        kps = gtm.point_flags(camera, self.caster, r.body.keypoints[0].double().numpy(), human, verts)
+        h, w = images.depth.shape
+        return Observation(
+            rgb=np.zeros((h, w, 3), np.uint8), camera=camera, gt=images,
+            vertex_visibility=vis, joints=joints, keypoints=kps,
+        )
