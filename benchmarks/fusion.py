@@ -1,12 +1,13 @@
 """Time of one sensor-fusion update (pipeline.fusion.fuse), like the paper's 2417.7 +- 814.4 ms.
 
 A hand-made pose distribution (a known pose with the leg joints 0.15 rad off, sigma 0.15 rad on the
-legs, 0.05 elsewhere, no estimator needed), S samples, K touch points on the true legs (sigma 1 cm,
+legs, 0.05 elsewhere, the translation ``--depth-error`` off, default 10 cm: the camera's depth
+ambiguity the paper's offset is for; no estimator needed), S samples, K touch points on the true legs (sigma 1 cm,
 no noise); each repeat draws other samples and points. Reports mean +- std [ms] of ``fuse`` (all
 stages, what a robot waits for) and its stages, and the ML / mean-sample joint error before and
 after [mm].
 
-    .venv/bin/python benchmarks/fusion.py [--samples 16 64 256] [--points 5 10] [--repeats 8] [--iters 15]
+    .venv/bin/python benchmarks/fusion.py [--samples 16 64 256] [--points 5 10] [--repeats 8] [--iters 10]
 """
 from __future__ import annotations
 
@@ -35,7 +36,7 @@ def true_params() -> BodyParams:
     return BodyParams(pose, torch.tensor([[0.0, 0.0, 0.3]]), torch.tensor([[0.2, 1.5, 0.9]]), torch.full((1, 6), 0.5))
 
 
-def distribution(S: int, seed: int) -> PoseDistribution:
+def distribution(S: int, seed: int, depth_error_m: float = 0.0) -> PoseDistribution:
     true = true_params()
     sd = torch.full((PARAM_DIM,), 0.05, dtype=torch.float64)
     off = torch.zeros(PARAM_DIM, dtype=torch.float64)
@@ -44,6 +45,7 @@ def distribution(S: int, seed: int) -> PoseDistribution:
         sd[3 * j : 3 * j + 3] = 0.15
         off[3 * j] = 0.15 if j % 2 else -0.15
     sd[SLICES["transl"]] = 0.05
+    off[SLICES["transl"].start + 1] = depth_error_m  # along world y (the person faces -y here, rotated 0.3 rad)
     mean = params_to_vector(true).double()[0] + off
     prec = torch.diag(1.0 / sd**2)
     samples = sample_gaussian(mean, torch.linalg.cholesky(prec), S, seed=seed)
@@ -55,8 +57,9 @@ def main() -> None:
     ap.add_argument("--samples", type=int, nargs="+", default=[16, 64, 256])
     ap.add_argument("--points", type=int, nargs="+", default=[5, 10])
     ap.add_argument("--repeats", type=int, default=8)
-    ap.add_argument("--iters", type=int, default=15)
+    ap.add_argument("--iters", type=int, default=10)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--depth-error", type=float, default=0.1, help="error of the distribution's translation [m]")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     model = BodyModel()
@@ -71,7 +74,8 @@ def main() -> None:
 
     # warm-up (coarse surface cache, first-call allocations)
     fuse(model, distribution(16, 0), SurfacePoints(truth.vertices[0].numpy()[cand[:5]], ["touch"] * 5, [0.01] * 5))
-    print(f"torch threads {torch.get_num_threads()}, L-BFGS iters {args.iters}, repeats {args.repeats}")
+    print(f"torch threads {torch.get_num_threads()}, L-BFGS iters {args.iters}, repeats {args.repeats}, "
+          f"translation error {args.depth_error * 100:.0f} cm")
     head = f"{'S':>4} {'K':>3} | {'fuse [ms]':>16} | {'rest':>5} {'offset':>6} {'optim':>6} {'final':>5} | {'evals':>5} | {'CS [ms]':>8} | ML err before->after [mm] | samples before->after [mm] | CS [mm]"
     print(head)
     print("-" * len(head))
@@ -80,7 +84,7 @@ def main() -> None:
             tot, st, ev, cs_t = [], {k: [] for k in ("rest", "offset", "optimise", "final")}, [], []
             e = {k: [] for k in ("ml0", "ml1", "s0", "s1", "cs")}
             for r in range(args.repeats):
-                dist = distribution(S, seed=100 + r)
+                dist = distribution(S, seed=100 + r, depth_error_m=args.depth_error)
                 rng = np.random.default_rng(r)
                 sel = rng.choice(cand, K, replace=False)
                 meas = SurfacePoints(truth.vertices[0].numpy()[sel], ["touch"] * K, [0.01] * K)

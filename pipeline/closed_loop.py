@@ -6,7 +6,9 @@ One episode (the paper's order, one placement at a time):
    p(θ, β | I) as S samples; σ_mesh (eq. 4–5) on the samples.
 2. **camera**: score the candidate viewpoints (8 directions × 3 heights at 0.7 m around the
    estimated person, each reachable by the camera IK) by Σ σ_i f_visible_i on the ML mesh (eq. 6),
-   take the best, capture it, re-estimate from the new image (initialised at the previous ML).
+   take the best, capture it, re-estimate from both images (initialised at the previous ML; the
+   paper re-ran its estimator on the new image alone, which here loses what only the first view
+   saw: measured 24 -> 57 mm all-joint error on the standing demo).
 3. **touch** ×k: i* = argmax σ_i Suc_i (eq. 8–9) with Suc_i from the robot's batched touch IK,
    touch it in the world, fuse all measurements so far (eq. 11–14), update σ_mesh, repeat.
 4. **lidar**: the LiDAR senses its plane from where the base is (it cannot aim): scan, keep the
@@ -51,7 +53,7 @@ class LoopConfig:
     num_touches: int = 3
     use_lidar: bool = True
     touch_base: str = "fixed"          # "fixed": the camera step fixed the base; "free": it may drive
-    touch_candidates: int = 1024       # at most this many vertices' touch IK is tried (in σ order)
+    touch_candidates: int = 512        # at most this many vertices' touch IK is tried (in σ order)
     selection: str = "am"              # "am" (active) or "rm" (random reachable vertices)
     fusion: str = "sf"                 # "sf" (sensor fusion) or "cs" (closest sample)
     support_hint: str | None = None    # "floor" for a standing person
@@ -218,7 +220,8 @@ class ClosedLoop:
                 ev2, det2 = self._evidence(obs2, detector)
                 detections["camera"] = det2
                 tf = time.perf_counter()
-                dist = self._fit(ev2, init=dist.ml, seed_offset=2)
+                # both images: the chosen view adds evidence, it does not replace the first view's
+                dist = self._fit([ev, ev2], init=dist.ml, seed_offset=2)
                 timings["fit_s"].append(time.perf_counter() - tf)
             else:
                 self.progress("active camera: no candidate view is reachable; keeping the start view")
@@ -231,6 +234,7 @@ class ClosedLoop:
         measurements = SurfacePoints.empty() if hasattr(SurfacePoints, "empty") else SurfacePoints(
             np.zeros((0, 3)), np.zeros(0, dtype="<U5"), np.zeros(0))
         contacts = []
+        tried = np.zeros((0, 3))  # targets already touched (or tried): not chosen again
         image_dist = dist
         t0 = time.perf_counter()
         arm = tuple(world.robot.config.touch_free_joints)
@@ -239,12 +243,13 @@ class ClosedLoop:
             cur = _stage("tmp", self.model, dist, {}, time.perf_counter())
             normals = _vertex_normals(cur.vertices, self.faces)
             ta = time.perf_counter()
-            choice = self._choose_touch(world, cur, normals, camera_state, free, measurements, rng)
+            choice = self._choose_touch(world, cur, normals, camera_state, free, tried, rng)
             timings["active_touch_ms"].append(1000 * (time.perf_counter() - ta))
             if choice is None:
                 self.progress(f"touch {k + 1}: no reachable vertex")
                 break
             contact, ik = world.touch(choice.point, choice.approach, rng, state=camera_state, free_joints=free)
+            tried = np.concatenate([tried, choice.point[None]])
             contacts.append({"vertex": int(choice.vertex), "target": choice.point.tolist(), "contact": contact})
             self.progress(f"touch {k + 1}: vertex {choice.vertex}: {contact.reason}")
             if not contact.success:
@@ -270,34 +275,53 @@ class ClosedLoop:
         return Episode(stages, observations, detections, measurements, contacts, scan, legs,
                        cand, scores, reachable, chosen, timings)
 
-    def _choose_touch(self, world, cur: Stage, normals, start_state, free, measurements, rng):
+    def _choose_touch(self, world, cur: Stage, normals, start_state, free, tried: np.ndarray, rng):
         from pipeline import active_measurement as am
         from pipeline.robot.collision import Obstacles
         from pipeline.robot.ik import touch_reachability
 
         cfg = self.config
-        # (a blanket does not count: through it the hand still feels the body, ~1 cm out)
-        map_obstacles = Obstacles.from_meshes([m for m in world.map_meshes() if m[0] != "blanket"])
-        obstacles = Obstacles.from_meshes(world.map_meshes() + [("person_estimate", cur.vertices, self.faces)])
+        map_obs, clear_obs = self._map_obstacles(world)
+        # the person as the robot believes it is (the ML mesh) is an obstacle too
+        person = Obstacles.from_meshes([("person_estimate", cur.vertices, self.faces)], floor_name=None)
+        obstacles = Obstacles(map_obs.names + person.names, np.concatenate([map_obs.points, person.points]),
+                              np.concatenate([map_obs.labels, person.labels + len(map_obs.names)]), map_obs.floor_z)
         # a body point lying on the floor or on furniture cannot be told apart by touch (the hand
         # would feel the support): only vertices clear of the map are candidates
         clear = np.ones(len(cur.vertices), dtype=bool)
-        if map_obstacles.floor_z is not None:
-            clear &= cur.vertices[:, 2] > map_obstacles.floor_z + MAP_CLEARANCE_M
-        if map_obstacles.tree is not None:
-            d, _ = map_obstacles.tree.query(cur.vertices, k=1)
+        if clear_obs.floor_z is not None:
+            clear &= cur.vertices[:, 2] > clear_obs.floor_z + MAP_CLEARANCE_M
+        if clear_obs.tree is not None:
+            d, _ = clear_obs.tree.query(cur.vertices, k=1)
             clear &= d > MAP_CLEARANCE_M
+        # one candidate per 2 cm voxel (~3,700 of 13,718 vertices): neighbours share their IK
+        sub = np.zeros(len(cur.vertices), dtype=bool)
+        sub[am.touch_candidates(cur.vertices, 0.02)] = True
+        clear &= sub
 
         def reachable_fn(points: np.ndarray, approaches: np.ndarray):
             return touch_reachability(world.robot, start_state, points, approaches, obstacles, 0.10, free)
 
-        measured = measurements.points if len(measurements.points) else None
+        measured = tried if len(tried) else None
         # AM: argmax sigma_i Suc_i; RM: the same lazy search over random keys = a uniformly random
         # reachable vertex (the paper's RM baseline draws among the kinematically possible ones)
         keys = cur.sigma if cfg.selection == "am" else rng.random(len(cur.sigma))
         choice = am.choose_touch_target(keys, cur.vertices, normals, reachable_fn, candidates=clear,
                                         measured_points=measured, max_evaluations=cfg.touch_candidates)
         return None if choice.vertex < 0 else choice
+
+    def _map_obstacles(self, world):
+        """The robot's map as IK obstacles, and the map without the blanket (through a blanket the
+        hand still feels the body, ~1 cm out) for the touch candidates' clearance; cached."""
+        from pipeline.robot.collision import Obstacles
+
+        key = id(world)
+        if getattr(self, "_map_key", None) != key:
+            meshes = world.map_meshes()
+            self._map_cache = (Obstacles.from_meshes(meshes),
+                               Obstacles.from_meshes([m for m in meshes if m[0] != "blanket"]))
+            self._map_key = key
+        return self._map_cache
 
     def _fuse(self, image_dist, measurements: SurfacePoints, timings):
         from pipeline import fusion

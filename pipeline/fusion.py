@@ -394,7 +394,7 @@ def fuse(
     measurements: SurfacePoints,
     alpha: float = 0.01,
     method: str = "sf",
-    iters: int = 15,
+    iters: int = 10,
     data_term: str = "gaussian",
     prior: str = "sample",
     optimise_phenotype: bool = False,
@@ -403,6 +403,7 @@ def fuse(
     offset: str = "paper",
     offset_from: str = "ml",
     free_offset: bool = False,
+    offset_gate: bool = True,
     include_ml: bool = True,
     clamp_limits: bool = True,
     seed: int = 0,
@@ -414,7 +415,8 @@ def fuse(
                (the closest-sample baseline: no offset, no optimisation, ml = :func:`closest_sample`)
     iters:     L-BFGS iterations (``max_iter`` of one ``torch.optim.LBFGS.step``, strong Wolfe, lr 1)
     offset:    "paper" (default: one step of eq. 11-12, nearest vertices), "icp" (iterated, see
-               :func:`global_offset`) or "none"; ``offset_from`` "ml" (the paper's text: V_ML, default)
+               :func:`global_offset`) or "none"; ``offset_gate``: keep the offset only for the
+               candidates whose starting objective it lowers; ``offset_from`` "ml" (the paper's text: V_ML, default)
                or "samples" (eq. 11's expectation over the samples)
     free_offset: False (default): the density sees the shifted translation (the offset is only the
                starting point); True: the paper's behaviour, the offset is not charged to the density
@@ -538,6 +540,18 @@ def fuse(
             pr = dens
         return pr + data, d
 
+    gated = None
+    if offset_gate and not free_offset and offset != "none":
+        # keep the offset only for the candidates whose objective it lowers (a wrong offset is a bad
+        # starting point: the density charges it and the nearest-surface data term has local minima)
+        with torch.no_grad():
+            c_shift, _ = candidate_costs(X0s, pts_rows, None if optimise_phenotype else state, prior)
+            c_keep, _ = candidate_costs(X0, pts_rows, None if optimise_phenotype else state, prior)
+        gated = c_shift <= c_keep
+        X0s = torch.where(gated[:, None], X0s, X0)
+        if tail is not None:
+            tail = X0s[:, nopt:]
+
     iterations = 0
     t = time.perf_counter()
     if method == "sf":
@@ -592,6 +606,7 @@ def fuse(
             "method": method, "K": K, "S": S, "data_term": data_term, "prior": prior,
             "optimise_phenotype": optimise_phenotype,
             "mean_distance_before_m": d_before,
+            "offset_kept": None if gated is None else int(gated.sum()),
             "mean_distance_after_m": float(d_after[r0:].double().mean()),
             "t_offset_total": o_total,
             "anchor": anchor,

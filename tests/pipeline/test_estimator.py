@@ -107,3 +107,61 @@ def test_no_person_gives_prior_only(body_model, far_fit):
     with torch.no_grad():
         v = body_model(d1.samples).vertices
     assert torch.isfinite(v).all()
+
+
+def test_one_view_list_is_the_single_evidence_fit(far_fit):
+    r, ev, est, dist = far_fit
+    d = est.fit([ev], support_hint="floor")
+    assert torch.equal(d.mean, dist.mean) and torch.equal(d.precision, dist.precision)
+    assert d.diagnostics["keypoint_residual_px"] == dist.diagnostics["keypoint_residual_px"]
+    assert d.diagnostics["num_views"] == 1 and len(d.diagnostics["views"]) == 1
+    with pytest.raises(ValueError):
+        est.fit([])
+
+
+def _in_frame(cam, pts):
+    T = cam.camera_from_world
+    c = pts @ T[:3, :3].T + T[:3, 3]
+    i = cam.intrinsics
+    u, v = i.fx * c[:, 0] / c[:, 2] + i.cx, i.fy * c[:, 1] / c[:, 2] + i.cy
+    return (c[:, 2] > 0) & (u >= 0) & (u < i.width) & (v >= 0) & (v < i.height)
+
+
+def test_two_views_combine_evidence(body_model):
+    """A truncated front view (0.7 m, h = 1.0: no head, no knees) plus a view from 45 deg, 1.5 m,
+    h = 1.3 (head and knees in frame): the joint fit is at least as good as each single-view fit on
+    the joints that view sees, and the parts only the second view sees get narrower than in the
+    first view's fit."""
+    from pipeline.uncertainty import uncertainty
+
+    r = _scene(body_model)
+    names = skeleton.EVAL_JOINT_NAMES
+    gt = r.body.joints[0].double().numpy()
+    joints = {n: gt[i] for i, n in enumerate(names)}
+    views = [ViewSpec("front", 0.0, 1.0, 0.7, "Spine"), ViewSpec("side", 45.0, 1.3, 1.5, "Spine")]
+    cams = [view_camera(v, r.spec, r.placement.translation, joints) for v in views]
+    evs = [simulated_evidence(observe_ground_truth(r, c, body_model), SimulatedDetector(seed=1)) for c in cams]
+    seen = [_in_frame(c, gt) for c in cams]
+    head = names.index("Head")
+    knees = [names.index("L Knee"), names.index("R Knee")]
+    assert not seen[0][head] and seen[1][head] and not seen[0][knees].any() and seen[1][knees].all()
+    est = CameraEstimator(body_model)
+    fits = [est.fit(evs[0]), est.fit(evs[1]), est.fit(evs)]
+    err, std = [], []
+    for d in fits:
+        with torch.no_grad():
+            j = est.model(d.ml.to(torch.float64)).joints[0].numpy()
+        err.append(np.linalg.norm(j - gt, axis=1))
+        js = uncertainty(body_model, d).joint_std_by_name()
+        std.append(np.array([js[n] for n in names]))
+    both = fits[2].diagnostics
+    assert both["num_views"] == 2 and [v["num_keypoints"] for v in both["views"]] == [
+        f.diagnostics["num_keypoints"] for f in fits[:2]
+    ]
+    # measured: all joints 55 / 82 mm (front / side alone) -> 21 mm together
+    assert err[2].mean() <= min(err[0].mean(), err[1].mean()), [e.mean() for e in err]
+    for v in (0, 1):
+        assert err[2][seen[v]].mean() <= err[v][seen[v]].mean(), (v, [e[seen[v]].mean() for e in err])
+    # measured: head std 6.1 cm (front alone) -> 1.8 cm, knees 6.2 -> 1.9 cm
+    assert std[2][head] < 0.6 * std[0][head], (std[0][head], std[2][head])
+    assert np.all(std[2][knees] < 0.6 * std[0][knees]), (std[0][knees], std[2][knees])

@@ -35,7 +35,7 @@ def _true_params() -> BodyParams:
     return BodyParams(pose, torch.tensor([[0.0, 0.0, 0.3]]), torch.tensor([[0.2, 1.5, 0.9]]), torch.full((1, 6), 0.5))
 
 
-def _distribution(S: int, seed: int = 1) -> PoseDistribution:
+def _distribution(S: int, seed: int = 1, depth_error_m: float = 0.0) -> PoseDistribution:
     true = _true_params()
     sd = torch.full((PARAM_DIM,), 0.05, dtype=torch.float64)
     off = torch.zeros(PARAM_DIM, dtype=torch.float64)
@@ -44,6 +44,7 @@ def _distribution(S: int, seed: int = 1) -> PoseDistribution:
         sd[3 * j : 3 * j + 3] = 0.15
         off[3 * j] = 0.15 if j % 2 else -0.15
     sd[SLICES["transl"]] = 0.05
+    off[SLICES["transl"].start + 1] = depth_error_m  # the camera's depth ambiguity (the offset's job)
     mean = params_to_vector(true).double()[0] + off
     prec = torch.diag(1.0 / sd**2)
     samples = sample_gaussian(mean, torch.linalg.cholesky(prec), S, seed=seed)
@@ -145,7 +146,7 @@ def test_global_offset_recovers_a_translation(body_model, truth):
 
 
 def test_fusion_reduces_joint_error(body_model, truth):
-    dist = _distribution(16)
+    dist = _distribution(16, depth_error_m=0.1)
     meas = _leg_measurements(body_model, truth, K=10)
     e_ml0 = float(_joint_error(body_model, dist.ml, truth))
     e_s0 = float(_joint_error(body_model, dist.samples, truth).mean())
