@@ -292,7 +292,7 @@ class ClosedLoop:
         if clear_obs.floor_z is not None:
             clear &= cur.vertices[:, 2] > clear_obs.floor_z + MAP_CLEARANCE_M
         if clear_obs.tree is not None:
-            d, _ = clear_obs.tree.query(cur.vertices, k=1)
+            d, _ = clear_obs.tree.query(cur.vertices, k=1, distance_upper_bound=MAP_CLEARANCE_M)
             clear &= d > MAP_CLEARANCE_M
         # one candidate per 2 cm voxel (~3,700 of 13,718 vertices): neighbours share their IK
         sub = np.zeros(len(cur.vertices), dtype=bool)

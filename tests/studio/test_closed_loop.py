@@ -46,7 +46,8 @@ def setup():
 
 def _run(setup, detector, **cfg):
     model, resolved, world, start, estimator = setup
-    config = LoopConfig(num_samples=16, num_touches=2, touch_base="free", support_hint="floor", seed=0, **cfg)
+    cfg = {"num_touches": 2, **cfg}
+    config = LoopConfig(num_samples=16, touch_base="free", support_hint="floor", seed=0, **cfg)
     return ClosedLoop(model, estimator, config).run(world, detector, start)
 
 
