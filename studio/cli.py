@@ -354,7 +354,11 @@ def cmd_demo(args) -> int:
         print(f"[{time.perf_counter() - t0:6.1f} s] {msg}", flush=True)
 
     loop = ClosedLoop(model, estimator, cfg, progress=progress)
-    episode = loop.run(world, detector, plan.state)
+    try:
+        episode = loop.run(world, detector, plan.state)
+    finally:
+        if hasattr(detector, "close"):
+            detector.close()  # BlazePose's graph threads would otherwise keep the process alive
     progress("writing the report")
     meta = {"scene": resolved.spec.name, "seed": resolved.spec.seed, "detector": args.detector, "start": args.start,
             "start_height_m": args.start_height, "touches": args.touches, "num_samples": args.num_samples,
