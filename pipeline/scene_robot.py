@@ -106,6 +106,30 @@ def robot_view_fraction(resolved: ResolvedScene, robot, state, intrinsics: Intri
     return float(np.mean(ids[hits.mesh] == INSTANCE_IDS["robot"]))
 
 
+def camera_arms(robot, arm: dict, allow_fallbacks: bool = True) -> list[dict]:
+    """The arm poses the camera step may hold: ``arm``, then the description's other camera arm poses."""
+    return [arm] + ([{**arm, **a} for a in robot.config.camera_arm_poses] if allow_fallbacks else [])
+
+
+def solve_view(resolved: ResolvedScene, robot, eye, target, obstacles, arms: list[dict], intrinsics: Intrinsics):
+    """Camera IK with the first arm pose that is collision-free and keeps the arm (nearly) out of
+    the image; if every pose shows the arm, the one that shows least (the arm in view is
+    realistic). Returns the ``IKResult`` (a failure's reason is the last pose's)."""
+    from pipeline.robot.ik import camera_ik
+
+    best, best_frac, res = None, math.inf, None
+    for a in arms:
+        res = camera_ik(robot, np.asarray(eye, float), np.asarray(target, float), obstacles=obstacles, arm=a)
+        if not res.success:
+            continue
+        frac = robot_view_fraction(resolved, robot, res.state, intrinsics)
+        if frac < best_frac:
+            best, best_frac = res, frac
+        if frac <= MAX_ARM_VIEW_FRACTION:
+            break
+    return best or res
+
+
 def attach_robot(resolved: ResolvedScene, source: str = "scene", robot=None) -> ResolvedScene:
     """Solve the camera IK of every view: the robot's state per view, the view cameras from its FK.
 
@@ -115,7 +139,6 @@ def attach_robot(resolved: ResolvedScene, source: str = "scene", robot=None) -> 
     if not spec.robot.enabled:
         return resolved
     from pipeline.robot import Robot, RobotError
-    from pipeline.robot.ik import camera_ik
 
     if robot is None:
         try:
@@ -124,26 +147,14 @@ def attach_robot(resolved: ResolvedScene, source: str = "scene", robot=None) -> 
             raise SpecError(f"{source}: robot.description: {e} (got {spec.robot.description!r})") from None
     arm = arm_state(robot, spec.robot.arm, source)
     # "stow" lets the IK fall back on the description's other camera arm poses, in order
-    arms = [arm] + ([{**arm, **a} for a in robot.config.camera_arm_poses] if spec.robot.arm == "stow" else [])
+    arms = camera_arms(robot, arm, spec.robot.arm == "stow")
     obstacles = obstacles_for(resolved)
     joints = {n: resolved.body.joints[0, i].double().numpy() for i, n in enumerate(skeleton.EVAL_JOINT_NAMES)}
     intr = Intrinsics.from_hfov(spec.camera.image_size[0], spec.camera.image_size[1], spec.camera.hfov_rad)
     resolved.robot = robot
     for view in spec.views:
         eye, target = view_eye_target(view, spec, resolved.placement.translation, joints, source)
-        # the first arm pose that is collision-free and keeps the arm (nearly) out of the image; if
-        # every pose shows the arm, the one that shows least (the arm in view is realistic)
-        best, best_frac = None, math.inf
-        for a in arms:
-            res = camera_ik(robot, eye, target, obstacles=obstacles, arm=a)
-            if not res.success:
-                continue
-            frac = robot_view_fraction(resolved, robot, res.state, intr)
-            if frac < best_frac:
-                best, best_frac = res, frac
-            if frac <= MAX_ARM_VIEW_FRACTION:
-                break
-        res = best or res
+        res = solve_view(resolved, robot, eye, target, obstacles, arms, intr)
         if not res.success:
             raise SpecError(
                 f"{source}: views[{view.name}]: the robot cannot take this view: {res.reason} "

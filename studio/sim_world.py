@@ -58,22 +58,10 @@ class SimWorld:
     def plan_view(self, eye: np.ndarray, target: np.ndarray):
         """Camera IK for a viewpoint against the static scene (the robot's map and the person it
         sees); the arm poses of the description are tried as for scene views."""
-        from pipeline.robot.ik import camera_ik
-        from pipeline.scene_robot import MAX_ARM_VIEW_FRACTION, robot_view_fraction
+        from pipeline.scene_robot import camera_arms, solve_view
 
-        intr = self.intrinsics
-        stow = dict(self.robot.stow_state().joints)
-        best, best_frac, res = None, np.inf, None
-        for arm in [stow] + [{**stow, **a} for a in self.robot.config.camera_arm_poses]:
-            res = camera_ik(self.robot, np.asarray(eye, float), np.asarray(target, float), obstacles=self.obstacles(), arm=arm)
-            if not res.success:
-                continue
-            frac = robot_view_fraction(self.resolved, self.robot, res.state, intr)
-            if frac < best_frac:
-                best, best_frac = res, frac
-            if frac <= MAX_ARM_VIEW_FRACTION:
-                break
-        return best or res
+        arms = camera_arms(self.robot, dict(self.robot.stow_state().joints))
+        return solve_view(self.resolved, self.robot, eye, target, self.obstacles(), arms, self.intrinsics)
 
     def capture(self, state) -> Observation:
         """Move the robot to ``state`` and take an image with its head camera."""
