@@ -57,6 +57,7 @@ class LoopConfig:
     selection: str = "am"              # "am" (active) or "rm" (random reachable vertices)
     fusion: str = "sf"                 # "sf" (sensor fusion) or "cs" (closest sample)
     support_hint: str | None = None    # "floor" for a standing person
+    lidar_only_stage: bool = False     # also fuse the LiDAR points alone (the tables' "+ LiDAR" row)
     seed: int = 0
 
 
@@ -138,6 +139,32 @@ def _heading(ml_joints: np.ndarray) -> float:
     return math.atan2(lr[1], lr[0])  # the left hip is at +X for a person facing −Y
 
 
+def observation_evidence(obs, detector, silhouette: bool = True):
+    """(Evidence, Detection2D) of one observation: the detector's keypoints, plus the simulated
+    segmenter's person silhouette and occluder mask (from the observation's ground-truth passes)."""
+    from pipeline.detections import Evidence
+    from pipeline.simulated_detector import simulated_occluders, simulated_silhouette
+
+    det = detector.detect(obs)
+    sil = simulated_silhouette(obs) if (silhouette and obs.gt is not None) else None
+    occ = simulated_occluders(obs) if (silhouette and obs.gt is not None) else None
+    return Evidence(det, obs.camera, sil, occ), det
+
+
+def _ray_hits(vertices: np.ndarray, origin: np.ndarray, direction: np.ndarray, max_travel: float,
+              radius_m: float = 0.03) -> int:
+    """The first vertex (index) of ``vertices`` within ``radius_m`` of the ray origin + t·direction,
+    0 <= t <= max_travel, or -1."""
+    d = vertices - origin
+    t = d @ direction
+    perp = np.linalg.norm(d - t[:, None] * direction, axis=1)
+    ok = (t >= 0) & (t <= max_travel) & (perp < radius_m)
+    if not ok.any():
+        return -1
+    idx = np.flatnonzero(ok)
+    return int(idx[np.argmin(t[idx])])
+
+
 class ClosedLoop:
     """Runs episodes against a world: ``run(world, detector, start_state)``."""
 
@@ -151,13 +178,7 @@ class ClosedLoop:
 
     # -- evidence ----------------------------------------------------------------------------
     def _evidence(self, obs, detector, silhouette: bool = True):
-        from pipeline.detections import Evidence
-        from pipeline.simulated_detector import simulated_occluders, simulated_silhouette
-
-        det = detector.detect(obs)
-        sil = simulated_silhouette(obs) if (silhouette and obs.gt is not None) else None
-        occ = simulated_occluders(obs) if (silhouette and obs.gt is not None) else None
-        return Evidence(det, obs.camera, sil, occ), det
+        return observation_evidence(obs, detector, silhouette)
 
     def _fit(self, evidence, init=None, seed_offset=0):
         cfg = self.config
@@ -165,7 +186,11 @@ class ClosedLoop:
                                   num_samples=cfg.num_samples, seed=cfg.seed * 1000 + seed_offset)
 
     # -- the episode -------------------------------------------------------------------------
-    def run(self, world, detector, start_state) -> Episode:
+    def run(self, world, detector, start_state, touch_path=None) -> Episode:
+        """One episode from ``start_state``. ``touch_path``: None (touch anywhere reachable), or
+        (waypoints (N, 3), approach (3,)) of a task trajectory (standing aid): each touch then
+        starts the palm at a waypoint and moves it along ``approach``; the loop only chooses which
+        waypoint (argmax σ of the estimated body point the palm would meet), the base may drive."""
         from pipeline import active_measurement as am
         from pipeline.leg_detector import detect_legs
 
@@ -243,12 +268,16 @@ class ClosedLoop:
             cur = _stage("tmp", self.model, dist, {}, time.perf_counter())
             normals = _vertex_normals(cur.vertices, self.faces)
             ta = time.perf_counter()
-            choice = self._choose_touch(world, cur, normals, camera_state, free, tried, rng)
+            if touch_path is None:
+                choice = self._choose_touch(world, cur, normals, camera_state, free, tried, rng)
+            else:
+                choice = self._choose_on_path(world, cur, touch_path, tried)
             timings["active_touch_ms"].append(1000 * (time.perf_counter() - ta))
             if choice is None:
                 self.progress(f"touch {k + 1}: no reachable vertex")
                 break
-            contact, ik = world.touch(choice.point, choice.approach, rng, state=camera_state, free_joints=free)
+            touch_free = free if touch_path is None else ("base_x", "base_y", "base_yaw") + arm
+            contact, ik = world.touch(choice.point, choice.approach, rng, state=camera_state, free_joints=touch_free)
             tried = np.concatenate([tried, choice.point[None]])
             contacts.append({"vertex": int(choice.vertex), "target": choice.point.tolist(), "contact": contact})
             self.progress(f"touch {k + 1}: vertex {choice.vertex}: {contact.reason}")
@@ -270,7 +299,16 @@ class ClosedLoop:
                 measurements = _append(measurements, pts, "lidar", 0.02)
                 dist = self._fuse(image_dist, measurements, timings)
         stages.append(_stage("lidar", self.model, dist, {"leg_points": 0 if legs is None else int(legs.leg_mask.sum())}, t0))
-        final = dataclasses.replace(stages[-1], name="final", info={"num_measurements": len(measurements.points)})
+        if cfg.lidar_only_stage:
+            # the LiDAR's points alone, fused into the image posterior (the tables' "camera + LiDAR" row)
+            t0 = time.perf_counter()
+            lid = SurfacePoints(measurements.points[measurements.source == "lidar"],
+                                measurements.source[measurements.source == "lidar"],
+                                measurements.sigma_m[measurements.source == "lidar"])
+            d_l = self._fuse(image_dist, lid, timings) if len(lid) else image_dist
+            stages.append(_stage("lidar_only", self.model, d_l, {"leg_points": len(lid)}, t0))
+        final = dataclasses.replace(stage_by(stages, "lidar"), name="final",
+                                    info={"num_measurements": len(measurements.points)})
         stages.append(final)
         return Episode(stages, observations, detections, measurements, contacts, scan, legs,
                        cand, scores, reachable, chosen, timings)
@@ -310,6 +348,28 @@ class ClosedLoop:
                                         measured_points=measured, max_evaluations=cfg.touch_candidates)
         return None if choice.vertex < 0 else choice
 
+    def _choose_on_path(self, world, cur: Stage, touch_path, tried: np.ndarray):
+        """The untried waypoint whose palm ray meets the estimated body at the most uncertain vertex."""
+        from pipeline.active_measurement import TouchChoice
+
+        waypoints, approach = touch_path
+        a = np.asarray(approach, dtype=np.float64)
+        a = a / np.linalg.norm(a)
+        spec = world.resolved.spec.touch
+        best, best_score = None, -np.inf
+        for w in np.asarray(waypoints, dtype=np.float64):
+            target = w + spec.standoff_m * a
+            if len(tried) and (np.linalg.norm(tried - target, axis=1) < 1e-6).any():
+                continue
+            i = _ray_hits(cur.vertices, w, a, spec.standoff_m + spec.max_travel_m)
+            score = cur.sigma[i] if i >= 0 else -1.0
+            if score > best_score:
+                best, best_score = (i, target), score
+        if best is None:
+            return None
+        return TouchChoice(vertex=best[0], point=best[1], approach=a, score=float(best_score),
+                           reason="waypoint of the task trajectory", evaluated=len(waypoints))
+
     def _map_obstacles(self, world):
         """The robot's map as IK obstacles, and the map without the blanket (through a blanket the
         hand still feels the body, ~1 cm out) for the touch candidates' clearance; cached."""
@@ -335,6 +395,10 @@ class ClosedLoop:
             out = fusion.posterior_after(image_dist, res)
         timings["fusion_ms"].append(1000 * (time.perf_counter() - t))
         return out
+
+
+def stage_by(stages: list[Stage], name: str) -> Stage:
+    return next(s for s in stages if s.name == name)
 
 
 def _append(m: SurfacePoints, points: np.ndarray, source: str, sigma: float) -> SurfacePoints:

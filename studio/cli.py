@@ -388,6 +388,12 @@ def cmd_validate(args) -> int:
     return 0
 
 
+def cmd_evaluate(args) -> int:
+    from studio.evaluate import main_evaluate
+
+    return main_evaluate(args)
+
+
 def cmd_list(args) -> int:
     from pipeline.scene_spec import preset_names
 
@@ -435,8 +441,24 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--touch-base", choices=("fixed", "free"), default="free",
                    help="free: the base may drive for a touch once the image is taken; fixed: the arm only")
     d.set_defaults(func=cmd_demo)
+    e = sub.add_parser("evaluate", help="run an evaluation suite (the paper's tables on exact ground truth)")
+    e.add_argument("suite", help="occlusion | robot | blanket | standing-aid")
+    e.add_argument("--out", required=True, help="output directory (results.json, results.md, figures; reruns resume)")
+    e.add_argument("--quick", action="store_true", help="a small subset that runs in minutes (CI)")
+    e.add_argument("--detector", choices=("simulated", "blazepose", "both"), default="simulated")
+    e.add_argument("--workers", type=int, default=1, help="worker processes (one torch thread each)")
+    e.add_argument("--seed", type=int, default=0, help="the suite's seed (cases, noise, samples)")
+    e.add_argument("--num-samples", type=int, default=64, help="pose samples S")
+    e.add_argument("--touches", type=int, default=3, help="touches per episode (episode suites)")
+    e.add_argument("--all-starts", action="store_true", help="robot suite: every pose from all 8 starts")
+    e.add_argument("--limit", type=int, default=None, help="only the first N cases")
+    e.add_argument("--no-figures", action="store_true", help="numbers only (no plots, no Blender renders)")
+    e.set_defaults(func=cmd_evaluate)
     ls = sub.add_parser("list", help="list scene presets and library poses")
     ls.set_defaults(func=cmd_list)
+    from studio.generate.cli import add_parser as _add_generate
+
+    _add_generate(sub)
     return p
 
 
@@ -444,7 +466,7 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     t0 = time.perf_counter()
     rc = args.func(args)
-    if rc == 0 and args.command in ("render", "demo"):
+    if rc == 0 and args.command in ("render", "demo", "evaluate"):
         print(f"done in {time.perf_counter() - t0:.1f} s")
     return rc
 

@@ -1,0 +1,93 @@
+# The robot suite's 10 subjects: pipeline.evaluation.cases.generate_subjects(10, seed=0)
+# (statures 163-187 cm and masses 60-110 kg, each spread over 10 slices; Anny phenotypes)
+subjects:
+- phenotype:
+    gender: 0.4031207263469696
+    age: 0.8236753344535828
+    muscle: 0.7797605395317078
+    weight: 0.7095575332641602
+    height: 0.2918512523174286
+    proportions: 0.24582849442958832
+  height_m: 1.6433
+  mass_kg: 60.29
+- phenotype:
+    gender: 0.5247551798820496
+    age: 0.8090183734893799
+    muscle: 0.06194629147648811
+    weight: 0.9001576900482178
+    height: 0.34319257736206055
+    proportions: 0.5685116648674011
+  height_m: 1.6578
+  mass_kg: 88.35
+- phenotype:
+    gender: 0.6676497459411621
+    age: 0.8055180311203003
+    muscle: 0.9437754154205322
+    weight: 0.9944782257080078
+    height: 0.30340448021888733
+    proportions: 0.6507180333137512
+  height_m: 1.689
+  mass_kg: 72.25
+- phenotype:
+    gender: 0.6342473030090332
+    age: 0.8127964735031128
+    muscle: 0.07457885146141052
+    weight: 0.959535539150238
+    height: 0.39944222569465637
+    proportions: 0.8305169343948364
+  height_m: 1.7022
+  mass_kg: 96.06
+- phenotype:
+    gender: 0.21536894142627716
+    age: 0.8230409026145935
+    muscle: 0.8838291168212891
+    weight: 0.9745227694511414
+    height: 0.28399771451950073
+    proportions: 0.6005713939666748
+  height_m: 1.7265
+  mass_kg: 81.03
+- phenotype:
+    gender: 0.01726086065173149
+    age: 0.782900333404541
+    muscle: 0.015834348276257515
+    weight: 0.8405337333679199
+    height: 0.3609572649002075
+    proportions: 0.14644889533519745
+  height_m: 1.7537
+  mass_kg: 106.77
+- phenotype:
+    gender: 0.307944118976593
+    age: 0.8267465233802795
+    muscle: 0.3770710825920105
+    weight: 0.4651551842689514
+    height: 0.43739956617355347
+    proportions: 0.9321801066398621
+  height_m: 1.7805
+  mass_kg: 69.37
+- phenotype:
+    gender: 0.28883254528045654
+    age: 0.7755597829818726
+    muscle: 0.3134104609489441
+    weight: 0.9649559259414673
+    height: 0.459418386220932
+    proportions: 0.879708468914032
+  height_m: 1.8128
+  mass_kg: 93.35
+- phenotype:
+    gender: 0.11052566766738892
+    age: 0.7994892597198486
+    muscle: 0.5978903770446777
+    weight: 0.7533365488052368
+    height: 0.4435391426086426
+    proportions: 0.5580406188964844
+  height_m: 1.8297
+  mass_kg: 79.3
+- phenotype:
+    gender: 0.9399282336235046
+    age: 0.7773338556289673
+    muscle: 0.149129256606102
+    weight: 0.9595434069633484
+    height: 0.5813925862312317
+    proportions: 0.8818740844726562
+  height_m: 1.8562
+  mass_kg: 104.07

@@ -1,0 +1,90 @@
+"""Closed-loop episodes (Tables II/III and the two scenarios) turned into table rows.
+
+The five rows of the paper's robot tables share one episode (two images: the start view and the
+chosen view), so an episode costs two captures, not ten:
+
+========================  ====================  ==========================================
+row                       loop stage            what it has fused
+========================  ====================  ==========================================
+``camera_start``          ``initial``           the start view only
+``active_camera``         ``camera``            + the chosen view (both images refitted)
+``touch``                 ``touch``             + k touches
+``lidar``                 ``lidar_only``        + the LiDAR's leg points (no touches)
+``touch_lidar``           ``final``             + touches and LiDAR
+========================  ====================  ==========================================
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from pipeline.body_model import BodyParams
+from pipeline.ground_truth import INSTANCE_IDS
+from pipeline.metrics import error_table
+
+ROWS: tuple[tuple[str, str], ...] = (
+    ("camera_start", "initial"), ("active_camera", "camera"), ("touch", "touch"),
+    ("lidar", "lidar_only"), ("touch_lidar", "final"),
+)
+ROW_LABELS = {
+    "camera_start": "camera (start view)", "active_camera": "+ active camera", "touch": "+ active camera + touch",
+    "lidar": "+ active camera + LiDAR", "touch_lidar": "+ active camera + touch + LiDAR",
+}
+# the paper's check marks (camera, touch, LiDAR) per row
+ROW_SENSORS = {"camera_start": ("", "", ""), "active_camera": ("x", "", ""), "touch": ("x", "x", ""),
+               "lidar": ("x", "", "x"), "touch_lidar": ("x", "x", "x")}
+
+
+def params_record(p: BodyParams) -> dict:
+    """Batch-1 parameters as plain lists (pose (19, 3) rad, global_orient, transl, phenotype)."""
+    return {k: t[0].double().tolist() for k, t in zip(("pose", "global_orient", "transl", "phenotype"), p.tensors())}
+
+
+def params_from_record(d: dict) -> BodyParams:
+    return BodyParams(*(torch.tensor([d[k]], dtype=torch.float32) for k in ("pose", "global_orient", "transl", "phenotype")))
+
+
+def leg_report(scan, legs) -> dict:
+    """What the leg detector kept, judged by the scan's ground truth (``hit_instance``): clusters,
+    accepted ones, accepted ones that are not the person (blanket, furniture, walls, robot), and
+    how many clusters lay mostly on the blanket (all must be rejected)."""
+    if scan is None or legs is None:
+        return {"clusters": 0, "accepted": 0, "accepted_not_human": 0, "blanket_clusters": 0, "blanket_accepted": 0}
+    human, blanket = INSTANCE_IDS["human"], INSTANCE_IDS["blanket"]
+    hi = scan.hit_instance
+    acc_nh = bl = bl_acc = 0
+    for c in legs.clusters:
+        if hi is None or len(c.indices) == 0:
+            continue
+        ids, counts = np.unique(hi[c.indices], return_counts=True)
+        major = int(ids[np.argmax(counts)])
+        if c.accepted and major != human:
+            acc_nh += 1
+        if major == blanket:
+            bl += 1
+            bl_acc += int(c.accepted)
+    return {"clusters": len(legs.clusters), "accepted": int(sum(c.accepted for c in legs.clusters)),
+            "accepted_not_human": acc_nh, "blanket_clusters": bl, "blanket_accepted": bl_acc,
+            "leg_points": int(legs.leg_mask.sum())}
+
+
+def episode_record(episode, gt_joints: np.ndarray) -> dict:
+    """rows (per ``ROWS``: ``metrics.error_table``), what the loop did, its timings, the final ML."""
+    stages = {s.name: s for s in episode.stages}
+    rows = {row: error_table(stages[stage].joints, gt_joints) for row, stage in ROWS if stage in stages}
+    cam = stages["camera"].info
+    contacts = [{"vertex": c["vertex"], "success": bool(c["contact"].success), "reason": c["contact"].reason,
+                 "what": getattr(c["contact"], "hit_instance", None)} for c in episode.contacts]
+    for c in contacts:
+        if c["what"] is not None:
+            c["what"] = int(c["what"])
+    det = {k: {"detector": d.detector, "person_found": bool(d.person_found),
+               "keypoints": int((np.asarray(d.confidence) > 0).sum())} for k, d in episode.detections.items()}
+    return {
+        "rows": rows,
+        "loop": {"chosen_view": cam.get("chosen"), "views_reachable": cam.get("reachable"),
+                 "contacts": contacts, "num_contacts": int(sum(c["success"] for c in contacts)),
+                 "legs": leg_report(episode.scan, episode.legs), "detections": det},
+        "timings": {k: [float(x) for x in v] for k, v in episode.timings.items()},
+        "final_ml": params_record(stages["final"].ml),
+    }

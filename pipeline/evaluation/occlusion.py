@@ -1,0 +1,169 @@
+"""Table I analogue: one given image, measured vertices simulated from the exact ground-truth mesh.
+
+As in the paper's 3DPW-OC experiment, the camera viewpoint is not optimised (the image is given)
+and the touch/range sensors are simulated: a measured vertex i is the ground-truth position of
+vertex i plus isotropic Gaussian noise (σ = 0.02 m). Anny's topology is fixed, so vertex i of the
+estimate and of the ground truth are the same body point. Rows:
+
+- ``camera`` (n = 0): the estimator's maximum-likelihood pose.
+- ``RM+CS``, ``RM+SF``: n vertices drawn uniformly from the whole mesh (one draw of 30 per case;
+  n = 3, 5, 10 are its first n, so the rows are nested), then the closest sample (CS) or sensor
+  fusion (SF).
+- ``AM+CS``: the n most uncertain vertices of the image posterior (greedy argmax σ_i with a 5 cm
+  exclusion around those already chosen; CS leaves σ unchanged, so they are chosen at once).
+- ``AM+SF``: one placement at a time in rounds that end at n = 3, 5, 10, 30: each round chooses its
+  vertices by argmax σ_i of the distribution fused with all measurements so far (σ is recomputed
+  after every round, i.e. after the 3rd, 5th and 10th measurement; within a round the 5 cm
+  exclusion spreads the choices). Choosing strictly one vertex per fusion would need 30 fusions
+  per case; the rounds need 4.
+
+Errors are root-aligned MPJPE and PA-MPJPE (the paper's Table I columns) plus the absolute
+per-joint errors, all in mm.
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+import torch
+
+from pipeline.body_model import BodyModel, BodyParams
+from pipeline.measurements import SurfacePoints
+from pipeline.metrics import error_table
+
+MEASURED_NS: tuple[int, ...] = (3, 5, 10, 30)
+MEASUREMENT_SIGMA_M = 0.02
+AM_EXCLUSION_M = 0.05
+METHODS: tuple[str, ...] = ("RM+CS", "RM+SF", "AM+CS", "AM+SF")
+
+
+@dataclasses.dataclass
+class OcclusionResult:
+    """rows: {"camera": record, "RM+CS": {n: record}, ...}, each record ``metrics.error_table`` of
+    the ML joints; timings: lists of ms (``active_ms`` per AM choice, ``fusion_ms`` per SF call,
+    ``cs_ms`` per CS call); chosen: vertex indices per method (in measurement order)."""
+
+    rows: dict
+    timings: dict
+    chosen: dict
+    final_ml: BodyParams | None = None  # AM+SF at the largest n
+
+    def to_dict(self) -> dict:
+        rows = {"camera": self.rows["camera"]}
+        for m in METHODS:
+            rows[m] = {str(n): r for n, r in self.rows[m].items()}
+        return {"rows": rows, "timings": self.timings, "chosen": {k: [int(i) for i in v] for k, v in self.chosen.items()}}
+
+
+def ml_joints(model: BodyModel, params: BodyParams) -> np.ndarray:
+    """(17, 3) evaluation joints [m] of ``params`` (batch 1)."""
+    with torch.no_grad():
+        out = model(params.to(model.dtype) if hasattr(params, "to") else params)
+    return out.joints[0].double().numpy()
+
+
+def _ml_vertices(model: BodyModel, params: BodyParams) -> np.ndarray:
+    with torch.no_grad():
+        out = model(params.to(model.dtype) if hasattr(params, "to") else params)
+    return out.vertices[0].double().numpy()
+
+
+def measured_points(gt_vertices: np.ndarray, indices: np.ndarray, noise: np.ndarray) -> SurfacePoints:
+    """SurfacePoints at ``gt_vertices[indices] + noise`` (K, 3), σ = 0.02 m each."""
+    idx = np.asarray(indices, dtype=np.int64)
+    pts = np.asarray(gt_vertices, dtype=np.float64)[idx] + noise[: len(idx)]
+    return SurfacePoints(pts, np.full(len(idx), "touch"), np.full(len(idx), MEASUREMENT_SIGMA_M))
+
+
+def greedy_uncertain(sigma: np.ndarray, vertices: np.ndarray, n: int, exclude_points: np.ndarray | None = None,
+                     radius_m: float = AM_EXCLUSION_M) -> np.ndarray:
+    """``n`` vertex indices by decreasing σ, none within ``radius_m`` of another chosen one or of
+    ``exclude_points`` (M, 3) (positions on ``vertices``, the current ML mesh)."""
+    order = np.argsort(-np.asarray(sigma), kind="stable")
+    taken = [] if exclude_points is None else [np.asarray(p, dtype=np.float64) for p in exclude_points]
+    out: list[int] = []
+    r2 = radius_m * radius_m
+    for i in order:
+        p = vertices[i]
+        if taken and (((np.asarray(taken) - p) ** 2).sum(1) < r2).any():
+            continue
+        out.append(int(i))
+        taken.append(p)
+        if len(out) == n:
+            break
+    return np.asarray(out, dtype=np.int64)
+
+
+def evaluate_case(model: BodyModel, dist, gt_vertices: np.ndarray, gt_joints: np.ndarray,
+                  ns: tuple[int, ...] = MEASURED_NS, seed: int = 0) -> OcclusionResult:
+    """All rows of Table I for one case, from the image posterior ``dist`` (a PoseDistribution).
+
+    gt_vertices: (V, 3) ground-truth mesh [m]; gt_joints: (17, 3) [m]; ``seed`` fixes the RM draw
+    and every measurement's noise (the same noise per vertex index in every method)."""
+    from pipeline import fusion
+    from pipeline.uncertainty import vertex_sigma
+
+    ns = tuple(sorted(ns))
+    n_max = ns[-1]
+    V = len(gt_vertices)
+    rng = np.random.default_rng([seed, 3301])
+    noise_by_vertex = rng.normal(0.0, MEASUREMENT_SIGMA_M, size=(V, 3))  # one draw per vertex
+    timings = {"active_ms": [], "fusion_ms": [], "cs_ms": [], "sigma_ms": []}
+    rows: dict = {"camera": error_table(ml_joints(model, dist.ml), gt_joints)}
+    chosen: dict = {}
+
+    def record(params):
+        return error_table(ml_joints(model, params), gt_joints)
+
+    def pts(idx):
+        idx = np.asarray(idx, dtype=np.int64)
+        return measured_points(gt_vertices, idx, noise_by_vertex[idx])
+
+    def cs(idx):
+        t = time.perf_counter()
+        best = fusion.closest_sample(model, dist, pts(idx))
+        timings["cs_ms"].append(1000 * (time.perf_counter() - t))
+        return best
+
+    def sf(idx):
+        t = time.perf_counter()
+        res = fusion.fuse(model, dist, pts(idx))
+        timings["fusion_ms"].append(1000 * (time.perf_counter() - t))
+        return fusion.posterior_after(dist, res)
+
+    # RM: one uniform draw of n_max distinct vertices; n = prefix
+    rm = np.random.default_rng([seed, 3302]).choice(V, size=n_max, replace=False)
+    chosen["RM"] = rm
+    rows["RM+CS"] = {n: record(cs(rm[:n])) for n in ns}
+    rows["RM+SF"] = {n: record(sf(rm[:n]).ml) for n in ns}
+
+    # AM on the image posterior (CS does not change sigma)
+    t = time.perf_counter()
+    sigma0 = np.asarray(vertex_sigma(model, dist))
+    timings["sigma_ms"].append(1000 * (time.perf_counter() - t))
+    v_ml = _ml_vertices(model, dist.ml)
+    t = time.perf_counter()
+    am_cs = greedy_uncertain(sigma0, v_ml, n_max)
+    timings["active_ms"].append(1000 * (time.perf_counter() - t))
+    chosen["AM+CS"] = am_cs
+    rows["AM+CS"] = {n: record(cs(am_cs[:n])) for n in ns}
+
+    # AM+SF in rounds, sigma updated after every round
+    picked = np.zeros(0, dtype=np.int64)
+    cur, sigma, verts = dist, sigma0, v_ml
+    rows["AM+SF"] = {}
+    for n in ns:
+        t = time.perf_counter()
+        new = greedy_uncertain(sigma, verts, n - len(picked), exclude_points=verts[picked] if len(picked) else None)
+        timings["active_ms"].append(1000 * (time.perf_counter() - t))
+        picked = np.concatenate([picked, new])
+        cur = sf(picked)
+        rows["AM+SF"][n] = record(cur.ml)
+        if n != ns[-1]:
+            t = time.perf_counter()
+            sigma = np.asarray(vertex_sigma(model, cur))
+            timings["sigma_ms"].append(1000 * (time.perf_counter() - t))
+            verts = _ml_vertices(model, cur.ml)
+    chosen["AM+SF"] = picked
+    return OcclusionResult(rows, timings, chosen, cur.ml)

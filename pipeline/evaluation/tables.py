@@ -1,0 +1,324 @@
+"""Aggregation of case records into the paper's tables, our numbers beside the paper's, and a
+check of each of the paper's findings against ours.
+
+Numbers are mm. Table I analogue: MPJPE / PA-MPJPE means with 95 % bootstrap intervals over the
+cases. Tables II/III analogue: mean absolute (no alignment) Euclidean error per joint column.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline.evaluation.episodes import ROW_LABELS, ROW_SENSORS, ROWS
+from pipeline.evaluation.occlusion import MEASURED_NS, METHODS
+from pipeline.evaluation.stats import bootstrap_ci, mean_std
+from pipeline.metrics import TABLE_JOINTS
+
+COLUMNS: tuple[str, ...] = TABLE_JOINTS + ("All",)
+
+# the seed paper's numbers (ProHMR rows), mm
+PAPER_TABLE1 = {
+    ("camera", 0): (92.9, 62.2),
+    ("RM+CS", 3): (89.0, 62.3), ("RM+CS", 5): (87.1, 60.7), ("RM+CS", 10): (84.9, 58.8), ("RM+CS", 30): (82.7, 57.1),
+    ("RM+SF", 3): (86.0, 61.6), ("RM+SF", 5): (81.6, 58.4), ("RM+SF", 10): (75.6, 53.7), ("RM+SF", 30): (68.5, 47.6),
+    ("AM+CS", 3): (88.3, 61.1), ("AM+CS", 5): (86.3, 59.5), ("AM+CS", 10): (84.1, 57.9), ("AM+CS", 30): (82.7, 57.2),
+    ("AM+SF", 3): (83.5, 59.2), ("AM+SF", 5): (78.0, 55.1), ("AM+SF", 10): (71.1, 49.3), ("AM+SF", 30): (67.2, 46.1),
+}
+PAPER_ROBOT = {  # columns Head, Pelvis, R Wrist, L Wrist, R Ankle, L Ankle, All
+    "standing": {
+        "camera_start": (400.4, 370.7, 437.3, 409.1, 533.4, 547.5, 418.1),
+        "active_camera": (210.6, 224.4, 274.0, 275.4, 428.7, 442.5, 266.5),
+        "touch": (210.2, 201.5, 256.6, 264.3, 387.1, 400.8, 249.8),
+        "lidar": (276.5, 215.9, 288.2, 298.8, 210.7, 210.5, 243.0),
+        "touch_lidar": (269.1, 203.9, 275.8, 287.6, 202.8, 215.8, 235.9),
+    },
+    "sitting": {
+        "camera_start": (452.7, 514.0, 515.2, 510.6, 791.3, 759.5, 572.4),
+        "active_camera": (206.3, 273.9, 322.1, 298.5, 539.1, 534.4, 322.9),
+        "touch": (219.3, 212.6, 293.0, 264.1, 446.9, 449.9, 284.2),
+        "lidar": (206.1, 199.1, 267.6, 254.2, 442.9, 415.4, 274.9),
+        "touch_lidar": (210.3, 192.7, 267.1, 249.5, 419.4, 405.8, 270.0),
+    },
+}
+PAPER_TIMING_MS = {"active_measurement": (6.4, 2.0), "sensor_fusion": (2417.7, 814.4)}
+
+
+def _ok(recs: list[dict]) -> list[dict]:
+    return [r for r in recs if r.get("status") == "ok"]
+
+
+def _counts(recs: list[dict]) -> dict:
+    out = {"ok": 0, "skipped": 0, "failed": 0}
+    for r in recs:
+        out[r.get("status", "failed")] = out.get(r.get("status", "failed"), 0) + 1
+    out["failed_cases"] = [{"index": r["index"], "reason": r.get("reason")} for r in recs if r.get("status") == "failed"]
+    out["skipped_cases"] = [{"index": r["index"], "reason": r.get("reason")} for r in recs if r.get("status") == "skipped"]
+    return out
+
+
+def _timing(recs: list[dict], keys: dict[str, tuple[str, ...]]) -> dict:
+    out = {}
+    for name, ks in keys.items():
+        vals = [v for r in recs for k in ks for v in r.get("timings", {}).get(k, [])]
+        m, s, n = mean_std(vals)
+        out[name] = {"mean": m, "std": s, "n": n}
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- occlusion
+
+def occlusion_table(recs: list[dict], seed: int = 0) -> list[dict]:
+    """Rows (method, n, MPJPE interval, PA-MPJPE interval, paper's numbers) over the ok cases."""
+    ok = _ok(recs)
+    rows = []
+
+    def row(method, n, records):
+        mp = bootstrap_ci([x["mpjpe_mm"] for x in records], seed=seed)
+        pa = bootstrap_ci([x["pa_mpjpe_mm"] for x in records], seed=seed + 1)
+        paper = PAPER_TABLE1.get((method, n))
+        rows.append({"method": method, "n": n, "mpjpe_mm": mp.to_dict(), "pa_mpjpe_mm": pa.to_dict(),
+                     "paper_mpjpe_mm": None if paper is None else paper[0],
+                     "paper_pa_mpjpe_mm": None if paper is None else paper[1]})
+
+    row("camera", 0, [r["rows"]["camera"] for r in ok])
+    for m in METHODS:
+        for n in MEASURED_NS:
+            row(m, n, [r["rows"][m][str(n)] for r in ok if str(n) in r["rows"][m]])
+    return rows
+
+
+def occlusion_breakdown(recs: list[dict]) -> list[dict]:
+    """Camera-only and AM+SF (largest n) MPJPE per kind of case (group, occluder)."""
+    ok = _ok(recs)
+    kinds = sorted({(r["case"]["group"], r["case"]["occluder"]) for r in ok})
+    out = []
+    nmax = str(max(MEASURED_NS))
+    for g, o in kinds:
+        rs = [r for r in ok if (r["case"]["group"], r["case"]["occluder"]) == (g, o)]
+        out.append({"group": g, "occluder": o, "n": len(rs),
+                    "truncation": float(np.mean([r["image"]["truncation"] for r in rs])),
+                    "camera_mpjpe_mm": float(np.mean([r["rows"]["camera"]["mpjpe_mm"] for r in rs])),
+                    "am_sf_mpjpe_mm": float(np.mean([r["rows"]["AM+SF"][nmax]["mpjpe_mm"] for r in rs])),
+                    "person_found": int(sum(r["detection"]["person_found"] for r in rs))})
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- episodes
+
+def episode_table(recs: list[dict], group: str | None = None, seed: int = 0) -> list[dict]:
+    """Rows (ROWS order): mean error per column, the All column's 95 % interval, PA-MPJPE, paper's."""
+    ok = [r for r in _ok(recs) if group is None or r["case"]["group"] == group]
+    out = []
+    for row, _ in ROWS:
+        rs = [r["rows"][row] for r in ok if row in r["rows"]]
+        if not rs:
+            continue
+        cols = {c: float(np.mean([x["errors_mm"][c] for x in rs])) for c in COLUMNS}
+        paper = PAPER_ROBOT.get(group or "", {}).get(row)
+        out.append({"row": row, "label": ROW_LABELS[row], "sensors": ROW_SENSORS[row], "n": len(rs),
+                    "errors_mm": cols, "all_ci": bootstrap_ci([x["errors_mm"]["All"] for x in rs], seed=seed).to_dict(),
+                    "mpjpe_mm": float(np.mean([x["mpjpe_mm"] for x in rs])),
+                    "pa_mpjpe_mm": float(np.mean([x["pa_mpjpe_mm"] for x in rs])),
+                    "paper_mm": None if paper is None else dict(zip(COLUMNS, paper))})
+    return out
+
+
+def _legs_summary(recs: list[dict]) -> dict:
+    ok = _ok(recs)
+    legs = [r["loop"]["legs"] for r in ok]
+    return {"episodes": len(ok),
+            "episodes_with_legs_accepted": int(sum(l["accepted"] > 0 for l in legs)),
+            "accepted_not_human": int(sum(l["accepted_not_human"] for l in legs)),
+            "blanket_clusters": int(sum(l.get("blanket_clusters", 0) for l in legs)),
+            "blanket_clusters_accepted": int(sum(l.get("blanket_accepted", 0) for l in legs)),
+            "contacts_ok": int(sum(r["loop"]["num_contacts"] for r in ok)),
+            "contacts_tried": int(sum(len(r["loop"]["contacts"]) for r in ok)),
+            "contacts_on_blanket": int(sum(c.get("what") == 3 for r in ok for c in r["loop"]["contacts"])),
+            "chosen_views": sorted({str(r["loop"]["chosen_view"]) for r in ok})}
+
+
+# ---------------------------------------------------------------------------------------------- summary
+
+def summarise(suite: str, recs_by_detector: dict[str, list[dict]]) -> dict:
+    tables, timing, counts, cases = {}, {}, {}, {}
+    for det, recs in recs_by_detector.items():
+        counts[det] = _counts(recs)
+        ok = _ok(recs)
+        if suite == "occlusion":
+            tables[det] = {"table1": occlusion_table(recs), "by_kind": occlusion_breakdown(recs)}
+            timing[det] = _timing(ok, {"active_measurement_ms": ("active_ms",), "sensor_fusion_ms": ("fusion_ms",),
+                                       "closest_sample_ms": ("cs_ms",), "sigma_mesh_ms": ("sigma_ms",)})
+            cases[det] = [{"index": r["index"], "group": r["case"]["group"], "occluder": r["case"]["occluder"],
+                           "truncation": r["image"]["truncation"], "person_found": r["detection"]["person_found"],
+                           "camera": [r["rows"]["camera"]["mpjpe_mm"], r["rows"]["camera"]["pa_mpjpe_mm"]],
+                           **{m: {n: [x["mpjpe_mm"], x["pa_mpjpe_mm"]] for n, x in r["rows"][m].items()} for m in METHODS}}
+                          for r in ok]
+        else:
+            groups = sorted({r["case"]["group"] for r in ok})
+            tables[det] = {g: episode_table(recs, g) for g in groups}
+            if suite in ("blanket", "standing-aid"):
+                tables[det]["scenario"] = _legs_summary(recs)
+            timing[det] = _timing(ok, {"active_camera_ms": ("active_camera_ms",),
+                                       "active_touch_ms": ("active_touch_ms",),
+                                       "sensor_fusion_ms": ("fusion_ms",), "fit_s": ("fit_s",)})
+            cases[det] = [{"index": r["index"], "group": r["case"]["group"], "pose": r["case"]["pose"],
+                           "subject": r["case"]["subject"], "start": r["case"]["start"],
+                           "chosen_view": r["loop"]["chosen_view"], "contacts": r["loop"]["num_contacts"],
+                           "legs_accepted": r["loop"]["legs"]["accepted"],
+                           **{row: [round(r["rows"][row]["errors_mm"][c], 2) for c in COLUMNS]
+                              for row, _ in ROWS if row in r["rows"]}}
+                          for r in ok]
+    return {"tables": tables, "timing": timing, "counts": counts, "cases": cases}
+
+
+def findings(suite: str, tables: dict) -> list[dict]:
+    """The paper's findings, checked on our numbers: {claim, holds (bool), detail}."""
+    out = []
+    if suite == "occlusion":
+        for det, t in tables.items():
+            rows = {(r["method"], r["n"]): r for r in t["table1"]}
+            if ("AM+SF", MEASURED_NS[0]) not in rows or rows[("AM+SF", MEASURED_NS[0])]["mpjpe_mm"]["n"] == 0:
+                continue
+            mp = lambda m, n: rows[(m, n)]["mpjpe_mm"]["mean"]  # noqa: E731
+            sf_cs = [(sel, n, mp(f"{sel}+SF", n), mp(f"{sel}+CS", n)) for sel in ("RM", "AM") for n in MEASURED_NS]
+            out.append({"claim": "SF beats CS at every n", "detector": det,
+                        "holds": all(a < b for _, _, a, b in sf_cs),
+                        "detail": "; ".join(f"{s} n={n}: SF {a:.1f} vs CS {b:.1f}" for s, n, a, b in sf_cs)})
+            am_rm = [(n, mp("AM+SF", n), mp("RM+SF", n)) for n in MEASURED_NS]
+            out.append({"claim": "AM beats RM with SF", "detector": det, "holds": all(a < b for _, a, b in am_rm),
+                        "detail": "; ".join(f"n={n}: AM {a:.1f} vs RM {b:.1f}" for n, a, b in am_rm)})
+            out.append({"claim": "measurements lower the error (AM+SF n=30 below camera only)", "detector": det,
+                        "holds": mp("AM+SF", MEASURED_NS[-1]) < mp("camera", 0),
+                        "detail": f"camera {mp('camera', 0):.1f} -> AM+SF n={MEASURED_NS[-1]} {mp('AM+SF', MEASURED_NS[-1]):.1f}"})
+        return out
+    for det, t in tables.items():
+        for g, rows in t.items():
+            if g == "scenario" or not rows:
+                continue
+            by = {r["row"]: r["errors_mm"] for r in rows}
+            if "active_camera" in by and "camera_start" in by:
+                out.append({"claim": "the active camera lowers the error", "detector": det, "group": g,
+                            "holds": by["active_camera"]["All"] < by["camera_start"]["All"],
+                            "detail": f"All {by['camera_start']['All']:.1f} -> {by['active_camera']['All']:.1f}"})
+            if "touch" in by and "active_camera" in by:
+                better = [c for c in COLUMNS if by["touch"][c] < by["active_camera"][c]]
+                claim = "touch still helps under the blanket" if suite == "blanket" else "touch lowers the error of all joints"
+                out.append({"claim": claim, "detector": det, "group": g,
+                            "holds": len(better) == len(COLUMNS) if suite != "blanket" else by["touch"]["All"] < by["active_camera"]["All"],
+                            "detail": "; ".join(f"{c} {by['active_camera'][c]:.1f} -> {by['touch'][c]:.1f}" for c in COLUMNS)})
+            if suite == "robot" and g == "standing" and "lidar" in by:
+                ratio = [by["lidar"][c] / max(by["active_camera"][c], 1e-9) for c in ("R Ankle", "L Ankle")]
+                out.append({"claim": "LiDAR roughly halves the ankle error (standing)", "detector": det, "group": g,
+                            "holds": all(r <= 0.65 for r in ratio),
+                            "detail": f"ankle error x{ratio[0]:.2f} (R), x{ratio[1]:.2f} (L) with LiDAR"})
+        sc = t.get("scenario")
+        if suite == "blanket" and sc:
+            out.append({"claim": "the leg detector rejects the blanket", "detector": det,
+                        "holds": sc["blanket_clusters_accepted"] == 0 and sc["accepted_not_human"] == 0,
+                        "detail": f"{sc['blanket_clusters']} clusters on the blanket, {sc['blanket_clusters_accepted']} accepted; "
+                                  f"{sc['accepted_not_human']} accepted clusters not on the person"})
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- markdown
+
+def _f(x, d=1):
+    return "—" if x is None or (isinstance(x, float) and not np.isfinite(x)) else f"{x:.{d}f}"
+
+
+def _timing_md(timing: dict) -> list[str]:
+    lines = ["", "### Timing (mean ± std per step, this machine, one torch thread)", "",
+             "| step | ours [ms] | paper [ms] |", "|---|---|---|"]
+    for det, t in timing.items():
+        for k, v in t.items():
+            unit = 1000.0 if k.endswith("_s") else 1.0
+            name = k[:-2] + "_ms" if k.endswith("_s") else k
+            paper = PAPER_TIMING_MS.get("sensor_fusion" if "fusion" in k else "active_measurement" if "active" in k else "", None)
+            ps = "" if paper is None else f"{paper[0]} ± {paper[1]} (GPU)"
+            lines.append(f"| {det}: {name} | {_f(v['mean'] * unit)} ± {_f(v['std'] * unit)} (n={v['n']}) | {ps} |")
+    return lines
+
+
+def results_markdown(suite: str, results: dict) -> str:
+    t = results["tables"]
+    s = results["settings"]
+    lines = [f"# `{suite}` suite results", "",
+             f"Command: `{results.get('command') or 'hmr-studio evaluate ' + suite}`  ",
+             f"Seed {s['seed']}, {'quick subset' if s['quick'] else 'full suite'}, S = {s['num_samples']} samples, "
+             f"detectors: {', '.join(s['detectors'])}; hmr-studio {results['versions'].get('hmr-studio')}, "
+             f"torch {results['versions'].get('torch')}, bpy {results['versions'].get('bpy')}, anny {results['versions'].get('anny')}.  ",
+             f"Cases run in {results['time']['cases_total_s'] / 60:.1f} CPU-min "
+             f"(this invocation {results['time']['this_run_s'] / 60:.1f} min wall).", ""]
+    for det, c in results["counts"].items():
+        lines.append(f"- {det}: {c['ok']} cases ok, {c['skipped']} skipped (robot could not take the view), {c['failed']} failed")
+    if suite == "occlusion":
+        for det, tab in t.items():
+            lines += ["", f"## Table I analogue — detector: {det}", "",
+                      "MPJPE and PA-MPJPE [mm], mean [95 % bootstrap CI over cases]; the paper's ProHMR rows on 3DPW-OC beside.",
+                      "", "| method | n | MPJPE | PA-MPJPE | paper MPJPE | paper PA-MPJPE |", "|---|---|---|---|---|---|"]
+            for r in tab["table1"]:
+                mp, pa = r["mpjpe_mm"], r["pa_mpjpe_mm"]
+                lines.append(f"| {'camera only' if r['method'] == 'camera' else r['method']} | {r['n']} | "
+                             f"{_f(mp['mean'])} [{_f(mp['lo'])}, {_f(mp['hi'])}] | {_f(pa['mean'])} [{_f(pa['lo'])}, {_f(pa['hi'])}] | "
+                             f"{_f(r['paper_mpjpe_mm'])} | {_f(r['paper_pa_mpjpe_mm'])} |")
+            lines += ["", "By kind of case (MPJPE [mm], means):", "",
+                      "| group | occluder | cases | truncation (joints out of frame) | person found | camera only | AM+SF n=30 |",
+                      "|---|---|---|---|---|---|---|"]
+            for b in tab["by_kind"]:
+                lines.append(f"| {b['group']} | {b['occluder']} | {b['n']} | {100 * b['truncation']:.0f} % | {b['person_found']} | "
+                             f"{_f(b['camera_mpjpe_mm'])} | {_f(b['am_sf_mpjpe_mm'])} |")
+    else:
+        for det, tab in t.items():
+            for g, rows in tab.items():
+                if g == "scenario":
+                    continue
+                lines += ["", f"## {suite}: {g} poses — detector: {det}", "",
+                          "Absolute Euclidean error [mm] (no translation alignment), mean over episodes; the paper's "
+                          "ProHMR rows (real HSR, EasyMocap ground truth) in brackets." if g in PAPER_ROBOT and suite == "robot"
+                          else "Absolute Euclidean error [mm] (no translation alignment), mean over episodes.", "",
+                          "| row | camera | touch | LiDAR | " + " | ".join(COLUMNS) + " | All 95 % CI | PA-MPJPE |",
+                          "|---|---|---|---|" + "---|" * len(COLUMNS) + "---|---|"]
+                for r in rows:
+                    cells = []
+                    for c in COLUMNS:
+                        cell = _f(r["errors_mm"][c])
+                        if r["paper_mm"] and suite == "robot":
+                            cell += f" ({_f(r['paper_mm'][c])})"
+                        cells.append(cell)
+                    ci = r["all_ci"]
+                    sens = " | ".join("✓" if x else "" for x in r["sensors"])
+                    lines.append(f"| {r['label']} (n={r['n']}) | {sens} | " + " | ".join(cells)
+                                 + f" | [{_f(ci['lo'])}, {_f(ci['hi'])}] | {_f(r['pa_mpjpe_mm'])} |")
+            sc = tab.get("scenario")
+            if sc:
+                lines += ["", f"Scenario facts ({det}): {sc['episodes']} episodes; LiDAR: "
+                          f"{sc['episodes_with_legs_accepted']} episodes with a leg accepted, {sc['blanket_clusters']} clusters "
+                          f"on the blanket ({sc['blanket_clusters_accepted']} accepted), {sc['accepted_not_human']} accepted "
+                          f"clusters not on the person; touch: {sc['contacts_ok']}/{sc['contacts_tried']} contacts "
+                          f"({sc['contacts_on_blanket']} felt the blanket); chosen views: {', '.join(sc['chosen_views'])}."]
+    lines += _timing_md(results["timing"])
+    f = findings(suite, t)
+    if f:
+        lines += ["", "## The paper's findings, on these numbers", "", "| finding | detector | group | holds | detail |",
+                  "|---|---|---|---|---|"]
+        for x in f:
+            lines.append(f"| {x['claim']} | {x['detector']} | {x.get('group', '')} | {'yes' if x['holds'] else 'NO'} | {x['detail']} |")
+    if results.get("figures"):
+        lines += ["", "## Figures", ""] + [f"![{p}]({p})" for p in results["figures"]]
+    return "\n".join(lines) + "\n"
+
+
+def headline(suite: str, results: dict) -> str:
+    t = results["tables"]
+    parts = []
+    for det, tab in t.items():
+        if suite == "occlusion":
+            rows = {(r["method"], r["n"]): r["mpjpe_mm"]["mean"] for r in tab["table1"]}
+            parts.append(f"{det}: MPJPE camera {_f(rows.get(('camera', 0)))} -> AM+SF n=30 {_f(rows.get(('AM+SF', 30)))} mm "
+                         f"(RM+SF {_f(rows.get(('RM+SF', 30)))}, AM+CS {_f(rows.get(('AM+CS', 30)))})")
+        else:
+            for g, rows in tab.items():
+                if g == "scenario" or not rows:
+                    continue
+                by = {r["row"]: r["errors_mm"]["All"] for r in rows}
+                parts.append(f"{det} {g}: All " + " -> ".join(f"{_f(by[k])}" for k, _ in ROWS if k in by) + " mm")
+    return "; ".join(parts)

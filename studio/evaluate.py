@@ -1,0 +1,472 @@
+"""``hmr-studio evaluate SUITE``: run a suite's cases against the studio and write its results.
+
+Layout of ``DIR``::
+
+    DIR/run.json                        the run's settings (a rerun with other settings is refused)
+    DIR/cases/<detector>/<case>.json    one record per case, written atomically when it is done
+    DIR/results.json                    every number (tables, per-case rows), seeds, versions, time
+    DIR/results.md                      the tables laid out like the paper's, the paper's beside ours
+    DIR/figures/*.png                   error against n, per-joint bars, best/worst Blender renders
+
+Resumable: a rerun skips the cases whose record exists, so an interrupted run gives the same
+result as an uninterrupted one. Deterministic: every case is a pure function of (suite, index,
+seed) and runs with one torch thread, whatever ``--workers`` is.
+
+Worlds: the simulated detector reads the ground truth, so its cases run on
+:class:`studio.sim_world.SimWorld` (ray casts, no RGB); BlazePose needs pixels, so its cases run on
+:class:`studio.world.BlenderWorld` (Cycles). Worker processes (``--workers K``) are spawned and
+replaced after ``MAX_CASES_PER_WORKER`` cases (Blender's memory grows over long loops).
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import multiprocessing
+import pathlib
+import platform
+import sys
+import time
+import traceback
+
+import numpy as np
+
+RUN_FORMAT = 1
+MAX_CASES_PER_WORKER = 12
+DETECTORS = ("simulated", "blazepose")
+
+
+class RunError(ValueError):
+    """Bad settings or a directory holding another run (one line, names the key and value)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+    suite: str
+    quick: bool = False
+    detectors: tuple[str, ...] = ("simulated",)
+    seed: int = 0
+    num_samples: int = 64
+    touches: int = 3
+    all_starts: bool = False
+    limit: int | None = None
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["detectors"] = list(self.detectors)
+        d["format"] = RUN_FORMAT
+        return d
+
+    @property
+    def indices(self) -> list[int]:
+        from pipeline.evaluation.cases import suite_indices
+
+        idx = suite_indices(self.suite, self.quick, self.all_starts)
+        return idx if self.limit is None else idx[: self.limit]
+
+
+# ---------------------------------------------------------------------------------------------- per process
+
+_CACHE: dict = {}
+
+
+def _model():
+    if "model" not in _CACHE:
+        from pipeline.body_model import BodyModel
+
+        _CACHE["model"] = BodyModel()
+    return _CACHE["model"]
+
+
+def _estimator(group: str):
+    key = ("estimator", group)
+    if key not in _CACHE:
+        from pipeline.estimator import CameraEstimator
+        from pipeline.pose_prior import default_pose_prior
+
+        _CACHE[key] = CameraEstimator(_model(), prior=default_pose_prior(group))
+    return _CACHE[key]
+
+
+def _detector(name: str, seed: int):
+    if name == "simulated":
+        from pipeline.simulated_detector import SimulatedDetector
+
+        return SimulatedDetector(seed=seed)
+    if "blazepose" not in _CACHE:
+        from pipeline.blazepose import BlazePoseDetector
+
+        _CACHE["blazepose"] = BlazePoseDetector()
+    return _CACHE["blazepose"]
+
+
+def _build(cfg: RunConfig, index: int):
+    """The case (first reachable attempt) and its resolved scene, or (case, None, reasons)."""
+    from pipeline.evaluation.cases import MAX_ATTEMPTS, make_case
+    from pipeline.scene_spec import SpecError
+    from studio.scene_build import build_resolved
+
+    reasons = []
+    case = None
+    for attempt in range(MAX_ATTEMPTS[cfg.suite]):
+        case = make_case(cfg.suite, index, cfg.seed, attempt, cfg.all_starts)
+        try:
+            return case, build_resolved(case.spec, _model(), source=case.case_id), reasons
+        except SpecError as e:
+            reasons.append(str(e))
+    return case, None, reasons
+
+
+def _world(resolved, detector: str):
+    if detector == "blazepose":
+        from studio.world import BlenderWorld
+
+        return BlenderWorld(resolved, _model())
+    from studio.sim_world import SimWorld
+
+    return SimWorld(resolved, _model())
+
+
+def image_stats(obs) -> dict:
+    """Truncation and occlusion of one view: joints in frame / visible, occluded among those in
+    frame, visible vertices, pixels of the person and of the robot."""
+    from pipeline.ground_truth import INSTANCE_IDS
+
+    j = obs.joints
+    n = len(j.in_frame)
+    inf = int(j.in_frame.sum())
+    inst = obs.gt.instance
+    return {"joints_in_frame": inf, "joints_visible": int(j.visible.sum()), "num_joints": n,
+            "truncation": 1.0 - inf / n, "occlusion": float((j.in_frame & j.occluded).sum() / max(inf, 1)),
+            "visible_vertex_fraction": float(np.mean(obs.vertex_visibility)),
+            "person_pixels": int((inst == INSTANCE_IDS["human"]).sum()),
+            "robot_pixels": int((inst == INSTANCE_IDS["robot"]).sum())}
+
+
+def _arm_in_view(world, resolved, view: str, rng: np.random.Generator):
+    """Pose the robot's arm reaching for a visible body point (base and head fixed: the camera
+    does not move) so that the arm occludes part of the person; the pose with the most robot
+    pixels over up to 16 tries. Returns (observation, info)."""
+    from pipeline.active_measurement import vertex_normals
+
+    state0 = resolved.robot_states[view]
+    camera = resolved.cameras[view]
+    obs0 = world.observe(camera)
+    visible = np.flatnonzero(obs0.vertex_visibility)
+    verts = resolved.human_vertices
+    normals = vertex_normals(verts, resolved.meshes[resolved.human_index].faces)
+    arm = tuple(world.robot.config.touch_free_joints)
+    best = (obs0, {"arm_posed": False, "tries": 0})
+    for k in range(16 if len(visible) else 0):
+        i = int(visible[rng.integers(len(visible))])
+        _, ik = world.touch(verts[i], -normals[i], rng, state=state0, free_joints=arm)
+        if not ik.success:
+            continue
+        world.set_robot_state(ik.state)
+        obs = world.observe(camera)
+        px = int((obs.gt.instance == 2).sum())
+        if px > best[1].get("robot_pixels", -1):
+            best = (obs, {"arm_posed": True, "tries": k + 1, "target_vertex": i, "robot_pixels": px})
+        if px > 0.03 * obs.gt.instance.size:
+            break
+    world.set_robot_state(state0)
+    return best
+
+
+def _run_occlusion(case, resolved, world, detector_name: str, cfg: RunConfig) -> dict:
+    from pipeline.closed_loop import observation_evidence
+    from pipeline.evaluation import occlusion
+    from pipeline.evaluation.episodes import params_record
+
+    view = case.spec.views[0].name
+    rng = np.random.default_rng([case.spec.seed, 77])
+    arm = None
+    if case.occluder == "arm":
+        obs, arm = _arm_in_view(world, resolved, view, rng)
+    else:
+        obs = world.observe_view(view)
+    ev, det = observation_evidence(obs, _detector(detector_name, case.spec.seed))
+    support = "floor" if resolved.spec.human.support == "floor" else None
+    t = time.perf_counter()
+    dist = _estimator(case.group).fit(ev, support_hint=support, num_samples=cfg.num_samples, seed=case.spec.seed)
+    fit_s = time.perf_counter() - t
+    res = occlusion.evaluate_case(_model(), dist, resolved.human_vertices, resolved.body.joints[0].double().numpy(),
+                                  seed=case.spec.seed)
+    out = res.to_dict()
+    out["timings"]["fit_s"] = [fit_s]
+    return {"rows": out["rows"], "timings": out["timings"], "chosen": out["chosen"], "image": image_stats(obs),
+            "arm": arm, "detection": {"name": det.detector, "person_found": bool(det.person_found),
+                                     "keypoints": int((np.asarray(det.confidence) > 0).sum()), "message": det.message},
+            "camera_ml": params_record(dist.ml), "final_ml": params_record(res.final_ml)}
+
+
+def _run_episode(case, resolved, world, detector_name: str, cfg: RunConfig) -> dict:
+    from pipeline.closed_loop import ClosedLoop, LoopConfig
+    from pipeline.evaluation.episodes import episode_record
+    from pipeline.scene_robot import assist_trajectory
+
+    view = case.spec.views[0].name
+    support = "floor" if resolved.spec.human.support == "floor" else None
+    loop_cfg = LoopConfig(num_samples=cfg.num_samples, num_touches=cfg.touches, touch_base="free",
+                          support_hint=support, seed=case.spec.seed, lidar_only_stage=True)
+    loop = ClosedLoop(_model(), _estimator(case.group), loop_cfg)
+    path = assist_trajectory(resolved) if resolved.spec.assist.enabled else None
+    ep = loop.run(world, _detector(detector_name, case.spec.seed), resolved.robot_states[view], touch_path=path)
+    rec = episode_record(ep, resolved.body.joints[0].double().numpy())
+    rec["image"] = image_stats(ep.observations["initial"])
+    if "camera" in ep.observations:
+        rec["image_chosen"] = image_stats(ep.observations["camera"])
+    if path is not None:
+        rec["loop"]["trajectory_waypoints"] = int(len(path[0]))
+    return rec
+
+
+def run_case(cfg_dict: dict, index: int, detector: str) -> dict:
+    """One case, start to end (top-level, so worker processes can run it). Never raises: a case
+    that fails is a record with ``status`` "failed" and the error."""
+    import torch
+
+    cfg = RunConfig(**{k: (tuple(v) if k == "detectors" else v) for k, v in cfg_dict.items() if k != "format"})
+    torch.set_num_threads(1)  # the same numbers whatever the worker count
+    t0 = time.perf_counter()
+    case = None
+    try:
+        case, resolved, reasons = _build(cfg, index)
+        if resolved is None:
+            return {"index": index, "detector": detector, "case": case.to_dict(), "status": "skipped",
+                    "reason": reasons[-1], "attempts": len(reasons), "seconds": time.perf_counter() - t0}
+        world = _world(resolved, detector)
+        body = _run_occlusion(case, resolved, world, detector, cfg) if cfg.suite == "occlusion" else \
+            _run_episode(case, resolved, world, detector, cfg)
+        blanket = resolved.extras.get("blanket")
+        rec = {"index": index, "detector": detector, "case": case.to_dict(), "status": "ok", **body,
+               "subject": _subject_info(resolved), "attempts": len(reasons) + 1}
+        if blanket is not None:
+            rec["blanket"] = {"max_penetration_mm": 1000 * blanket["after_fix"]["max_penetration_m"],
+                              "simulation_s": blanket["seconds"]["total"], "cached": bool(blanket.get("cached"))}
+        rec["seconds"] = time.perf_counter() - t0
+        return rec
+    except Exception as e:  # recorded, the run goes on
+        return {"index": index, "detector": detector, "case": None if case is None else case.to_dict(),
+                "status": "failed", "reason": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc(limit=6),
+                "seconds": time.perf_counter() - t0}
+
+
+def _subject_info(resolved) -> dict:
+    from pipeline.samplers import measure_body
+
+    h, m = measure_body(resolved.params.phenotype[0].double(), _model())
+    return {"height_m": float(h), "mass_kg": float(m)}
+
+
+def _run_case_star(args):
+    return run_case(*args)
+
+
+# ---------------------------------------------------------------------------------------------- the run
+
+def case_path(out: pathlib.Path, detector: str, index: int, suite: str) -> pathlib.Path:
+    prefix = {"occlusion": "occ", "robot": "rob", "blanket": "bla", "standing-aid": "aid"}[suite]
+    return out / "cases" / detector / f"{prefix}{index:04d}.json"
+
+
+def check_out_dir(out: pathlib.Path, cfg: RunConfig) -> None:
+    """Refuse a directory that holds a run with other settings (naming the first differing key)."""
+    if out.exists() and not out.is_dir():
+        raise RunError(f"--out: {out} exists and is not a directory (got {str(out)!r})")
+    p = out / "run.json"
+    if p.exists():
+        try:
+            old = json.loads(p.read_text())
+        except json.JSONDecodeError as e:
+            raise RunError(f"{p}: not valid JSON ({e}); remove it or use another --out") from None
+        new = cfg.to_dict()
+        for k in sorted(set(old) | set(new)):
+            if old.get(k) != new.get(k):
+                raise RunError(f"--out: {out} holds a run with other settings: {k} was {old.get(k)!r}, now "
+                               f"{new.get(k)!r}; use another --out (got {str(out)!r})")
+
+
+def run_suite(cfg: RunConfig, out: pathlib.Path, workers: int = 1, progress=print, figures: bool = True,
+              renders: bool = True, command: str = "") -> dict:
+    """Run (or resume) every case of ``cfg`` and write the results; returns results.json's content."""
+    from studio import dataset_writer as dw
+
+    out = pathlib.Path(out)
+    check_out_dir(out, cfg)
+    out.mkdir(parents=True, exist_ok=True)
+    dw.atomic_write_bytes(out / "run.json", dw.json_bytes(cfg.to_dict()))
+    t_start = time.perf_counter()
+    todo = [(d, i) for d in cfg.detectors for i in cfg.indices if not case_path(out, d, i, cfg.suite).exists()]
+    done0 = len(cfg.detectors) * len(cfg.indices) - len(todo)
+    if done0:
+        progress(f"{cfg.suite}: {done0} cases already done, {len(todo)} to run")
+    total = len(todo)
+    t0 = time.perf_counter()
+
+    def store(rec: dict, k: int) -> None:
+        path = case_path(out, rec["detector"], rec["index"], cfg.suite)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        dw.atomic_write_bytes(path, dw.json_bytes(rec))
+        el = time.perf_counter() - t0
+        rate = k / el if el > 0 else 0.0
+        eta = (total - k) / rate if rate > 0 else float("nan")
+        summary = _one_line(rec)
+        progress(f"[{k}/{total}] {rec['detector']} {path.stem}: {rec['status']} {summary} "
+                 f"({rec['seconds']:.0f} s; {60 * rate:.1f} cases/min, ETA {eta / 60:.1f} min)")
+
+    args = [(cfg.to_dict(), i, d) for d, i in todo]
+    if workers <= 1 or len(args) <= 1:
+        for k, a in enumerate(args, 1):
+            store(run_case(*a), k)
+    else:
+        ctx = multiprocessing.get_context("spawn")
+        with ctx.Pool(min(workers, len(args)), maxtasksperchild=MAX_CASES_PER_WORKER) as pool:
+            for k, rec in enumerate(pool.imap_unordered(_run_case_star, args), 1):
+                store(rec, k)
+    run_s = time.perf_counter() - t_start
+    return finish(cfg, out, run_s, progress, figures=figures, renders=renders, command=command)
+
+
+def _one_line(rec: dict) -> str:
+    if rec["status"] != "ok":
+        return f"({rec.get('reason', '')[:160]})"
+    rows = rec["rows"]
+    if "AM+SF" in rows:
+        last = max(rows["AM+SF"], key=int)
+        return f"MPJPE camera {rows['camera']['mpjpe_mm']:.0f} -> AM+SF n={last} {rows['AM+SF'][last]['mpjpe_mm']:.0f} mm"
+    return (f"All {rows['camera_start']['errors_mm']['All']:.0f} -> {rows['active_camera']['errors_mm']['All']:.0f} -> "
+            f"{rows['touch_lidar']['errors_mm']['All']:.0f} mm")
+
+
+def load_cases(cfg: RunConfig, out: pathlib.Path) -> dict[str, list[dict]]:
+    recs: dict[str, list[dict]] = {}
+    for d in cfg.detectors:
+        recs[d] = []
+        for i in cfg.indices:
+            p = case_path(out, d, i, cfg.suite)
+            if p.exists():
+                recs[d].append(json.loads(p.read_text()))
+    return recs
+
+
+def versions() -> dict:
+    import importlib.metadata as md
+
+    out = {"python": platform.python_version(), "platform": platform.platform()}
+    for name in ("hmr-studio", "torch", "bpy", "anny", "numpy", "scipy", "embreex", "mediapipe"):
+        try:
+            out[name] = md.version(name)
+        except md.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def finish(cfg: RunConfig, out: pathlib.Path, run_s: float, progress=print, figures: bool = True,
+           renders: bool = True, command: str = "") -> dict:
+    """Aggregate the case records into results.json, results.md and figures (from disk, so the
+    result is the same after a resume)."""
+    from pipeline.evaluation import tables
+    from studio import dataset_writer as dw
+
+    recs = load_cases(cfg, out)
+    summary = tables.summarise(cfg.suite, recs)
+    results = {
+        "suite": cfg.suite, "command": command, "settings": cfg.to_dict(), "versions": versions(),
+        "tables": summary["tables"], "timing": summary["timing"], "counts": summary["counts"],
+        "cases": summary["cases"], "time": {"this_run_s": run_s,
+                                            "cases_total_s": float(sum(r.get("seconds", 0.0) for rs in recs.values() for r in rs))},
+    }
+    fig_dir = out / "figures"
+    fig_list: list[str] = []
+    if figures:
+        from pipeline.evaluation import figures as figs
+
+        fig_list += figs.suite_figures(cfg.suite, summary, recs, fig_dir)
+    if renders:
+        try:
+            fig_list += qualitative_renders(cfg, recs, fig_dir, progress)
+        except Exception as e:  # figures are extras; the numbers are written regardless
+            progress(f"qualitative renders failed: {type(e).__name__}: {e}")
+    results["figures"] = sorted(str(pathlib.Path(f).relative_to(out)) for f in fig_list)
+    dw.atomic_write_bytes(out / "results.json", dw.json_bytes(results))
+    md = tables.results_markdown(cfg.suite, results)
+    dw.atomic_write_bytes(out / "results.md", md.encode())
+    progress(f"wrote {out / 'results.json'} and {out / 'results.md'}")
+    return results
+
+
+# ---------------------------------------------------------------------------------------------- renders
+
+def _score(rec: dict, suite: str) -> float:
+    rows = rec["rows"]
+    if suite == "occlusion":
+        return rows["AM+SF"][max(rows["AM+SF"], key=int)]["mpjpe_mm"]
+    return rows["touch_lidar"]["errors_mm"]["All"]
+
+
+def qualitative_renders(cfg: RunConfig, recs: dict, fig_dir: pathlib.Path, progress=print) -> list[str]:
+    """Blender renders of the ground truth (grey) against the estimate (orange) for the best and
+    the worst case of the first detector: the camera's own view and a view from 2.2 m."""
+    from pipeline.evaluation.episodes import params_from_record
+    from studio.render_compare import render_comparison
+
+    ok = [r for r in recs.get(cfg.detectors[0], []) if r["status"] == "ok"]
+    if not ok:
+        return []
+    ok.sort(key=lambda r: _score(r, cfg.suite))
+    picks = [("best", ok[0]), ("worst", ok[-1])] if len(ok) > 1 else [("best", ok[0])]
+    files = []
+    for label, rec in picks:
+        case, resolved, _ = _build(cfg, rec["index"])
+        est = params_from_record(rec["final_ml"])
+        path = fig_dir / f"{label}_{case.case_id}.png"
+        render_comparison(path, resolved, _model(), est, title=f"{label}: {case.case_id} ({_score(rec, cfg.suite):.0f} mm)")
+        files.append(str(path))
+        progress(f"rendered {path}")
+    return files
+
+
+def main_evaluate(args) -> int:
+    """The CLI's ``evaluate`` command (arguments from ``studio.cli``)."""
+    from pipeline.evaluation.cases import SUITES
+
+    if args.suite not in SUITES:
+        print(f"hmr-studio: error: evaluate: unknown suite {args.suite!r}; expected one of {', '.join(SUITES)}",
+              file=sys.stderr)
+        return 2
+    dets = tuple(DETECTORS) if args.detector == "both" else (args.detector,)
+    try:
+        if args.workers < 1:
+            raise RunError(f"--workers: must be >= 1 (got {args.workers})")
+        if args.num_samples < 2:
+            raise RunError(f"--num-samples: must be >= 2 (got {args.num_samples})")
+        if args.limit is not None and args.limit < 1:
+            raise RunError(f"--limit: must be >= 1 (got {args.limit})")
+        if args.seed < 0:
+            raise RunError(f"--seed: must be >= 0 (got {args.seed})")
+        if args.touches < 0:
+            raise RunError(f"--touches: must be >= 0 (got {args.touches})")
+        if "blazepose" in dets:
+            try:
+                import mediapipe  # noqa: F401
+            except ImportError as e:
+                raise RunError(f"--detector {args.detector}: BlazePose needs the optional extra "
+                               f"(HMR_EXTRAS=blazepose bash scripts/setup.sh): {e}") from None
+        cfg = RunConfig(args.suite, args.quick, dets, args.seed, args.num_samples, args.touches, args.all_starts,
+                        args.limit)
+        check_out_dir(pathlib.Path(args.out), cfg)
+    except RunError as e:
+        print(f"hmr-studio: error: {e}", file=sys.stderr)
+        return 2
+    t0 = time.perf_counter()
+
+    def progress(msg: str) -> None:
+        print(f"[{time.perf_counter() - t0:7.1f} s] {msg}", flush=True)
+
+    results = run_suite(cfg, pathlib.Path(args.out), args.workers, progress, figures=not args.no_figures,
+                        renders=not args.no_figures, command="hmr-studio " + " ".join(sys.argv[1:]))
+    from pipeline.evaluation.tables import headline
+
+    print(headline(cfg.suite, results))
+    c = results["counts"]
+    return 0 if all(v.get("failed", 0) == 0 for v in c.values()) else 1
