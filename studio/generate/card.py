@@ -152,7 +152,9 @@ def card_text(cfg: GenerateConfig, seed: int, num: int, rows: list[dict], failed
         f"| not made yet | {missing} |",
     ]
     L += [f"| preset {k} | {presets[k]} |" for k in sorted(presets)]
-    L += [f"| occluder {k} | {occl[k]} |" for k in sorted(occl)]
+    names = {"blanket": "blanket", "side_table": "side table", "robot_arm_raised": "robot arm raised",
+             "furniture_support": "on a chair or bed"}
+    L += [f"| occluder: {names.get(k, k)} | {occl[k]} |" for k in sorted(occl)]
     if n:
         L += [f"| keypoints visible (v=2) / occluded (v=1) / outside (v=0) | {int((vis == 2).sum())} / "
               f"{int((vis == 1).sum())} / {int((vis == 0).sum())} |",

@@ -70,6 +70,8 @@ def options_from_args(args):
     from studio.generate.run import DEFAULT_MAX_SAMPLES_PER_WORKER, GenerateOptions
 
     num = _int("--num", args.num, 1)
+    if num > 10**8:
+        raise UsageError(f"--num: at most 100000000 samples (8-digit sample folders) (got {args.num!r})")
     seed = _int("--seed", args.seed, 0)
     if seed >= 2**63:
         raise UsageError(f"--seed: must be < 2**63 (got {args.seed!r})")

@@ -20,6 +20,7 @@ import collections
 import concurrent.futures as cf
 import multiprocessing
 import os
+import sys
 from typing import Callable, Iterable
 
 from studio.generate.tasks import SampleResult, SampleTask
@@ -44,7 +45,8 @@ class LocalEngine:
 
     name = "local"
 
-    def __init__(self, workers: int, max_samples_per_worker: int, crash_retries: int, quiet: bool = True):
+    def __init__(self, workers: int, max_samples_per_worker: int, crash_retries: int, quiet: bool = True, log=None):
+        self.log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
         self.workers = workers
         self.max_samples_per_worker = max_samples_per_worker
         self.crash_retries = crash_retries
@@ -88,6 +90,9 @@ class LocalEngine:
                     queue.appendleft(t)
                 else:
                     self._collect(t, f, on_result, suspects, lost)
+            if lost:
+                self.log(f"generate: a worker process died; pool restarted, samples "
+                         f"{', '.join(str(t.index) for t in sorted(lost, key=lambda t: t.index))} re-run one at a time")
             for t in sorted(lost, key=lambda t: t.index, reverse=True):
                 crashes[t.index] += 1
                 if crashes[t.index] > self.crash_retries:

@@ -23,7 +23,6 @@ from __future__ import annotations
 import dataclasses
 import os
 import resource
-import sys
 import threading
 import time
 
