@@ -39,6 +39,8 @@ from pipeline.metrics import error_table
 
 # touch candidates must lie this far from the robot's map (floor, furniture) [m]
 MAP_CLEARANCE_M = 0.04
+# a contact this close to the map felt the floor or furniture, not the person: it is not fused [m]
+MAP_CONTACT_M = 0.03
 
 
 @dataclasses.dataclass(frozen=True)
@@ -279,13 +281,17 @@ class ClosedLoop:
             touch_free = free if touch_path is None else ("base_x", "base_y", "base_yaw") + arm
             contact, ik = world.touch(choice.point, choice.approach, rng, state=camera_state, free_joints=touch_free)
             tried = np.concatenate([tried, choice.point[None]])
-            contacts.append({"vertex": int(choice.vertex), "target": choice.point.tolist(), "contact": contact})
-            self.progress(f"touch {k + 1}: vertex {choice.vertex}: {contact.reason}")
-            if not contact.success:
+            on_map = bool(contact.success) and self._on_map(world, contact.point)
+            contacts.append({"vertex": int(choice.vertex), "target": choice.point.tolist(), "contact": contact,
+                             "on_map": on_map})
+            self.progress(f"touch {k + 1}: vertex {choice.vertex}: {contact.reason}"
+                          + (" on the map (floor or furniture): not the person, not fused" if on_map else ""))
+            if not contact.success or on_map:
                 continue
             measurements = _append(measurements, contact.point[None], "touch", 0.02)
             dist = self._fuse(image_dist, measurements, timings)
-        stages.append(_stage("touch", self.model, dist, {"num_contacts": int(sum(c["contact"].success for c in contacts))}, t0))
+        stages.append(_stage("touch", self.model, dist, {"num_contacts": int(sum(c["contact"].success and not c["on_map"]
+                                                                                 for c in contacts))}, t0))
 
         # 4. LiDAR from the camera step's base
         scan = legs = None
@@ -369,6 +375,18 @@ class ClosedLoop:
             return None
         return TouchChoice(vertex=best[0], point=best[1], approach=a, score=float(best_score),
                            reason="waypoint of the task trajectory", evaluated=len(waypoints))
+
+    def _on_map(self, world, point: np.ndarray) -> bool:
+        """Whether a contact lies on the robot's map (floor, furniture; not the blanket, through
+        which the hand feels the body): the hand touched the support, not the person."""
+        _, clear_obs = self._map_obstacles(world)
+        p = np.asarray(point, dtype=np.float64).reshape(1, 3)
+        if clear_obs.floor_z is not None and p[0, 2] < clear_obs.floor_z + MAP_CONTACT_M:
+            return True
+        if clear_obs.tree is not None:
+            d, _ = clear_obs.tree.query(p, k=1, distance_upper_bound=MAP_CONTACT_M)
+            return bool(d[0] <= MAP_CONTACT_M)
+        return False
 
     def _map_obstacles(self, world):
         """The robot's map as IK obstacles, and the map without the blanket (through a blanket the

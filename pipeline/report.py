@@ -215,7 +215,8 @@ def write_episode_report(out, episode, gt_joints: np.ndarray, gt_vertices: np.nd
     metrics["wall_time_s"] = float(wall_s)
     metrics["meta"] = meta
     metrics["contacts"] = [
-        {"vertex": c["vertex"], "target": c["target"], **c["contact"].to_dict()} for c in episode.contacts
+        {"vertex": c["vertex"], "target": c["target"], "on_map": bool(c.get("on_map", False)), **c["contact"].to_dict()}
+        for c in episode.contacts
     ]
     if episode.view_candidates:
         metrics["views"] = [
@@ -261,7 +262,7 @@ def write_episode_report(out, episode, gt_joints: np.ndarray, gt_vertices: np.nd
     if episode.view_candidates and episode.view_chosen is not None:
         lines.append(f"Chosen viewpoint: **{metrics['view_chosen']}** "
                      f"({int(np.sum(episode.view_reachable))}/{len(episode.view_candidates)} candidates reachable).")
-    n_ok = sum(c["contact"].success for c in episode.contacts)
+    n_ok = sum(c["contact"].success and not c.get("on_map", False) for c in episode.contacts)
     lines.append(f"Touches: {n_ok}/{len(episode.contacts)} contacts. "
                  f"LiDAR leg points: {0 if episode.legs is None else int(episode.legs.leg_mask.sum())}.")
     lines.append("")

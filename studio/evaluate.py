@@ -142,32 +142,40 @@ def image_stats(obs) -> dict:
             "robot_pixels": int((inst == INSTANCE_IDS["robot"]).sum())}
 
 
-def _arm_in_view(world, resolved, view: str, rng: np.random.Generator):
-    """Pose the robot's arm reaching for a visible body point (base and head fixed: the camera
-    does not move) so that the arm occludes part of the person; the pose with the most robot
-    pixels over up to 16 tries. Returns (observation, info)."""
-    from pipeline.active_measurement import vertex_normals
+ARM_VIEW_FRACTION = (0.04, 0.35)  # the arm occludes this share of the image (target: the middle)
 
+
+def _arm_in_view(world, resolved, view: str, rng: np.random.Generator, tries: int = 40):
+    """Raise the robot's arm into its own camera's view (base, lift and head fixed: the camera does
+    not move): random arm joint values within the limits (flex, roll, wrist), kept when the arm is
+    free of collisions (person, furniture, itself) and covers ``ARM_VIEW_FRACTION`` of the image;
+    the pose nearest the middle of that range. Returns (observation, info)."""
+    from pipeline.ground_truth import INSTANCE_IDS
+    from pipeline.robot.collision import check
+
+    robot = world.robot
     state0 = resolved.robot_states[view]
     camera = resolved.cameras[view]
-    obs0 = world.observe(camera)
-    visible = np.flatnonzero(obs0.vertex_visibility)
-    verts = resolved.human_vertices
-    normals = vertex_normals(verts, resolved.meshes[resolved.human_index].faces)
-    arm = tuple(world.robot.config.touch_free_joints)
-    best = (obs0, {"arm_posed": False, "tries": 0})
-    for k in range(16 if len(visible) else 0):
-        i = int(visible[rng.integers(len(visible))])
-        _, ik = world.touch(verts[i], -normals[i], rng, state=state0, free_joints=arm)
-        if not ik.success:
+    lift = robot.config.touch_free_joints[0] if "lift" in robot.config.touch_free_joints[0] else None
+    joints = [j for j in robot.config.touch_free_joints if j != lift]
+    lo, hi = ARM_VIEW_FRACTION
+    want = 0.5 * (lo + hi)
+    best = None
+    for k in range(tries):
+        q = {j: float(rng.uniform(*robot.limits[j])) for j in joints}
+        state = state0.with_(**q)
+        if check(robot, state, world.obstacles()):
             continue
-        world.set_robot_state(ik.state)
+        world.set_robot_state(state)
         obs = world.observe(camera)
-        px = int((obs.gt.instance == 2).sum())
-        if px > best[1].get("robot_pixels", -1):
-            best = (obs, {"arm_posed": True, "tries": k + 1, "target_vertex": i, "robot_pixels": px})
-        if px > 0.03 * obs.gt.instance.size:
-            break
+        frac = float((obs.gt.instance == INSTANCE_IDS["robot"]).mean())
+        if lo <= frac <= hi and (best is None or abs(frac - want) < abs(best[1]["robot_fraction"] - want)):
+            best = (obs, {"arm_posed": True, "tries": k + 1, "robot_fraction": frac, "joints": q})
+            if abs(frac - want) < 0.05:
+                break
+    if best is None:
+        world.set_robot_state(state0)
+        return world.observe(camera), {"arm_posed": False, "tries": tries, "robot_fraction": 0.0}
     world.set_robot_state(state0)
     return best
 

@@ -51,8 +51,11 @@ class SimWorld:
         self.geometry = scene_with_robot(self.resolved, state)
 
     def obstacles(self):
+        """The IK's collision obstacles: the person, furniture, blanket, floor and walls (cached)."""
         from pipeline.scene_robot import obstacles_for
 
+        if self._obstacles is None:
+            self._obstacles = obstacles_for(self.resolved)
         return self._obstacles
 
     def plan_view(self, eye: np.ndarray, target: np.ndarray):

@@ -73,7 +73,8 @@ def episode_record(episode, gt_joints: np.ndarray) -> dict:
     stages = {s.name: s for s in episode.stages}
     rows = {row: error_table(stages[stage].joints, gt_joints) for row, stage in ROWS if stage in stages}
     cam = stages["camera"].info
-    contacts = [{"vertex": c["vertex"], "success": bool(c["contact"].success), "reason": c["contact"].reason,
+    contacts = [{"vertex": c["vertex"], "success": bool(c["contact"].success) and not c.get("on_map", False),
+                 "on_map": bool(c.get("on_map", False)), "reason": c["contact"].reason,
                  "what": getattr(c["contact"], "hit_instance", None)} for c in episode.contacts]
     for c in contacts:
         if c["what"] is not None:

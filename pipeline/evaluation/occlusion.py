@@ -11,11 +11,12 @@ estimate and of the ground truth are the same body point. Rows:
   fusion (SF).
 - ``AM+CS``: the n most uncertain vertices of the image posterior (greedy argmax σ_i with a 5 cm
   exclusion around those already chosen; CS leaves σ unchanged, so they are chosen at once).
-- ``AM+SF``: one placement at a time in rounds that end at n = 3, 5, 10, 30: each round chooses its
-  vertices by argmax σ_i of the distribution fused with all measurements so far (σ is recomputed
-  after every round, i.e. after the 3rd, 5th and 10th measurement; within a round the 5 cm
-  exclusion spreads the choices). Choosing strictly one vertex per fusion would need 30 fusions
-  per case; the rounds need 4.
+- ``AM+SF``: one placement at a time, as in the paper, up to n = 10: vertex k is argmax σ_i of the
+  distribution fused with the k - 1 measurements so far (5 cm exclusion around those), then all
+  k are fused again; from 10 to 30 in rounds of 5 (14 fusions per case instead of 30, for time).
+  Choosing in rounds ending at n = 3, 5, 10, 30 (4 fusions) piles a round's picks onto one
+  uncertain part (all 20 of the last round on the head in case 0) and measured worse there: 94
+  against 81 mm at n = 30 one at a time.
 
 Errors are root-aligned MPJPE and PA-MPJPE (the paper's Table I columns) plus the absolute
 per-joint errors, all in mm.
@@ -35,6 +36,8 @@ from pipeline.metrics import error_table
 MEASURED_NS: tuple[int, ...] = (3, 5, 10, 30)
 MEASUREMENT_SIGMA_M = 0.02
 AM_EXCLUSION_M = 0.05
+SEQUENTIAL_UP_TO = 10  # AM+SF: one vertex per fusion up to here, then ROUND_SIZE per fusion
+ROUND_SIZE = 5
 METHODS: tuple[str, ...] = ("RM+CS", "RM+SF", "AM+CS", "AM+SF")
 
 
@@ -149,18 +152,24 @@ def evaluate_case(model: BodyModel, dist, gt_vertices: np.ndarray, gt_joints: np
     chosen["AM+CS"] = am_cs
     rows["AM+CS"] = {n: record(cs(am_cs[:n])) for n in ns}
 
-    # AM+SF in rounds, sigma updated after every round
+    # AM+SF one placement at a time up to n = SEQUENTIAL_UP_TO, then in rounds of ROUND_SIZE:
+    # each choice by sigma of the distribution fused with all measurements so far
     picked = np.zeros(0, dtype=np.int64)
     cur, sigma, verts = dist, sigma0, v_ml
     rows["AM+SF"] = {}
-    for n in ns:
+    while len(picked) < n_max:
+        k = len(picked)
+        step = 1 if k < SEQUENTIAL_UP_TO else ROUND_SIZE
+        nxt = min([n for n in ns if n > k] + [k + step])
+        m = min(step, nxt - k, n_max - k)
         t = time.perf_counter()
-        new = greedy_uncertain(sigma, verts, n - len(picked), exclude_points=verts[picked] if len(picked) else None)
+        new = greedy_uncertain(sigma, verts, m, exclude_points=verts[picked] if len(picked) else None)
         timings["active_ms"].append(1000 * (time.perf_counter() - t))
         picked = np.concatenate([picked, new])
         cur = sf(picked)
-        rows["AM+SF"][n] = record(cur.ml)
-        if n != ns[-1]:
+        if len(picked) in ns:
+            rows["AM+SF"][len(picked)] = record(cur.ml)
+        if len(picked) < n_max:
             t = time.perf_counter()
             sigma = np.asarray(vertex_sigma(model, cur))
             timings["sigma_ms"].append(1000 * (time.perf_counter() - t))
