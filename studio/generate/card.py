@@ -111,8 +111,8 @@ def card_text(cfg: GenerateConfig, seed: int, num: int, rows: list[dict], failed
     n = len(rows)
     trunc = np.array([r["annotation"]["truncation"] for r in rows], np.float64)
     occ = np.array([r["annotation"]["occlusion"] for r in rows], np.float64)
-    presets = collections.Counter(r["label"]["preset"] for r in rows)
-    occl = collections.Counter(k for r in rows for k, v in r["label"]["occluders"].items() if v)
+    presets = collections.Counter(r["annotation"]["preset"] for r in rows)
+    occl = collections.Counter(k for r in rows for k, v in r["annotation"]["occluders"].items() if v)
     vis = np.array([r["annotation"]["keypoints"][2::3] for r in rows], dtype=np.int64).reshape(-1, 17)
     w, h = cfg.camera.image_size
     L = [

@@ -9,7 +9,7 @@ pixel centres at integer coordinates (docs/conventions.md; as in COCO); ``v`` = 
 ``bbox`` [x, y, w, h] and ``area`` of that mask (pycocotools' ``toBbox``/``area``: pixel u spans
 [u, u + 1)). Extra keys: ``bbox_amodal`` (the whole body's pixels inside the image, as if no
 occluder stood in front), ``truncation``, ``occlusion`` (see :mod:`studio.generate.worker`),
-``sample``, ``preset``.
+``sample``, ``preset``, ``support``, ``occluders`` (which are present).
 """
 from __future__ import annotations
 

@@ -46,8 +46,7 @@ def load_row(root: pathlib.Path, index: int) -> dict:
     with np.load(d / "gt.npz", allow_pickle=False) as z:
         gt = {k: z[k] for k in z.files}
     return {"index": index, "imgname": f"{layout.SAMPLES_DIR}/{layout.sample_name(index)}/rgb.png",
-            "coco": frag, "annotation": frag["annotation"], "gt": gt,
-            "label": json.loads((d / "labels.json").read_text())}
+            "coco": frag, "annotation": frag["annotation"], "gt": gt}
 
 
 def rebuild(root: pathlib.Path, cfg: GenerateConfig, seed: int, num: int) -> DatasetSummary:

@@ -54,13 +54,12 @@ _EMPTY = {  # shapes and dtypes of one row, for an empty dataset
 
 def build_labels(rows: list[dict]) -> dict[str, np.ndarray]:
     """The arrays of labels.npz from per-sample rows sorted by index; each row holds ``index``,
-    ``imgname``, ``gt`` (the sample's gt.npz arrays), ``label`` (its labels.json) and ``annotation``
-    (its COCO annotation)."""
+    ``imgname``, ``gt`` (the sample's gt.npz arrays) and ``annotation`` (its COCO annotation)."""
     out: dict[str, np.ndarray] = {
         "imgname": np.array([r["imgname"] for r in rows], dtype="<U64"),
         "index": np.array([r["index"] for r in rows], dtype=np.int64),
-        "preset": np.array([r["label"]["preset"] for r in rows], dtype="<U32"),
-        "support": np.array([r["label"]["support"] for r in rows], dtype="<U8"),
+        "preset": np.array([r["annotation"]["preset"] for r in rows], dtype="<U32"),
+        "support": np.array([r["annotation"]["support"] for r in rows], dtype="<U8"),
     }
     for key, src in PER_SAMPLE.items():
         shape, dtype = _EMPTY[key]
@@ -68,7 +67,7 @@ def build_labels(rows: list[dict]) -> dict[str, np.ndarray]:
     out["bbox"] = np.array([r["annotation"]["bbox"] for r in rows], dtype=np.float64).reshape(-1, 4)
     out["area"] = np.array([r["annotation"]["area"] for r in rows], dtype=np.float64)
     for key, occ in (("blanket", "blanket"), ("side_table", "side_table"), ("arm_raised", "robot_arm_raised")):
-        out[key] = np.array([bool(r["label"]["occluders"][occ]) for r in rows], dtype=bool)
+        out[key] = np.array([bool(r["annotation"]["occluders"][occ]) for r in rows], dtype=bool)
     out["joint_names"] = np.array(skeleton.EVAL_JOINT_NAMES, dtype="<U16")
     out["keypoint_names"] = np.array(skeleton.COCO_KEYPOINT_NAMES, dtype="<U16")
     out["pose_joint_names"] = np.array(skeleton.POSE_JOINT_NAMES, dtype="<U16")

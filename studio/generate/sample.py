@@ -12,6 +12,7 @@ own streams: the side table (:func:`place_table`) and the camera views (:func:`d
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -76,21 +77,32 @@ class SampleDraw:
         return sample_rng(self.seed, self.index, self.attempt, stream)
 
 
+@functools.lru_cache(maxsize=None)
+def _pose_library():
+    from pipeline.pose_library import load_pose_library
+
+    return load_pose_library()
+
+
+@functools.lru_cache(maxsize=None)
+def _preset(name: str) -> SceneSpec:
+    return load_scene(name)
+
+
 def _pose(cfg: GenerateConfig, group: str, rng: np.random.Generator) -> tuple[dict, str]:
     """A pose of ``group`` as the scene file's mapping joint -> [x, y, z] degrees, and its base pose."""
     import torch
 
     from pipeline import samplers
-    from pipeline.pose_library import load_pose_library
 
-    lib = load_pose_library()
+    lib = _pose_library()
     if cfg.poses.source == "library":
         keys = [k for k, e in lib.items() if e.group == group]
         key = keys[int(rng.integers(len(keys)))]
         angles = lib[key].angles.double()
     else:
         frac = {k: v * cfg.poses.noise_scale for k, v in samplers.DEFAULT_NOISE_FRAC.items()}
-        poses, bases = samplers.sample_pose(rng, group, 1, noise_frac=frac, return_base=True)
+        poses, bases = samplers.sample_pose(rng, group, 1, noise_frac=frac, library=lib, return_base=True)
         angles, key = poses[0].double(), bases[0]
     deg = torch.rad2deg(angles).numpy()
     return {n: [float(a) for a in deg[i]] for i, n in enumerate(skeleton.POSE_JOINT_NAMES)}, key
@@ -120,7 +132,7 @@ def draw_sample(cfg: GenerateConfig, seed: int, index: int, attempt: int = 0) ->
     names = sorted(cfg.scenes)
     w = np.array([cfg.scenes[n] for n in names], dtype=np.float64)
     preset = names[int(rng(STREAM_PRESET).choice(len(names), p=w / w.sum()))]
-    base = load_scene(preset)
+    base = _preset(preset)
     group = SUPPORT_GROUP[base.human.support]
     pose, pose_base = _pose(cfg, group, rng(STREAM_POSE))
 

@@ -89,7 +89,7 @@ def make_sample(task: SampleTask) -> SampleResult:
     attempts = []
     for attempt in range(task.config.retries.attempts):
         try:
-            files, info = _make_attempt(task, attempt)
+            files, info = _make_attempt(task, attempt, attempts)
         except Exception as e:  # noqa: BLE001 - a sample's error must not stop the run
             attempts.append({"attempt": attempt, "reason": _reason(e)})
             continue
@@ -123,7 +123,7 @@ def _check_blanket(stats: dict, vertices: np.ndarray, spec, src: str) -> None:
         raise SampleError(f"{src}: blanket penetrates the body by {1000 * pen:.0f} mm after the fix")
 
 
-def _make_attempt(task: SampleTask, attempt: int) -> tuple[dict[str, bytes], dict]:
+def _make_attempt(task: SampleTask, attempt: int, earlier: list[dict]) -> tuple[dict[str, bytes], dict]:
     from pipeline import ground_truth as gtm
     from pipeline import skeleton
     from pipeline.raycast import RayCaster
@@ -205,7 +205,7 @@ def _make_attempt(task: SampleTask, attempt: int) -> tuple[dict[str, bytes], dic
         if cfg.sensors.touch_contacts else None
 
     files = _sample_files(task, draw, resolved, model, obs, rgb, camera, state, amodal, visible, truncation,
-                          occlusion, scan, touches, table, blanket_stats, view, look_joint, view_draws)
+                          occlusion, scan, touches, table, blanket_stats, view, look_joint, view_draws, earlier)
     return files, {"render_s": render_s, "view_draws": view_draws}
 
 
@@ -245,7 +245,7 @@ def _flags(names, points_world, flags, camera_from_world) -> dict:
 
 
 def _sample_files(task, draw, resolved, model, obs, rgb, camera, state, amodal, visible, truncation, occlusion,
-                  scan, touches, table, blanket_stats, view, look_joint, view_draws) -> dict[str, bytes]:
+                  scan, touches, table, blanket_stats, view, look_joint, view_draws, earlier) -> dict[str, bytes]:
     from pipeline import skeleton
     from pipeline.body_model import PHENOTYPE_NAMES
     from pipeline.ground_truth import INSTANCE_IDS
@@ -294,7 +294,8 @@ def _sample_files(task, draw, resolved, model, obs, rgb, camera, state, amodal, 
         "furniture_support": resolved.spec.human.support in ("chair", "bed"),
     }
     info = {
-        "sample": index, "seed": task.seed, "attempt": draw.attempt, "scene_seed": resolved.spec.seed,
+        "sample": index, "seed": task.seed, "attempt": draw.attempt, "earlier_attempts": list(earlier),
+        "scene_seed": resolved.spec.seed,
         "preset": draw.preset, "support": resolved.spec.human.support, "pose_base": draw.pose_base,
         "occluders": occluders,
         "truncation": truncation, "occlusion": occlusion,
@@ -331,7 +332,8 @@ def _sample_files(task, draw, resolved, model, obs, rgb, camera, state, amodal, 
                            "max_penetration_m_after_fix": blanket_stats["after_fix"]["max_penetration_m"]}
     if draw.arm_raised:
         info["robot"]["arm_request"] = dict(resolved.spec.robot.arm)
-    extra = {"sample": index, "preset": draw.preset, "truncation": round(truncation, 6), "occlusion": round(occlusion, 6)}
+    extra = {"sample": index, "preset": draw.preset, "support": resolved.spec.human.support, "occluders": occluders,
+             "truncation": round(truncation, 6), "occlusion": round(occlusion, 6)}
     frag = coco.sample_annotation(index, f"{layout.SAMPLES_DIR}/{name}/rgb.png", w, h, obs.keypoints.uv, vis,
                                   visible, amodal, extra)
     files = {

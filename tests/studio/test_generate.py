@@ -240,13 +240,20 @@ def test_killed_run_resumes_to_the_same_dataset(reference, config_file, tmp_path
 
 
 def _worker_pids(driver: int) -> list[int]:
+    """The pool's worker processes: children of the driver started by multiprocessing's spawn."""
     pids = []
-    for task in pathlib.Path(f"/proc/{driver}/task").iterdir():
-        for c in (task / "children").read_text().split():
-            cmd = pathlib.Path(f"/proc/{c}/cmdline").read_bytes().replace(b"\0", b" ")
-            if b"spawn_main" in cmd:
-                pids.append(int(c))
-    return pids
+    for proc in pathlib.Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            stat = (proc / "stat").read_text()
+            cmd = (proc / "cmdline").read_bytes()
+        except OSError:
+            continue
+        ppid = int(stat.rsplit(")", 1)[1].split()[1])
+        if ppid == driver and b"spawn_main" in cmd:
+            pids.append(int(proc.name))
+    return sorted(pids)
 
 
 def test_worker_killed_mid_run_is_retried(reference, config_file, tmp_path):

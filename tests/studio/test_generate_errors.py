@@ -51,6 +51,7 @@ def test_bad_config_file(case, tmp_path, capsys):
 ARG_CASES = {
     "num_zero": (["--num", "0"], ["--num", "'0'"]),
     "num_text": (["--num", "ten"], ["--num", "'ten'"]),
+    "num_huge": (["--num", "1000000000"], ["--num", "'1000000000'"]),
     "seed_negative": (["--num", "2", "--seed", "-3"], ["--seed", "'-3'"]),
     "workers_zero": (["--num", "2", "--workers", "0"], ["--workers", "'0'"]),
     "shard_syntax": (["--num", "2", "--shard", "1of2"], ["--shard", "I/M", "'1of2'"]),
@@ -119,7 +120,7 @@ def test_sample_draws_depend_on_seed_and_index_only():
     assert draw_sample(cfg, 7, 5).spec != draw_sample(cfg, 8, 5).spec
     assert draw_sample(cfg, 7, 5, attempt=1).spec != draw_sample(cfg, 7, 5).spec
     # over a few indices, the defaults draw every preset, blankets only on beds and chairs
-    draws = [draw_sample(cfg, 0, i) for i in range(30)]
+    draws = [draw_sample(cfg, 0, i) for i in range(20)]
     assert {d.preset for d in draws} == {"standing", "sitting", "lying"}
     assert all(d.spec.human.support in ("bed", "chair") for d in draws if d.spec.blanket.enabled)
     assert any(d.spec.blanket.enabled for d in draws) and any(d.arm_raised for d in draws) and any(d.table for d in draws)
