@@ -60,6 +60,7 @@ class LoopConfig:
     fusion: str = "sf"                 # "sf" (sensor fusion) or "cs" (closest sample)
     support_hint: str | None = None    # "floor" for a standing person
     lidar_only_stage: bool = False     # also fuse the LiDAR points alone (the tables' "+ LiDAR" row)
+    touch_path_clearance: bool = False # only targets whose palm path past them stays clear of the map
     seed: int = 0
 
 
@@ -342,6 +343,8 @@ class ClosedLoop:
         sub = np.zeros(len(cur.vertices), dtype=bool)
         sub[am.touch_candidates(cur.vertices, 0.02)] = True
         clear &= sub
+        if cfg.touch_path_clearance:
+            clear &= self._path_clear(world, cur.vertices, normals, clear_obs)
 
         def reachable_fn(points: np.ndarray, approaches: np.ndarray):
             return touch_reachability(world.robot, start_state, points, approaches, obstacles, 0.10, free)
@@ -375,6 +378,22 @@ class ClosedLoop:
             return None
         return TouchChoice(vertex=best[0], point=best[1], approach=a, score=float(best_score),
                            reason="waypoint of the task trajectory", evaluated=len(waypoints))
+
+    def _path_clear(self, world, vertices: np.ndarray, normals: np.ndarray, clear_obs) -> np.ndarray:
+        """(V,) bool: the palm's guarded move past the target (along -normal, as far as the touch
+        travels beyond it) stays ``MAP_CLEARANCE_M`` clear of the floor and furniture, so a miss
+        (the person is not where estimated) does not end on the map."""
+        spec = world.resolved.spec.touch
+        beyond = max(spec.max_travel_m - spec.standoff_m, 0.0)
+        ok = np.ones(len(vertices), dtype=bool)
+        for t in np.linspace(beyond / 3, beyond, 3):
+            pts = vertices - t * normals
+            if clear_obs.floor_z is not None:
+                ok &= pts[:, 2] > clear_obs.floor_z + MAP_CLEARANCE_M
+            if clear_obs.tree is not None:
+                d, _ = clear_obs.tree.query(pts, k=1, distance_upper_bound=MAP_CLEARANCE_M)
+                ok &= d > MAP_CLEARANCE_M
+        return ok
 
     def _on_map(self, world, point: np.ndarray) -> bool:
         """Whether a contact lies on the robot's map (floor, furniture; not the blanket, through
