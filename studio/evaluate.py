@@ -167,17 +167,19 @@ def _arm_in_view(world, resolved, view: str, rng: np.random.Generator, tries: in
         if check(robot, state, world.obstacles()):
             continue
         world.set_robot_state(state)
-        obs = world.observe(camera)
-        frac = float((obs.gt.instance == INSTANCE_IDS["robot"]).mean())
+        gt = world.ground_truth(camera)  # ray casts only: no render per try
+        frac = float((gt.gt.instance == INSTANCE_IDS["robot"]).mean())
         if lo <= frac <= hi and (best is None or abs(frac - want) < abs(best[1]["robot_fraction"] - want)):
-            best = (obs, {"arm_posed": True, "tries": k + 1, "robot_fraction": frac, "joints": q})
+            best = (state, {"arm_posed": True, "tries": k + 1, "robot_fraction": frac, "joints": q})
             if abs(frac - want) < 0.05:
                 break
     if best is None:
         world.set_robot_state(state0)
         return world.observe(camera), {"arm_posed": False, "tries": tries, "robot_fraction": 0.0}
+    world.set_robot_state(best[0])
+    obs = world.observe(camera)  # the chosen pose, rendered (BlenderWorld) or ray cast (SimWorld)
     world.set_robot_state(state0)
-    return best
+    return obs, best[1]
 
 
 def _run_occlusion(case, resolved, world, detector_name: str, cfg: RunConfig) -> dict:

@@ -39,6 +39,7 @@ def error_vs_n(path, table1: list[dict], title: str) -> pathlib.Path:
             ax.plot(n, mean, color=c, ls=ls, marker=mk, label=m)
             ax.fill_between(n, lo, hi, color=c, alpha=0.12)
         ax.set_xscale("log")
+        ax.minorticks_off()
         ax.set_xticks([3, 5, 10, 30])
         ax.set_xticklabels(["3", "5", "10", "30"])
         ax.set_xlabel("measured vertices n")
