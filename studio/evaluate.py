@@ -280,7 +280,8 @@ def case_path(out: pathlib.Path, detector: str, index: int, suite: str) -> pathl
 
 
 def check_out_dir(out: pathlib.Path, cfg: RunConfig) -> None:
-    """Refuse a directory that holds a run with other settings (naming the first differing key)."""
+    """Refuse a directory that holds a run with other settings (naming the first differing key);
+    ``limit`` may differ (the same cases, more or fewer of them)."""
     if out.exists() and not out.is_dir():
         raise RunError(f"--out: {out} exists and is not a directory (got {str(out)!r})")
     p = out / "run.json"
@@ -291,7 +292,7 @@ def check_out_dir(out: pathlib.Path, cfg: RunConfig) -> None:
             raise RunError(f"{p}: not valid JSON ({e}); remove it or use another --out") from None
         new = cfg.to_dict()
         for k in sorted(set(old) | set(new)):
-            if old.get(k) != new.get(k):
+            if k != "limit" and old.get(k) != new.get(k):  # --limit only selects cases: a run may grow
                 raise RunError(f"--out: {out} holds a run with other settings: {k} was {old.get(k)!r}, now "
                                f"{new.get(k)!r}; use another --out (got {str(out)!r})")
 
