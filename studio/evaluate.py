@@ -331,7 +331,10 @@ def run_suite(cfg: RunConfig, out: pathlib.Path, workers: int = 1, progress=prin
             store(run_case(*a), k)
     else:
         ctx = multiprocessing.get_context("spawn")
-        with ctx.Pool(min(workers, len(args)), maxtasksperchild=MAX_CASES_PER_WORKER) as pool:
+        from studio.blender_process import drop_blender_script_paths
+
+        with ctx.Pool(min(workers, len(args)), initializer=drop_blender_script_paths,
+                      maxtasksperchild=MAX_CASES_PER_WORKER) as pool:
             for k, rec in enumerate(pool.imap_unordered(_run_case_star, args), 1):
                 store(rec, k)
     run_s = time.perf_counter() - t_start

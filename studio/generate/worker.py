@@ -41,6 +41,9 @@ class SampleError(RuntimeError):
 def init_worker(quiet: bool = True, watch_parent: bool = True) -> None:
     """Per-process set-up: single-threaded torch (results must not depend on the thread count),
     Blender's render log away from stdout, and exit when the driver dies (no orphans)."""
+    from studio.blender_process import drop_blender_script_paths
+
+    drop_blender_script_paths()  # a parent that imported bpy passes its script folders on
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     import torch
 
