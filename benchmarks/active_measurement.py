@@ -1,8 +1,8 @@
-"""Timings of the active measurement (pipeline.active_measurement) on the standing scene.
+"""Timings of the active measurement (pipeline.loop.active_measurement) on the standing scene.
 
 1. scoring all 24 candidate views (eq. 6: z-buffer visibility + the sigma sum) given sigma and the
    ML mesh, mean +- std over repeats (the paper: 6.4 +- 2.0 ms), at 1/4 and 1/8 resolution, and the
-   exact Embree test (pipeline.ground_truth.vertex_visibility) of the same views for reference;
+   exact Embree test (pipeline.visibility.ground_truth.vertex_visibility) of the same views for reference;
 2. sigma_mesh from S samples (forward of S bodies + the positional variance) for S = 16, 64, 256;
 3. the touch choice (eq. 8-9) with the real batched touch IK from the 'front' view's robot state
    (arm only, approach cone 0.6 rad), over all vertices and over the 2 cm down-sampled set.
@@ -17,15 +17,16 @@ import time
 import numpy as np
 import torch
 
-from pipeline import active_measurement as am
-from pipeline import skeleton
-from pipeline.body_model import BodyModel, BodyParams
-from pipeline.ground_truth import vertex_visibility
-from pipeline.raycast import RayCaster
-from pipeline.scene_resolve import resolve_scene
-from pipeline.scene_robot import attach_robot, obstacles_for
-from pipeline.scene_spec import load_scene
-from pipeline.uncertainty import forward_samples, positional_variance
+from pipeline.body.surface import vertex_normals
+from pipeline.loop import active_measurement as am
+from pipeline.body import skeleton
+from pipeline.body.model import BodyModel, BodyParams
+from pipeline.visibility.ground_truth import vertex_visibility
+from pipeline.visibility.raycast import RayCaster
+from pipeline.scene.resolve import resolve_scene
+from pipeline.scene.robot_views import attach_robot, obstacles_for
+from pipeline.scene.spec import load_scene
+from pipeline.estimation.uncertainty import forward_samples, positional_variance
 
 
 def perturbed(params: BodyParams, S: int, seed: int = 0, pose_std_rad: float = 0.15) -> BodyParams:
@@ -90,7 +91,7 @@ def main(argv=None) -> None:
         resolved = attach_robot(resolved)
         start = resolved.robot_states["front"]
         fn = am.touch_reachable_fn(resolved.robot, start, obstacles_for(resolved))
-        normals = am.vertex_normals(V, F)
+        normals = vertex_normals(V, F)
         names = {i: n for n, i in skeleton.BODY_PART_IDS.items()}
         for label, cand in (("all vertices", None), ("2 cm down-sampled", am.touch_candidates(V, 0.02))):
             ch = am.choose_touch_target(sigma, V, normals, fn, candidates=cand)

@@ -14,10 +14,10 @@ import time
 
 sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[1]))
 
-from pipeline import skeleton  # noqa: E402
-from pipeline.body_model import BodyModel  # noqa: E402
-from pipeline.scene_resolve import resolve_scene  # noqa: E402
-from pipeline.scene_spec import BlanketSpec, load_scene  # noqa: E402
+from pipeline.body import skeleton  # noqa: E402
+from pipeline.body.model import BodyModel  # noqa: E402
+from pipeline.scene.resolve import resolve_scene  # noqa: E402
+from pipeline.scene.spec import BlanketSpec, load_scene  # noqa: E402
 
 COVER = {"lying": "lower_body", "sitting": "legs"}
 
@@ -34,7 +34,7 @@ def main() -> None:
     for name in args.scenes:
         resolved = resolve_scene(load_scene(name), model)
         human = resolved.meshes[resolved.human_index]
-        joints = {n: resolved.body.joints[0, i].double().numpy() for i, n in enumerate(skeleton.EVAL_JOINT_NAMES)}
+        joints = skeleton.joints_by_name(resolved.body.joints[0])
         colliders = [(m.name, m.vertices, m.faces) for m in resolved.meshes if m.kind == "furniture" or m.name == "floor"]
         spec = BlanketSpec(enabled=True, cover=COVER.get(name, "lower_body"))
         if args.resolution:

@@ -1,4 +1,4 @@
-"""Time of one sensor-fusion update (pipeline.fusion.fuse), like the paper's 2417.7 +- 814.4 ms.
+"""Time of one sensor-fusion update (pipeline.estimation.fusion.fuse), like the paper's 2417.7 +- 814.4 ms.
 
 A hand-made pose distribution (a known pose with the leg joints 0.15 rad off, sigma 0.15 rad on the
 legs, 0.05 elsewhere, the translation ``--depth-error`` off, default 10 cm: the camera's depth
@@ -17,12 +17,12 @@ import time
 import numpy as np
 import torch
 
-from pipeline import skeleton
-from pipeline.body_model import BodyModel, BodyParams
-from pipeline.fusion import closest_sample, fuse
-from pipeline.measurements import SurfacePoints
-from pipeline.pose_distribution import PARAM_DIM, SLICES, PoseDistribution, params_to_vector, sample_gaussian, vector_to_params
-from pipeline.uncertainty import forward_samples
+from pipeline.body import skeleton
+from pipeline.body.model import BodyModel, BodyParams
+from pipeline.estimation.fusion import FusionConfig, closest_sample, fuse
+from pipeline.sensing.measurements import SurfacePoints
+from pipeline.estimation.distribution import PARAM_DIM, SLICES, PoseDistribution, params_to_vector, sample_gaussian, vector_to_params
+from pipeline.estimation.uncertainty import forward_samples
 
 J = skeleton.POSE_JOINT_NAMES
 LEGS = ["hip.L", "hip.R", "knee.L", "knee.R", "ankle.L", "ankle.R"]
@@ -89,7 +89,7 @@ def main() -> None:
                 sel = rng.choice(cand, K, replace=False)
                 meas = SurfacePoints(truth.vertices[0].numpy()[sel], ["touch"] * K, [0.01] * K)
                 t = time.perf_counter()
-                res = fuse(model, dist, meas, iters=args.iters, seed=r)
+                res = fuse(model, dist, meas, FusionConfig(iters=args.iters), seed=r)
                 tot.append(time.perf_counter() - t)
                 for k in st:
                     st[k].append(res.timings[k])

@@ -15,9 +15,9 @@ import time
 
 sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[1]))
 
-from pipeline.body_model import BodyModel  # noqa: E402
-from pipeline.scene_resolve import resolve_scene  # noqa: E402
-from pipeline.scene_spec import ViewSpec, load_scene  # noqa: E402
+from pipeline.body.model import BodyModel  # noqa: E402
+from pipeline.scene.resolve import resolve_scene  # noqa: E402
+from pipeline.scene.spec import ViewSpec, load_scene  # noqa: E402
 
 
 def peak_rss_mib() -> float:

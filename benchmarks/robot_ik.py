@@ -16,9 +16,9 @@ import numpy as np
 import trimesh
 
 from pipeline.robot.ik import APPROACH_CONE_RAD, touch_reachability
-from pipeline.scene_resolve import resolve_scene
-from pipeline.scene_robot import attach_robot, obstacles_for
-from pipeline.scene_spec import load_scene
+from pipeline.scene.resolve import resolve_scene
+from pipeline.scene.robot_views import attach_robot, obstacles_for
+from pipeline.scene.spec import load_scene
 
 ARM = ("arm_lift_joint", "arm_flex_joint", "arm_roll_joint", "wrist_flex_joint", "wrist_roll_joint")
 CASES = (

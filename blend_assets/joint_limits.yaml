@@ -1,4 +1,4 @@
-# Anatomical limits of the 19 posable joints (pipeline/skeleton.py POSE_JOINTS), in DEGREES.
+# Anatomical limits of the 19 posable joints (pipeline/body/skeleton.py POSE_JOINTS), in DEGREES.
 #
 # Each joint has Euler angles (x, y, z), R = Rz(z) @ Ry(y) @ Rx(x) (pipeline/rotations.py), in
 # Anny's "local-ref" axes: the body-frame axes as they are when the parents are at rest, about the

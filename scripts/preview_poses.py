@@ -27,8 +27,8 @@ import torch
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
-from pipeline import skeleton  # noqa: E402
-from pipeline.body_model import BodyModel, BodyParams  # noqa: E402
+from pipeline.body import skeleton  # noqa: E402
+from pipeline.body.model import BodyModel, BodyParams  # noqa: E402
 
 # part name -> RGB, left side warm (red/orange), right side cool (blue/green)
 PART_COLORS: dict[str, tuple[float, float, float]] = {
@@ -253,7 +253,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--pose", action="append", default=[], help="only this library pose (group/name); repeatable")
     ap.add_argument("--angles", action="append", default=[], help='ad-hoc pose "joint=x,y,z;..." in degrees; repeatable')
     ap.add_argument("--support", default="floor", choices=["floor", "seat", "mattress"], help="support for --angles poses")
-    ap.add_argument("--samples", help="random poses from pipeline.samplers: GROUP:N (GROUP may be 'any')")
+    ap.add_argument("--samples", help="random poses from pipeline.body.samplers: GROUP:N (GROUP may be 'any')")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--views", default=None, help=f"comma-separated of {', '.join(VIEWS)} (default front,side)")
     ap.add_argument("--resolution", type=int, default=400)
@@ -267,8 +267,8 @@ def main(argv: list[str] | None = None) -> int:
         for k, spec in enumerate(args.angles):
             items.append(PreviewItem(f"adhoc_{k}", parse_angles(spec), args.support, spec))
     elif args.samples:
-        from pipeline.pose_library import SUPPORT_OF_GROUP
-        from pipeline.samplers import sample_pose
+        from pipeline.body.pose_library import SUPPORT_OF_GROUP
+        from pipeline.body.samplers import sample_pose
 
         group, _, count = args.samples.partition(":")
         group_arg = None if group == "any" else group
@@ -276,7 +276,7 @@ def main(argv: list[str] | None = None) -> int:
         support = SUPPORT_OF_GROUP.get(group, "floor")
         items = [PreviewItem(f"sample_{group}_{k}", p, support) for k, p in enumerate(poses)]
     else:
-        from pipeline.pose_library import load_pose_library
+        from pipeline.body.pose_library import load_pose_library
 
         lib = load_pose_library()
         keys = args.pose or [k for k in lib if args.group is None or lib[k].group == args.group]

@@ -13,5 +13,5 @@ fi
 # HMR_EXTRAS=blazepose adds the optional BlazePose detector (about 500 MB: mediapipe, jax).
 .venv/bin/python -m pip install -q -e ".[test${HMR_EXTRAS:+,$HMR_EXTRAS}]"
 # Build Anny's cache once (about 50 s the first time, then about 1 s); it lives in ANNY_CACHE_DIR or ~/.cache/anny.
-.venv/bin/python -c "from pipeline.body_model import BodyModel; BodyModel()" >/dev/null 2>&1 || \
-  .venv/bin/python -c "from pipeline.body_model import BodyModel; BodyModel()"
+.venv/bin/python -c "from pipeline.body.model import BodyModel; BodyModel()" >/dev/null 2>&1 || \
+  .venv/bin/python -c "from pipeline.body.model import BodyModel; BodyModel()"

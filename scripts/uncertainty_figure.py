@@ -22,13 +22,14 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pipeline import skeleton  # noqa: E402
-from pipeline.body_model import BodyModel  # noqa: E402
-from pipeline.estimator import CameraEstimator  # noqa: E402
-from pipeline.scene_resolve import resolve_scene  # noqa: E402
-from pipeline.scene_spec import load_scene  # noqa: E402
-from pipeline.simulated_detector import SimulatedDetector, observe_ground_truth, simulated_evidence  # noqa: E402
-from pipeline.uncertainty import uncertainty  # noqa: E402
+from pipeline.body import skeleton  # noqa: E402
+from pipeline.body.model import BodyModel  # noqa: E402
+from pipeline.estimation.estimator import CameraEstimator  # noqa: E402
+from pipeline.scene.resolve import resolve_scene  # noqa: E402
+from pipeline.scene.spec import load_scene  # noqa: E402
+from pipeline.sensing.simulated_detector import SimulatedDetector, observation_evidence  # noqa: E402
+from pipeline.scene.sim_world import SimWorld  # noqa: E402
+from pipeline.estimation.uncertainty import uncertainty  # noqa: E402
 
 PANEL = 480
 
@@ -93,8 +94,8 @@ def main(argv=None) -> int:
     spec = load_scene(args.scene)
     spec = dataclasses.replace(spec, robot=dataclasses.replace(spec.robot, enabled=False))
     r = resolve_scene(spec, model)
-    obs = observe_ground_truth(r, r.cameras[args.view], model)
-    ev = simulated_evidence(obs, SimulatedDetector(seed=args.seed))
+    obs = SimWorld(r, model).ground_truth(r.cameras[args.view])
+    ev = observation_evidence(obs, SimulatedDetector(seed=args.seed))
     est = CameraEstimator(model)
     t = time.perf_counter()
     dist = est.fit(ev, support_hint=args.support_hint)

@@ -15,14 +15,13 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import os
 import pathlib
-import tempfile
 import time
 
 import numpy as np
 
-from pipeline.scene_spec import BlanketSpec
+from pipeline import files
+from pipeline.scene.spec import BlanketSpec
 
 # cover -> (joints at the head-side end of the span, joints at the foot-side end)
 COVER_SPANS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
@@ -180,7 +179,7 @@ def triangulate(quads: np.ndarray) -> np.ndarray:
 def inside_mask(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, caster=None) -> np.ndarray:
     """(N,) True where a point lies inside the closed mesh: majority vote of the crossing parity
     along three fixed directions (robust to the odd hole of a nearly watertight mesh)."""
-    from pipeline.raycast import RayCaster
+    from pipeline.visibility.raycast import RayCaster
 
     caster = caster or RayCaster([(vertices, faces)])
     pts = np.asarray(points, dtype=np.float64)
@@ -208,7 +207,7 @@ class BodySurface:
     def __init__(self, vertices: np.ndarray, faces: np.ndarray):
         from scipy.spatial import cKDTree
 
-        from pipeline.raycast import RayCaster
+        from pipeline.visibility.raycast import RayCaster
 
         self.vertices = np.asarray(vertices, dtype=np.float64)
         self.faces = np.asarray(faces, dtype=np.int64)
@@ -316,7 +315,7 @@ def penetration_stats(points: np.ndarray, body: "BodySurface", faces: np.ndarray
 def body_edges_through(blanket_vertices: np.ndarray, blanket_faces: np.ndarray, body: "BodySurface") -> np.ndarray:
     """(K,) indices of the body's vertices whose edges pass through the blanket surface (the body
     pokes through between blanket vertices, which the vertex test cannot see)."""
-    from pipeline.raycast import RayCaster
+    from pipeline.visibility.raycast import RayCaster
 
     e = body.edges
     a, b = body.vertices[e[:, 0]], body.vertices[e[:, 1]]
@@ -532,9 +531,8 @@ def simulate_blanket(
 
 
 def cache_dir() -> pathlib.Path:
-    root = os.environ.get("HMR_STUDIO_CACHE")
-    base = pathlib.Path(root) if root else pathlib.Path.home() / ".cache" / "hmr-studio"
-    return base / "blankets"
+    """``$HMR_STUDIO_CACHE/blankets`` (``pipeline.files.cache_dir``)."""
+    return files.cache_dir("blankets")
 
 
 def cache_key(spec: BlanketSpec, body_vertices, body_faces, joints: dict, colliders: list, seed: int,
@@ -581,14 +579,6 @@ def cached_blanket(spec: BlanketSpec, body_vertices, body_faces, joints: dict, c
             pass  # a damaged entry: simulate again and overwrite it
     result = simulate_blanket(spec, body_vertices, body_faces, joints, colliders, seed, proxy_ratio)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{key}.", suffix=".npz", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            result.to_npz(fh)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    files.atomic_write_with(path, result.to_npz)
     result.stats["cached"] = False
     return result

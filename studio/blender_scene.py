@@ -1,4 +1,4 @@
-"""Build the Blender scene of a :class:`pipeline.scene_resolve.ResolvedScene` (imports bpy).
+"""Build the Blender scene of a :class:`pipeline.scene.resolve.ResolvedScene` (imports bpy).
 
 Every object is made from the resolved triangles, so what Cycles renders is exactly what the
 ground-truth ray caster sees.
@@ -10,10 +10,10 @@ import math
 import bpy
 import numpy as np
 
-from pipeline.appearance import REGIONS
+from pipeline.body.appearance import REGIONS
 from pipeline.camera import Camera
-from pipeline.scene_resolve import ResolvedScene
-from pipeline.scene_spec import SceneSpec
+from pipeline.scene.resolve import ResolvedScene
+from pipeline.scene.spec import SceneSpec
 
 # OpenCV camera axes (x right, y down, z forward) to Blender's (x right, y up, looking along -z)
 _CV_TO_BLENDER = np.diag([1.0, -1.0, -1.0, 1.0])

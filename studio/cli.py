@@ -25,7 +25,7 @@ _VIEW_KEYS = {"name": "name", "az": "azimuth_deg", "azimuth": "azimuth_deg", "h"
 
 def parse_view(text: str):
     """``--view az=45,h=1.2,d=0.7[,name=N][,look_at=Joint]`` -> ViewSpec (validated)."""
-    from pipeline.scene_spec import ViewSpec, parse_scene
+    from pipeline.scene.spec import ViewSpec, parse_scene
 
     fields: dict = {}
     for item in filter(None, text.split(",")):
@@ -52,14 +52,14 @@ def parse_view(text: str):
 
 
 def _scene_source(name_or_path: str) -> str:
-    from pipeline.scene_spec import SCENES_DIR
+    from pipeline.scene.spec import SCENES_DIR
 
     p = pathlib.Path(name_or_path)
     return str(p) if p.suffix or p.exists() else str(SCENES_DIR / f"{name_or_path}.yaml")
 
 
 def _spec_from_args(args):
-    from pipeline.scene_spec import load_scene
+    from pipeline.scene.spec import load_scene
 
     spec = load_scene(args.scene)
     if args.seed is not None:
@@ -85,8 +85,8 @@ def _spec_from_args(args):
 
 
 def _gt_record(resolved, model) -> dict:
-    from pipeline import skeleton
-    from pipeline.placement import penetration_depth, support_gap
+    from pipeline.body import skeleton
+    from pipeline.scene.placement import penetration_depth, support_gap
 
     p = resolved.params
     body = resolved.body
@@ -104,7 +104,7 @@ def _gt_record(resolved, model) -> dict:
         "world_from_body_rotation": resolved.placement.rotation.tolist(),
         "transl": [float(x) for x in resolved.placement.translation],
         "phenotype": d["phenotype"],
-        "joints3d": {n: [float(x) for x in body.joints[0, i]] for i, n in enumerate(skeleton.EVAL_JOINT_NAMES)},
+        "joints3d": {n: [float(x) for x in j] for n, j in skeleton.joints_by_name(body.joints[0]).items()},
         "keypoints3d": {n: [float(x) for x in body.keypoints[0, i]] for i, n in enumerate(skeleton.COCO_KEYPOINT_NAMES)},
         "placement": {
             "support": resolved.placement.support,
@@ -121,7 +121,7 @@ def _gt_record(resolved, model) -> dict:
 
 
 def cmd_render(args) -> int:
-    from pipeline.scene_spec import SpecError, dump_scene, to_dict
+    from pipeline.scene.spec import SpecError, dump_scene, to_dict
 
     try:
         spec = _spec_from_args(args)
@@ -131,7 +131,7 @@ def cmd_render(args) -> int:
             raise UsageError(f"--approach: needs --touch (got {args.approach!r})")
         if touch_target is not None and not spec.robot.enabled:
             raise UsageError(f"--touch: the scene has no robot (robot.enabled is false) (got {args.touch!r})")
-        from pipeline.body_model import BodyModel
+        from pipeline.body.model import BodyModel
         from studio.scene_build import build_resolved
 
         model = BodyModel()
@@ -150,13 +150,14 @@ def cmd_render(args) -> int:
               f"use another directory (got {str(out)!r})", file=sys.stderr)
         return EXIT_BAD_INPUT
 
+    from pipeline import files
     from studio import dataset_writer as dw
     from studio.world import BlenderWorld
 
     out.mkdir(parents=True, exist_ok=True)
-    dw.atomic_write_bytes(out / "scene.yaml", scene_text.encode())
-    dw.atomic_write_bytes(out / "gt.json", dw.json_bytes(_gt_record(resolved, model)))
-    dw.atomic_write_bytes(out / "human.ply", dw.ply_bytes(resolved.human_vertices, model.faces, model.vertex_parts))
+    files.atomic_write_bytes(out / "scene.yaml", scene_text.encode())
+    files.atomic_write_bytes(out / "gt.json", dw.json_bytes(_gt_record(resolved, model)))
+    files.atomic_write_bytes(out / "human.ply", dw.ply_bytes(resolved.human_vertices, model.faces, model.vertex_parts))
 
     if "blanket" in resolved.extras:
         st = resolved.extras["blanket"]
@@ -232,15 +233,17 @@ def _write_robot_outputs(out, resolved, world, touch_target, touch_approach, tou
     with the leg detector's result), touch.json (--touch) and assist.json (standing aid)."""
     import numpy as np
 
-    from pipeline.leg_detector import detect_legs
-    from pipeline.scene_robot import assist_trajectory, robot_record
+    from pipeline.robot import BASE_DOFS
+    from pipeline.sensing.leg_detector import detect_legs
+    from pipeline.scene.robot_views import assist_trajectory, robot_record
+    from pipeline import files
     from studio import dataset_writer as dw
 
     spec = resolved.spec
     first = spec.views[0].name
     state0 = resolved.robot_states[first]
     record = {"views": {v.name: robot_record(resolved, v.name) for v in spec.views}, "scan_view": first}
-    dw.atomic_write_bytes(out / "robot.json", dw.json_bytes(record))
+    files.atomic_write_bytes(out / "robot.json", dw.json_bytes(record))
 
     rng = np.random.default_rng([spec.seed, 11])
     scan = world.scan(rng, state0)
@@ -251,7 +254,7 @@ def _write_robot_outputs(out, resolved, world, touch_target, touch_approach, tou
     arrays["cluster_confidence"] = np.array([c.confidence for c in legs.clusters])
     arrays["cluster_diameter_m"] = np.array([c.diameter_m for c in legs.clusters])
     arrays["cluster_accepted"] = np.array([c.accepted for c in legs.clusters], dtype=bool)
-    dw.atomic_write_bytes(out / "lidar.npz", dw.npz_bytes(arrays))
+    files.atomic_write_bytes(out / "lidar.npz", dw.npz_bytes(arrays))
     n_acc = int(sum(c.accepted for c in legs.clusters))
     print(f"lidar: {int(scan.valid.sum())}/{len(scan.ranges)} returns, {len(legs.clusters)} clusters, "
           f"{n_acc} legs accepted ({int(legs.leg_mask.sum())} leg points)")
@@ -259,7 +262,7 @@ def _write_robot_outputs(out, resolved, world, touch_target, touch_approach, tou
     if touch_target is not None:
         approach = touch_approach if touch_approach is not None else _default_approach(resolved, state0, touch_target)
         arm = tuple(resolved.robot.config.touch_free_joints)
-        free = arm if touch_base == "fixed" else ("base_x", "base_y", "base_yaw") + arm
+        free = arm if touch_base == "fixed" else BASE_DOFS + arm
         contact, ik = world.touch(touch_target, approach, np.random.default_rng([spec.seed, 12]), state=state0,
                                   free_joints=free)
         rec = {"target": touch_target.tolist(), "approach_requested": approach.tolist(), "touch_base": touch_base,
@@ -267,7 +270,7 @@ def _write_robot_outputs(out, resolved, world, touch_target, touch_approach, tou
             "success": ik.success, "reason": ik.reason, "joints": dict(ik.state.joints),
             "base": list(ik.state.base), "position_error_m": ik.position_error_m,
             "angle_error_rad": ik.angle_error_rad}}
-        dw.atomic_write_bytes(out / "touch.json", dw.json_bytes(rec))
+        files.atomic_write_bytes(out / "touch.json", dw.json_bytes(rec))
         print(f"touch: {'contact' if contact.success else 'failed'} ({contact.reason or 'ok'})")
 
     if spec.assist.enabled:
@@ -275,22 +278,22 @@ def _write_robot_outputs(out, resolved, world, touch_target, touch_approach, tou
         rng = np.random.default_rng([spec.seed, 13])
         touches = []
         # the hand supports the person: the base may drive (x, y, yaw) while the arm follows the path
-        free = ("base_x", "base_y", "base_yaw") + tuple(resolved.robot.config.touch_free_joints)
+        free = BASE_DOFS + tuple(resolved.robot.config.touch_free_joints)
         for k, w in enumerate(waypoints):
             contact, ik = world.touch(w + spec.touch.standoff_m * approach, approach, rng, state=state0, free_joints=free)
             touches.append({"waypoint": k, "palm_target": w.tolist(), "contact": contact.to_dict(),
                             "ik_success": ik.success, "ik_reason": ik.reason,
                             "base": list(ik.state.base), "joints": dict(ik.state.joints)})
-        dw.atomic_write_bytes(out / "assist.json", dw.json_bytes({"approach": approach.tolist(), "touches": touches}))
+        files.atomic_write_bytes(out / "assist.json", dw.json_bytes({"approach": approach.tolist(), "touches": touches}))
         ok = sum(t["contact"]["success"] for t in touches)
         print(f"assist: {ok}/{len(touches)} waypoints touched the person along the lifting trajectory")
 
 
 def cmd_demo(args) -> int:
     """The default scenario end to end: start view, estimate, active camera, touches, LiDAR, fusion."""
-    import dataclasses as dc
-
-    from pipeline.scene_spec import SpecError
+    from pipeline.loop.episode import EpisodeOptions, episode_spec, set_up_episode
+    from pipeline.loop.registry import RegistryError
+    from pipeline.scene.spec import SpecError
 
     t_start = time.perf_counter()
     try:
@@ -301,64 +304,38 @@ def cmd_demo(args) -> int:
             raise UsageError(f"--touches: must be >= 0 (got {args.touches})")
         if args.num_samples < 2:
             raise UsageError(f"--num-samples: must be >= 2 (got {args.num_samples})")
-        if not spec.robot.enabled:
-            spec = dc.replace(spec, robot=dc.replace(spec.robot, enabled=True))
-        if args.detector == "blazepose":
-            from pipeline.blazepose import BlazePoseDetector
-
-            detector = BlazePoseDetector()
-        else:
-            from pipeline.simulated_detector import SimulatedDetector
-
-            detector = SimulatedDetector(seed=spec.seed)
-        from pipeline.body_model import BodyModel
+        spec = episode_spec(spec, args.start, args.start_height)
+        options = EpisodeOptions(detector=args.detector, num_samples=args.num_samples, touches=args.touches,
+                                 touch_base=args.touch_base)
+        from pipeline.body.model import BodyModel
         from studio.scene_build import build_resolved
 
         model = BodyModel()
         resolved = build_resolved(spec, model, _scene_source(args.scene))
-    except ImportError as e:
-        print(f"hmr-studio: error: --detector blazepose: {e}", file=sys.stderr)
+        t0 = time.perf_counter()
+
+        def progress(msg: str) -> None:
+            print(f"[{time.perf_counter() - t0:6.1f} s] {msg}", flush=True)
+
+        setup = set_up_episode(resolved, model, options, progress=progress)
+    except RegistryError as e:
+        print(f"hmr-studio: error: --detector {args.detector}: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except (SpecError, UsageError) as e:
         print(f"hmr-studio: error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
 
-    from pipeline.closed_loop import ClosedLoop, LoopConfig
-    from pipeline.estimator import CameraEstimator
-    from pipeline.pose_prior import default_pose_prior
-    from pipeline.scene_resolve import SUPPORT_GROUP, view_eye_target
-    from pipeline.scene_spec import ViewSpec
-    from pipeline.report import write_episode_report
+    from pipeline.evaluation.report import write_episode_report
     from studio.world import BlenderWorld
 
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     world = BlenderWorld(resolved, model)
-    from pipeline import skeleton
-
-    joints = {n: resolved.body.joints[0, i].double().numpy() for i, n in enumerate(skeleton.EVAL_JOINT_NAMES)}
-    start_view = ViewSpec(name=f"start{args.start}", azimuth_deg=45.0 * args.start, height_m=args.start_height,
-                          distance_m=0.7, look_at="Spine")
-    eye, target = view_eye_target(start_view, resolved.spec, resolved.placement.translation, joints)
-    plan = world.plan_view(eye, target)
-    if not plan.success:
-        print(f"hmr-studio: error: --start {args.start}: the robot cannot take the start view: {plan.reason}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    group = SUPPORT_GROUP[resolved.spec.human.support]
-    cfg = LoopConfig(num_samples=args.num_samples, num_touches=args.touches, touch_base=args.touch_base,
-                     support_hint="floor" if resolved.spec.human.support == "floor" else None, seed=resolved.spec.seed)
-    estimator = CameraEstimator(model, prior=default_pose_prior(group))
-    t0 = time.perf_counter()
-
-    def progress(msg: str) -> None:
-        print(f"[{time.perf_counter() - t0:6.1f} s] {msg}", flush=True)
-
-    loop = ClosedLoop(model, estimator, cfg, progress=progress)
     try:
-        episode = loop.run(world, detector, plan.state)
+        episode = setup.run(world)
     finally:
-        if hasattr(detector, "close"):
-            detector.close()  # BlazePose's graph threads would otherwise keep the process alive
+        if hasattr(setup.detector, "close"):
+            setup.detector.close()  # BlazePose's graph threads would otherwise keep the process alive
     progress("writing the report")
     meta = {"scene": resolved.spec.name, "seed": resolved.spec.seed, "detector": args.detector, "start": args.start,
             "start_height_m": args.start_height, "touches": args.touches, "num_samples": args.num_samples,
@@ -373,11 +350,11 @@ def cmd_demo(args) -> int:
 
 
 def cmd_validate(args) -> int:
-    from pipeline.scene_spec import SpecError
+    from pipeline.scene.spec import SpecError
 
     try:
         spec = _spec_from_args(args)
-        from pipeline.body_model import BodyModel
+        from pipeline.body.model import BodyModel
         from studio.scene_build import build_resolved
 
         build_resolved(spec, BodyModel(), _scene_source(args.scene), simulate_blanket=False)
@@ -395,15 +372,21 @@ def cmd_evaluate(args) -> int:
 
 
 def cmd_list(args) -> int:
-    from pipeline.scene_spec import preset_names
+    from pipeline.scene.spec import preset_names
 
     print("scene presets:", ", ".join(preset_names()))
-    from pipeline import pose_library
+    from pipeline.body import pose_library
 
     lib = pose_library.load_pose_library()
     for name, entry in lib.items():
         print(f"  {name:32s} {entry.description}")
     return 0
+
+
+def _registry_names(kind: str) -> list[str]:
+    from pipeline.loop.registry import DETECTORS, ESTIMATORS
+
+    return {"detector": DETECTORS, "estimator": ESTIMATORS}[kind].names()
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -433,7 +416,7 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("demo", help="the closed loop end to end: estimate, active camera, touch, LiDAR, fusion; a report")
     scene_args(d)
     d.add_argument("--out", required=True, help="output directory (metrics.json, report.md, figures)")
-    d.add_argument("--detector", choices=("simulated", "blazepose"), default="simulated")
+    d.add_argument("--detector", choices=_registry_names("detector"), default="simulated")
     d.add_argument("--start", type=int, default=0, help="start position 0..7 (azimuth 45 deg x K around the person)")
     d.add_argument("--start-height", type=float, default=1.0, help="start camera height [m]")
     d.add_argument("--touches", type=int, default=3, help="number of touches")
@@ -445,7 +428,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("suite", help="occlusion | robot | blanket | standing-aid")
     e.add_argument("--out", required=True, help="output directory (results.json, results.md, figures; reruns resume)")
     e.add_argument("--quick", action="store_true", help="a small subset that runs in minutes (CI)")
-    e.add_argument("--detector", choices=("simulated", "blazepose", "both"), default="simulated")
+    e.add_argument("--detector", choices=_registry_names("detector") + ["both"], default="simulated",
+                   help="a registered detector, or both built-in ones (simulated and blazepose)")
     e.add_argument("--workers", type=int, default=1, help="worker processes (one torch thread each)")
     e.add_argument("--seed", type=int, default=0, help="the suite's seed (cases, noise, samples)")
     e.add_argument("--num-samples", type=int, default=64, help="pose samples S")

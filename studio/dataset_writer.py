@@ -13,28 +13,17 @@ from __future__ import annotations
 
 import io
 import json
-import os
 import pathlib
-import shutil
 
 import cv2
 import numpy as np
 
-from pipeline import skeleton
-from pipeline.ground_truth import INSTANCE_IDS, PointFlags
-from pipeline.observation import Observation
+from pipeline.body import skeleton
+from pipeline.files import atomic_write_dir
+from pipeline.visibility.ground_truth import INSTANCE_IDS, PointFlags
+from pipeline.sensing.world import Observation
 
 VIEW_FILES = ("rgb.png", "depth.npy", "instance.png", "parts.png", "vertex_visibility.npy", "labels.json")
-
-
-def atomic_write_bytes(path: pathlib.Path, data: bytes) -> None:
-    path = pathlib.Path(path)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def png_bytes(image: np.ndarray) -> bytes:
@@ -122,11 +111,6 @@ def view_complete(view_dir: pathlib.Path) -> bool:
 def write_view(views_dir: pathlib.Path, name: str, obs: Observation, labels: dict) -> pathlib.Path:
     """Write one view folder atomically (assembled as ``views/.<name>.partial`` then renamed)."""
     views_dir.mkdir(parents=True, exist_ok=True)
-    final = views_dir / name
-    tmp = views_dir / f".{name}.partial"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir()
     files = {
         "rgb.png": png_bytes(obs.rgb),
         "depth.npy": npy_bytes(obs.gt.depth.astype(np.float32)),
@@ -135,12 +119,4 @@ def write_view(views_dir: pathlib.Path, name: str, obs: Observation, labels: dic
         "vertex_visibility.npy": npy_bytes(obs.vertex_visibility.astype(bool)),
         "labels.json": json_bytes(labels),
     }
-    for fname, data in files.items():
-        with open(tmp / fname, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-    if final.exists():
-        shutil.rmtree(final)
-    os.replace(tmp, final)
-    return final
+    return atomic_write_dir(views_dir / name, files, tmp=views_dir / f".{name}.partial")

@@ -13,7 +13,7 @@ result as an uninterrupted one. Deterministic: every case is a pure function of 
 seed) and runs with one torch thread, whatever ``--workers`` is.
 
 Worlds: the simulated detector reads the ground truth, so its cases run on
-:class:`studio.sim_world.SimWorld` (ray casts, no RGB); BlazePose needs pixels, so its cases run on
+:class:`pipeline.scene.sim_world.SimWorld` (ray casts, no RGB); BlazePose needs pixels, so its cases run on
 :class:`studio.world.BlenderWorld` (Cycles). Worker processes (``--workers K``) are spawned and
 replaced after ``MAX_CASES_PER_WORKER`` cases (Blender's memory grows over long loops).
 """
@@ -71,38 +71,22 @@ _CACHE: dict = {}
 
 def _model():
     if "model" not in _CACHE:
-        from pipeline.body_model import BodyModel
+        from pipeline.body.model import BodyModel
 
         _CACHE["model"] = BodyModel()
     return _CACHE["model"]
 
 
-def _estimator(group: str):
-    key = ("estimator", group)
-    if key not in _CACHE:
-        from pipeline.estimator import CameraEstimator
-        from pipeline.pose_prior import default_pose_prior
-
-        _CACHE[key] = CameraEstimator(_model(), prior=default_pose_prior(group))
-    return _CACHE[key]
-
-
 def _detector(name: str, seed: int):
-    if name == "simulated":
-        from pipeline.simulated_detector import SimulatedDetector
+    from pipeline.loop.episode import make_detector
 
-        return SimulatedDetector(seed=seed)
-    if "blazepose" not in _CACHE:
-        from pipeline.blazepose import BlazePoseDetector
-
-        _CACHE["blazepose"] = BlazePoseDetector()
-    return _CACHE["blazepose"]
+    return make_detector(name, seed, _CACHE)
 
 
 def _build(cfg: RunConfig, index: int):
     """The case (first reachable attempt) and its resolved scene, or (case, None, reasons)."""
     from pipeline.evaluation.cases import MAX_ATTEMPTS, make_case
-    from pipeline.scene_spec import SpecError
+    from pipeline.scene.spec import SpecError
     from studio.scene_build import build_resolved
 
     reasons = []
@@ -121,7 +105,7 @@ def _world(resolved, detector: str):
         from studio.world import BlenderWorld
 
         return BlenderWorld(resolved, _model())
-    from studio.sim_world import SimWorld
+    from pipeline.scene.sim_world import SimWorld
 
     return SimWorld(resolved, _model())
 
@@ -129,7 +113,7 @@ def _world(resolved, detector: str):
 def image_stats(obs) -> dict:
     """Truncation and occlusion of one view: joints in frame / visible, occluded among those in
     frame, visible vertices, pixels of the person and of the robot."""
-    from pipeline.ground_truth import INSTANCE_IDS
+    from pipeline.visibility.ground_truth import INSTANCE_IDS
 
     j = obs.joints
     n = len(j.in_frame)
@@ -150,7 +134,7 @@ def _arm_in_view(world, resolved, view: str, rng: np.random.Generator, tries: in
     not move): random arm joint values within the limits (flex, roll, wrist), kept when the arm is
     free of collisions (person, furniture, itself) and covers ``ARM_VIEW_FRACTION`` of the image;
     the pose nearest the middle of that range. Returns (observation, info)."""
-    from pipeline.ground_truth import INSTANCE_IDS
+    from pipeline.visibility.ground_truth import INSTANCE_IDS
     from pipeline.robot.collision import check
 
     robot = world.robot
@@ -183,9 +167,10 @@ def _arm_in_view(world, resolved, view: str, rng: np.random.Generator, tries: in
 
 
 def _run_occlusion(case, resolved, world, detector_name: str, cfg: RunConfig) -> dict:
-    from pipeline.closed_loop import observation_evidence
     from pipeline.evaluation import occlusion
     from pipeline.evaluation.episodes import params_record
+    from pipeline.loop.episode import make_estimator, support_hint
+    from pipeline.sensing.simulated_detector import observation_evidence
 
     view = case.spec.views[0].name
     rng = np.random.default_rng([case.spec.seed, 77])
@@ -194,10 +179,12 @@ def _run_occlusion(case, resolved, world, detector_name: str, cfg: RunConfig) ->
         obs, arm = _arm_in_view(world, resolved, view, rng)
     else:
         obs = world.observe_view(view)
-    ev, det = observation_evidence(obs, _detector(detector_name, case.spec.seed))
-    support = "floor" if resolved.spec.human.support == "floor" else None
+    ev = observation_evidence(obs, _detector(detector_name, case.spec.seed))
+    det = ev.detection
+    estimator = make_estimator("fit", _model(), resolved.spec.human.support, _CACHE)
     t = time.perf_counter()
-    dist = _estimator(case.group).fit(ev, support_hint=support, num_samples=cfg.num_samples, seed=case.spec.seed)
+    dist = estimator.fit(ev, support_hint=support_hint(resolved.spec), num_samples=cfg.num_samples,
+                         seed=case.spec.seed)
     fit_s = time.perf_counter() - t
     res = occlusion.evaluate_case(_model(), dist, resolved.human_vertices, resolved.body.joints[0].double().numpy(),
                                   seed=case.spec.seed)
@@ -210,17 +197,14 @@ def _run_occlusion(case, resolved, world, detector_name: str, cfg: RunConfig) ->
 
 
 def _run_episode(case, resolved, world, detector_name: str, cfg: RunConfig) -> dict:
-    from pipeline.closed_loop import ClosedLoop, LoopConfig
     from pipeline.evaluation.episodes import episode_record
-    from pipeline.scene_robot import assist_trajectory
+    from pipeline.loop.episode import EpisodeOptions, set_up_episode
 
-    view = case.spec.views[0].name
-    support = "floor" if resolved.spec.human.support == "floor" else None
-    loop_cfg = LoopConfig(num_samples=cfg.num_samples, num_touches=cfg.touches, touch_base="free",
-                          support_hint=support, seed=case.spec.seed, lidar_only_stage=True)
-    loop = ClosedLoop(_model(), _estimator(case.group), loop_cfg)
-    path = assist_trajectory(resolved) if resolved.spec.assist.enabled else None
-    ep = loop.run(world, _detector(detector_name, case.spec.seed), resolved.robot_states[view], touch_path=path)
+    options = EpisodeOptions(detector=detector_name, num_samples=cfg.num_samples, touches=cfg.touches,
+                             touch_base="free", lidar_only_stage=True)
+    setup = set_up_episode(resolved, _model(), options, cache=_CACHE)
+    path = setup.touch_path
+    ep = setup.run(world)
     rec = episode_record(ep, resolved.body.joints[0].double().numpy())
     rec["image"] = image_stats(ep.observations["initial"])
     if "camera" in ep.observations:
@@ -262,7 +246,7 @@ def run_case(cfg_dict: dict, index: int, detector: str) -> dict:
 
 
 def _subject_info(resolved) -> dict:
-    from pipeline.samplers import measure_body
+    from pipeline.body.samplers import measure_body
 
     h, m = measure_body(resolved.params.phenotype[0].double(), _model())
     return {"height_m": float(h), "mass_kg": float(m)}
@@ -300,12 +284,13 @@ def check_out_dir(out: pathlib.Path, cfg: RunConfig) -> None:
 def run_suite(cfg: RunConfig, out: pathlib.Path, workers: int = 1, progress=print, figures: bool = True,
               renders: bool = True, command: str = "") -> dict:
     """Run (or resume) every case of ``cfg`` and write the results; returns results.json's content."""
+    from pipeline import files
     from studio import dataset_writer as dw
 
     out = pathlib.Path(out)
     check_out_dir(out, cfg)
     out.mkdir(parents=True, exist_ok=True)
-    dw.atomic_write_bytes(out / "run.json", dw.json_bytes(cfg.to_dict()))
+    files.atomic_write_bytes(out / "run.json", dw.json_bytes(cfg.to_dict()))
     t_start = time.perf_counter()
     todo = [(d, i) for d in cfg.detectors for i in cfg.indices if not case_path(out, d, i, cfg.suite).exists()]
     done0 = len(cfg.detectors) * len(cfg.indices) - len(todo)
@@ -317,7 +302,7 @@ def run_suite(cfg: RunConfig, out: pathlib.Path, workers: int = 1, progress=prin
     def store(rec: dict, k: int) -> None:
         path = case_path(out, rec["detector"], rec["index"], cfg.suite)
         path.parent.mkdir(parents=True, exist_ok=True)
-        dw.atomic_write_bytes(path, dw.json_bytes(rec))
+        files.atomic_write_bytes(path, dw.json_bytes(rec))
         el = time.perf_counter() - t0
         rate = k / el if el > 0 else 0.0
         eta = (total - k) / rate if rate > 0 else float("nan")
@@ -380,6 +365,7 @@ def finish(cfg: RunConfig, out: pathlib.Path, run_s: float, progress=print, figu
     """Aggregate the case records into results.json, results.md and figures (from disk, so the
     result is the same after a resume)."""
     from pipeline.evaluation import tables
+    from pipeline import files
     from studio import dataset_writer as dw
 
     recs = load_cases(cfg, out)
@@ -402,9 +388,9 @@ def finish(cfg: RunConfig, out: pathlib.Path, run_s: float, progress=print, figu
         except Exception as e:  # figures are extras; the numbers are written regardless
             progress(f"qualitative renders failed: {type(e).__name__}: {e}")
     results["figures"] = sorted(str(pathlib.Path(f).relative_to(out)) for f in fig_list)
-    dw.atomic_write_bytes(out / "results.json", dw.json_bytes(results))
+    files.atomic_write_bytes(out / "results.json", dw.json_bytes(results))
     md = tables.results_markdown(cfg.suite, results)
-    dw.atomic_write_bytes(out / "results.md", md.encode())
+    files.atomic_write_bytes(out / "results.md", md.encode())
     progress(f"wrote {out / 'results.json'} and {out / 'results.md'}")
     return results
 

@@ -12,7 +12,7 @@ import bpy
 import cv2
 import numpy as np
 
-from pipeline.scene_spec import RenderSpec
+from pipeline.scene.spec import RenderSpec
 
 
 def configure(render: RenderSpec, seed: int) -> None:

@@ -7,11 +7,11 @@ import pathlib
 import numpy as np
 import torch
 
-from pipeline import skeleton
-from pipeline.body_model import BodyModel, BodyParams
+from pipeline.body import skeleton
+from pipeline.body.model import BodyModel, BodyParams
 from pipeline.camera import Camera, Intrinsics, look_at
-from pipeline.scene_resolve import ResolvedScene
-from pipeline.scene_spec import RenderSpec
+from pipeline.scene.resolve import ResolvedScene
+from pipeline.scene.spec import RenderSpec
 
 GT_COLOR = (0.55, 0.55, 0.58)
 EST_COLOR = (0.95, 0.45, 0.10)
@@ -33,7 +33,7 @@ def render_comparison(path, resolved: ResolvedScene, model: BodyModel, estimate:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from pipeline.report import _atomic_savefig
+    from pipeline.evaluation.report import atomic_savefig
     from studio import blender_scene, render
 
     blender_scene.reset()
@@ -70,6 +70,6 @@ def render_comparison(path, resolved: ResolvedScene, model: BodyModel, estimate:
     fig.suptitle(f"{title}   grey: ground truth, orange: estimate", fontsize=9)
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    _atomic_savefig(fig, path)
+    atomic_savefig(fig, path)
     plt.close(fig)
     return path

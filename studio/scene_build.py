@@ -6,11 +6,11 @@ against everything, blanket included (its base must not stand in the blanket's o
 """
 from __future__ import annotations
 
-from pipeline import skeleton
-from pipeline.body_model import BodyModel
-from pipeline.scene_resolve import ResolvedScene, SceneMesh, resolve_scene
-from pipeline.scene_robot import attach_robot
-from pipeline.scene_spec import SceneSpec
+from pipeline.body import skeleton
+from pipeline.body.model import BodyModel
+from pipeline.scene.resolve import ResolvedScene, SceneMesh, resolve_scene
+from pipeline.scene.robot_views import attach_robot
+from pipeline.scene.spec import SceneSpec
 
 
 def blanket_mesh(resolved: ResolvedScene, model: BodyModel) -> tuple[SceneMesh, dict]:
@@ -18,7 +18,7 @@ def blanket_mesh(resolved: ResolvedScene, model: BodyModel) -> tuple[SceneMesh, 
     from studio.blanket import cached_blanket
 
     spec = resolved.spec
-    joints = {n: resolved.body.joints[0, i].double().numpy() for i, n in enumerate(skeleton.EVAL_JOINT_NAMES)}
+    joints = skeleton.joints_by_name(resolved.body.joints[0])
     colliders = [
         (m.name, m.vertices, m.faces) for i, m in enumerate(resolved.meshes)
         if i != resolved.human_index and (m.kind == "furniture" or m.name == "floor")

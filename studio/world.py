@@ -1,7 +1,7 @@
 """The Blender world: a resolved scene built in Blender, observed from any camera (imports bpy).
 
-:class:`BlenderWorld` is a :class:`studio.sim_world.SimWorld` (exact ray-cast ground truth, the
-robot's LiDAR and touch, the ``pipeline.robot_world.RobotWorld`` boundary) that also renders RGB
+:class:`BlenderWorld` is a :class:`pipeline.scene.sim_world.SimWorld` (exact ray-cast ground truth, the
+robot's LiDAR and touch, the ``pipeline.sensing.World`` boundary) that also renders RGB
 with Cycles or Workbench; the robot's Blender objects are posed with it (its arm can enter the
 camera's view).
 """
@@ -12,15 +12,15 @@ import time
 import numpy as np
 import torch
 
-from pipeline import skeleton
-from pipeline.appearance import clothing_fields, face_regions
-from pipeline.body_model import BodyModel, BodyParams
+from pipeline.body import skeleton
+from pipeline.body.appearance import clothing_fields, face_regions
+from pipeline.body.model import BodyModel, BodyParams
 from pipeline.camera import Camera
-from pipeline.observation import Observation
-from pipeline.scene_resolve import ResolvedScene
-from pipeline.scene_robot import robot_scene_meshes
+from pipeline.sensing.world import Observation
+from pipeline.scene.resolve import ResolvedScene
+from pipeline.scene.robot_views import robot_scene_meshes
 from studio import blender_scene, render
-from studio.sim_world import SimWorld
+from pipeline.scene.sim_world import SimWorld
 
 
 class BlenderWorld(SimWorld):
@@ -63,7 +63,7 @@ class BlenderWorld(SimWorld):
         with torch.no_grad():
             out = model(rest)
         v = out.vertices[0].double().numpy()
-        joints = {n: out.joints[0, i].double().numpy() for i, n in enumerate(skeleton.EVAL_JOINT_NAMES)}
+        joints = skeleton.joints_by_name(out.joints[0])
         return face_regions(v, model.faces, model.face_parts, joints), clothing_fields(v, joints)
 
     def observe(self, camera: Camera) -> Observation:

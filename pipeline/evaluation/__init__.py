@@ -1,11 +1,25 @@
 """Evaluation suites that reproduce the seed paper's tables on exact ground truth (no bpy).
 
-- ``stats``: bootstrap confidence intervals, mean ± std.
 - ``cases``: the seeded, fixed case lists of every suite (scene specs, starts, subjects).
 - ``occlusion``: Table I analogue: one given image, simulated measured vertices, RM/AM × CS/SF.
 - ``episodes``: Tables II/III analogue and the two scenarios: closed-loop episodes to table rows.
+- ``metrics``: joint errors, MPJPE, PA-MPJPE, the per-joint error table.
+- ``stats``: bootstrap confidence intervals, mean ± std.
 - ``tables``: aggregation into the paper's table layouts, with the paper's numbers beside ours.
 - ``figures``: error against n, per-joint bars per sensor combination.
+- ``report``: an episode's ``metrics.json``, ``report.md`` and figures (``hmr-studio demo``).
 
 ``studio.evaluate`` runs them against the studio's worlds (Blender only where RGB is needed).
 """
+from pipeline import exports_of, lazy_exports
+
+__getattr__, __dir__, __all__ = lazy_exports(__name__, exports_of({
+    "cases": "Case SUITES make_case suite_indices",
+    "occlusion": "OcclusionResult evaluate_case",
+    "episodes": "ROWS episode_record stage_metrics params_record params_from_record",
+    "metrics": "TABLE_JOINTS error_table mpjpe pa_mpjpe joint_errors",
+    "stats": "Interval bootstrap_ci mean_std",
+    "tables": "summarise results_markdown headline",
+    "figures": "suite_figures",
+    "report": "write_episode_report atomic_savefig",
+}))

@@ -21,7 +21,8 @@ import functools
 
 import numpy as np
 
-from pipeline.scene_spec import SceneSpec, ViewSpec, load_scene, parse_scene, to_dict
+from pipeline.loop.episode import START_HEIGHT_M, start_view
+from pipeline.scene.spec import SceneSpec, ViewSpec, load_scene, parse_scene, to_dict
 
 SUITES = ("occlusion", "robot", "blanket", "standing-aid")
 
@@ -40,8 +41,6 @@ OCCLUSION_KINDS = (
 )
 OCCLUSION_DISTANCE_M = (0.4, 1.5)
 OCCLUSION_LOOK_AT = ("Spine", "Pelvis", "Thorax", "Neck", "L Knee", "R Knee", "L Elbow", "R Elbow")
-START_HEIGHT_M = 1.0
-START_DISTANCE_M = 0.7
 QUICK_SIZES = {"occlusion": 3, "robot": 2, "blanket": 1, "standing-aid": 1}
 FULL_SIZES = {"occlusion": 100, "robot": 160, "blanket": 8, "standing-aid": 8}
 
@@ -110,8 +109,8 @@ def generate_subjects(n: int = NUM_SUBJECTS, seed: int = 0) -> list[dict]:
     do not rise together). Each: phenotype mapping, height_m, mass_kg. The shipped table
     (``blend_assets/subjects/paper10.yaml``) is this function's output for n = 10, seed = 0:
     ``python -m pipeline.evaluation.cases --write-subjects``."""
-    from pipeline import samplers
-    from pipeline.body_model import PHENOTYPE_NAMES
+    from pipeline.body import samplers
+    from pipeline.body.model import PHENOTYPE_NAMES
 
     lo, hi = samplers.PAPER_HEIGHT_RANGE_M
     mlo, mhi = samplers.PAPER_MASS_RANGE_KG
@@ -131,18 +130,12 @@ def generate_subjects(n: int = NUM_SUBJECTS, seed: int = 0) -> list[dict]:
 @functools.lru_cache(maxsize=1)
 def subjects() -> tuple[dict, ...]:
     """The robot suite's subjects (``blend_assets/subjects/paper10.yaml``, see ``generate_subjects``)."""
-    from pipeline import _yaml
+    from pipeline import parsing
     from pipeline.paths import ASSETS_DIR
 
     path = ASSETS_DIR / SUBJECTS_FILE
-    data = _yaml.load_yaml(path)
+    data = parsing.load_yaml(path)
     return tuple(data["subjects"])
-
-
-def start_view(start: int, height_m: float = START_HEIGHT_M, distance_m: float = START_DISTANCE_M) -> ViewSpec:
-    """The robot's start position ``start`` (0..7): azimuth 45° × start around the person at 0.7 m."""
-    return ViewSpec(name=f"start{start}", azimuth_deg=45.0 * start, height_m=height_m, distance_m=distance_m,
-                    look_at="Spine")
 
 
 def occlusion_case(index: int, seed: int = 0, attempt: int = 0) -> Case:

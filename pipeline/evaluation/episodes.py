@@ -18,9 +18,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from pipeline.body_model import BodyParams
-from pipeline.ground_truth import INSTANCE_IDS
-from pipeline.metrics import error_table
+from pipeline.body.model import BodyParams
+from pipeline.visibility.ground_truth import INSTANCE_IDS
+from pipeline.evaluation.metrics import error_table
 
 ROWS: tuple[tuple[str, str], ...] = (
     ("camera_start", "initial"), ("active_camera", "camera"), ("touch", "touch"),
@@ -66,6 +66,13 @@ def leg_report(scan, legs) -> dict:
     return {"clusters": len(legs.clusters), "accepted": int(sum(c.accepted for c in legs.clusters)),
             "accepted_not_human": acc_nh, "blanket_clusters": bl, "blanket_accepted": bl_acc,
             "leg_points": int(legs.leg_mask.sum())}
+
+
+def stage_metrics(episode, gt_joints: np.ndarray) -> dict:
+    """``metrics.json``'s stages: per stage of ``episode``, the absolute errors (mm) per table joint,
+    MPJPE and PA-MPJPE against ``gt_joints`` (17, 3), and the stage's seconds."""
+    return {"stages": [{"name": s.name, **error_table(s.joints, gt_joints), "seconds": s.seconds}
+                       for s in episode.stages]}
 
 
 def episode_record(episode, gt_joints: np.ndarray) -> dict:

@@ -21,7 +21,7 @@ def _plt():
 
 def error_vs_n(path, table1: list[dict], title: str) -> pathlib.Path:
     """MPJPE and PA-MPJPE against n with 95 % intervals; camera only as a dashed line."""
-    from pipeline.report import _atomic_savefig
+    from pipeline.evaluation.report import atomic_savefig
 
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
@@ -48,13 +48,13 @@ def error_vs_n(path, table1: list[dict], title: str) -> pathlib.Path:
     axes[0].legend(fontsize=8)
     fig.suptitle(title, fontsize=10)
     path = pathlib.Path(path)
-    _atomic_savefig(fig, path)
+    atomic_savefig(fig, path)
     return path
 
 
 def joint_bars(path, rows: list[dict], title: str) -> pathlib.Path:
     """Grouped bars: per table column, one bar per row (sensor combination)."""
-    from pipeline.report import _atomic_savefig
+    from pipeline.evaluation.report import atomic_savefig
 
     plt = _plt()
     fig, ax = plt.subplots(figsize=(10, 3.8))
@@ -72,7 +72,7 @@ def joint_bars(path, rows: list[dict], title: str) -> pathlib.Path:
     ax.legend(fontsize=7, ncol=2)
     ax.set_title(title, fontsize=10)
     path = pathlib.Path(path)
-    _atomic_savefig(fig, path)
+    atomic_savefig(fig, path)
     return path
 
 

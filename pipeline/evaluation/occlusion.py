@@ -29,9 +29,9 @@ import time
 import numpy as np
 import torch
 
-from pipeline.body_model import BodyModel, BodyParams
-from pipeline.measurements import SurfacePoints
-from pipeline.metrics import error_table
+from pipeline.body.model import BodyModel, BodyParams
+from pipeline.sensing.measurements import SurfacePoints
+from pipeline.evaluation.metrics import error_table
 
 MEASURED_NS: tuple[int, ...] = (3, 5, 10, 30)
 MEASUREMENT_SIGMA_M = 0.02
@@ -104,8 +104,8 @@ def evaluate_case(model: BodyModel, dist, gt_vertices: np.ndarray, gt_joints: np
 
     gt_vertices: (V, 3) ground-truth mesh [m]; gt_joints: (17, 3) [m]; ``seed`` fixes the RM draw
     and every measurement's noise (the same noise per vertex index in every method)."""
-    from pipeline import fusion
-    from pipeline.uncertainty import vertex_sigma
+    from pipeline.estimation import fusion
+    from pipeline.estimation.uncertainty import vertex_sigma
 
     ns = tuple(sorted(ns))
     n_max = ns[-1]

@@ -11,7 +11,7 @@ import numpy as np
 from pipeline.evaluation.episodes import ROW_LABELS, ROW_SENSORS, ROWS
 from pipeline.evaluation.occlusion import MEASURED_NS, METHODS
 from pipeline.evaluation.stats import bootstrap_ci, mean_std
-from pipeline.metrics import TABLE_JOINTS
+from pipeline.evaluation.metrics import TABLE_JOINTS
 
 COLUMNS: tuple[str, ...] = TABLE_JOINTS + ("All",)
 

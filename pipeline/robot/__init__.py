@@ -1,13 +1,14 @@
 """The robot (HSR by default): description, kinematics, geometry, collision and IK. numpy/scipy
-only -- never bpy or mathutils. See docs/robot.md."""
-from pipeline.robot.urdf import Geometry, Joint, Link, Mimic, RobotError, URDF, load_urdf, parse_urdf
-from pipeline.robot.kinematics import BASE_DOFS, Robot, RobotConfig, RobotState
-from pipeline.robot.geometry import RobotMesh, robot_meshes
-from pipeline.robot.collision import Collision, Obstacles, check, check_batch
-from pipeline.robot.ik import IKResult, camera_ik, touch_ik, touch_reachability
+only -- never bpy or mathutils. See docs/robot.md.
 
-__all__ = [
-    "BASE_DOFS", "Collision", "Geometry", "IKResult", "Joint", "Link", "Mimic", "Obstacles", "Robot",
-    "RobotConfig", "RobotError", "RobotMesh", "RobotState", "URDF", "camera_ik", "check", "check_batch",
-    "load_urdf", "parse_urdf", "robot_meshes", "touch_ik", "touch_reachability",
-]
+Its public names, by module, are the table below (imported on first use).
+"""
+from pipeline import exports_of, lazy_exports
+
+__getattr__, __dir__, __all__ = lazy_exports(__name__, exports_of({
+    "urdf": "URDF Link Joint Mimic Geometry RobotError load_urdf parse_urdf",
+    "kinematics": "Robot RobotConfig RobotState BASE_DOFS",
+    "geometry": "RobotMesh robot_meshes",
+    "collision": "Obstacles Collision check check_batch",
+    "ik": "IKResult camera_ik touch_ik touch_reachability",
+}))

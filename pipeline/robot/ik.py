@@ -261,7 +261,7 @@ class _PalmChain:
         M, k = len(Q), len(self.free)
         Jp = np.zeros((M, 3, k))
         Jz = np.zeros((M, 3, k))
-        for name in ("base_x", "base_y"):
+        for name in BASE_DOFS[:2]:  # x, y
             if name in self.free:
                 Jp[:, BASE_DOFS.index(name), self.free.index(name)] = 1.0
         if "base_yaw" in self.free:

@@ -11,12 +11,13 @@ from __future__ import annotations
 import dataclasses
 import math
 import pathlib
-from typing import Any, Iterable, Mapping
+import re
+from typing import Any, Iterable, Mapping, Optional
 
 import numpy as np
 
 from pipeline import paths
-from pipeline._yaml import as_number, load_yaml
+from pipeline.parsing import SpecError, as_number, field, load_yaml, parse_dataclass
 from pipeline.camera import Camera, Intrinsics
 from pipeline.robot.urdf import URDF, Geometry, Joint, Mimic, RobotError, load_urdf
 
@@ -103,43 +104,111 @@ class RobotConfig:
     camera_arm_poses: tuple[dict, ...] = ()
 
 
-_KEYS = {
-    "": {"urdf", "name", "base", "sensors", "stow", "mimic", "self_collision_ignore", "ik"},
-    "base": {"link", "radius_m", "floor_contact_links"},
-    "sensors": {"camera", "lidar", "palm", "force_torque"},
-    "sensors.camera": {"link", "width", "height", "hfov_rad"},
-    "sensors.lidar": {"link", "ignore_links"},
-    "sensors.palm": {"link", "approach_axis"},
-    "sensors.force_torque": {"link"},
-    "ik": {"camera", "touch"},
-    "ik.camera": {"lift_joint", "pan_joint", "tilt_joint", "arm_poses"},
-    "ik.touch": {"free_joints"},
-}
+# The file's layout (key checks and types: pipeline.parsing); a ``None`` default means "not
+# given" (the link defaults depend on the URDF). The URDF-dependent checks (links, joints, joint
+# limits, mimic) are in _parse_config.
+@dataclasses.dataclass(frozen=True)
+class _BaseYaml:
+    link: str = field(None, doc="the URDF's root link")
+    radius_m: float = field(0.225, positive=True)
+    floor_contact_links: tuple[str, ...] = field(None, allow_empty=True, doc="None: the root link")
+
+
+@dataclasses.dataclass(frozen=True)
+class _CameraYaml:
+    link: str = field("head_rgbd_sensor_link")
+    width: int = field(640, positive=True)
+    height: int = field(480, positive=True)
+    hfov_rad: float = field(1.047, positive=True)
+
+
+@dataclasses.dataclass(frozen=True)
+class _LidarYaml:
+    link: str = field("base_range_sensor_link")
+    ignore_links: tuple[str, ...] = field(None, allow_empty=True, doc="None: the root link")
+
+
+@dataclasses.dataclass(frozen=True)
+class _PalmYaml:
+    link: str = field("hand_palm_link")
+    approach_axis: tuple[float, float, float] = field((0.0, 0.0, 1.0))
+
+
+@dataclasses.dataclass(frozen=True)
+class _ForceTorqueYaml:
+    link: str = field(None, doc="None: no force-torque sensor")
+
+
+@dataclasses.dataclass(frozen=True)
+class _SensorsYaml:
+    camera: _CameraYaml = field(factory=_CameraYaml)
+    lidar: _LidarYaml = field(factory=_LidarYaml)
+    palm: _PalmYaml = field(factory=_PalmYaml)
+    force_torque: _ForceTorqueYaml = field(factory=_ForceTorqueYaml)
+
+
+@dataclasses.dataclass(frozen=True)
+class _IkCameraYaml:
+    lift_joint: str = field("arm_lift_joint")
+    pan_joint: str = field("head_pan_joint")
+    tilt_joint: str = field("head_tilt_joint")
+    arm_poses: Optional[tuple[dict, ...]] = field((), allow_empty=True)
+
+
+@dataclasses.dataclass(frozen=True)
+class _IkTouchYaml:
+    free_joints: tuple[str, ...] = field(
+        ("arm_lift_joint", "arm_flex_joint", "arm_roll_joint", "wrist_flex_joint", "wrist_roll_joint"), allow_empty=True
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class _IkYaml:
+    camera: _IkCameraYaml = field(factory=_IkCameraYaml)
+    touch: _IkTouchYaml = field(factory=_IkTouchYaml)
+
+
+@dataclasses.dataclass(frozen=True)
+class _RobotYaml:
+    name: Any = field(None)
+    urdf: Optional[str] = field(None)
+    base: _BaseYaml = field(factory=_BaseYaml)
+    sensors: _SensorsYaml = field(factory=_SensorsYaml)
+    stow: Optional[dict] = field(None)
+    mimic: Optional[dict] = field(None)
+    ik: _IkYaml = field(factory=_IkYaml)
+    self_collision_ignore: Optional[tuple[tuple[str, str], ...]] = field((), allow_empty=True)
+
+
+def _written(raw: Any, key: str, default: Any) -> Any:
+    """The value at the key path ``a.b[2].c`` of ``raw`` as loaded from the file (``default`` if none)."""
+    value = raw
+    for part in re.findall(r"[^.\[\]]+|\[\d+\]", key):
+        try:
+            value = value[int(part[1:-1])] if part.startswith("[") else value[part]
+        except (KeyError, IndexError, TypeError):
+            return default
+    return value
 
 
 def _parse_config(raw: Any, where: pathlib.Path, urdf_override: pathlib.Path | None = None) -> tuple[RobotConfig, URDF]:
     def fail(key: str, value: Any, why: str) -> RobotError:
         return RobotError(f"{where}: key {key!r} = {value!r}: {why}")
 
-    def section(d: Any, key: str) -> dict:
-        if not isinstance(d, dict):
-            raise fail(key or "<top level>", d, "expected a mapping")
-        allowed = _KEYS[key]
-        for k in d:
-            if k not in allowed:
-                full = f"{key}.{k}" if key else str(k)
-                raise fail(full, d[k], f"unknown key (allowed: {sorted(allowed)})")
-        return d
-
-    top = section(raw, "")
+    if not isinstance(raw, dict):
+        raise fail("<top level>", raw, "expected a mapping")
+    try:
+        top = parse_dataclass(_RobotYaml, raw, _RobotYaml(), str(where))
+    except SpecError as e:  # the value as written (the parser reports numbers as floats)
+        raise fail(e.key, _written(raw, e.key, e.value), e.reason) from None
     if urdf_override is not None:
         urdf_path = urdf_override
     else:
-        if not isinstance(top.get("urdf"), str):
-            raise fail("urdf", top.get("urdf"), "missing or not a file name")
-        urdf_path = (where.parent / top["urdf"]).resolve()
+        if top.urdf is None:
+            raise fail("urdf", None, "missing or not a file name")
+        urdf_path = (where.parent / top.urdf).resolve()
         if not urdf_path.is_file():
-            raise fail("urdf", top["urdf"], f"file not found ({urdf_path})")
+            raise fail("urdf", top.urdf, f"file not found ({urdf_path})")
     urdf = load_urdf(urdf_path)
 
     def link(key: str, value: Any) -> str:
@@ -154,34 +223,24 @@ def _parse_config(raw: Any, where: pathlib.Path, urdf_override: pathlib.Path | N
             raise fail(key, value, "is a fixed joint")
         return value
 
-    def number(key: str, value: Any, positive: bool = False) -> float:
+    def number(key: str, value: Any) -> float:
         x = as_number(value)
-        if x is None or (positive and x <= 0):
-            raise fail(key, value, "expected a " + ("positive " if positive else "") + "number")
+        if x is None:
+            raise fail(key, value, "expected a number")
         return x
 
-    base = section(top.get("base", {}), "base")
-    if "link" in base and base["link"] != urdf.root:
-        raise fail("base.link", base["link"], f"the URDF's root link is {urdf.root!r}")
-    sensors = section(top.get("sensors", {}), "sensors")
-    cam = section(sensors.get("camera", {}), "sensors.camera")
-    lid = section(sensors.get("lidar", {}), "sensors.lidar")
-    palm = section(sensors.get("palm", {}), "sensors.palm")
-    ft = section(sensors.get("force_torque", {}), "sensors.force_torque")
-    ik = section(top.get("ik", {}), "ik")
-    ikc = section(ik.get("camera", {}), "ik.camera")
-    ikt = section(ik.get("touch", {}), "ik.touch")
+    base, sensors, ikc = top.base, top.sensors, top.ik.camera
+    cam, lid, palm, ft = sensors.camera, sensors.lidar, sensors.palm, sensors.force_torque
+    if base.link is not None and base.link != urdf.root:
+        raise fail("base.link", base.link, f"the URDF's root link is {urdf.root!r}")
 
-    axis = palm.get("approach_axis", [0, 0, 1])
-    if not (isinstance(axis, list) and len(axis) == 3 and all(as_number(a) is not None for a in axis)) or np.linalg.norm(axis) < 1e-9:
-        raise fail("sensors.palm.approach_axis", axis, "expected a nonzero [x, y, z]")
-    axis = tuple(float(a) for a in np.asarray(axis, float) / np.linalg.norm(axis))
+    axis = np.asarray(palm.approach_axis, float)
+    if np.linalg.norm(axis) < 1e-9:
+        raise fail("sensors.palm.approach_axis", raw["sensors"]["palm"]["approach_axis"], "expected a nonzero [x, y, z]")
+    axis = tuple(float(a) for a in axis / np.linalg.norm(axis))
 
     mimic = {j.name: j.mimic for j in urdf.joints.values() if j.mimic is not None}
-    raw_mimic = top.get("mimic", {}) or {}
-    if not isinstance(raw_mimic, dict):
-        raise fail("mimic", raw_mimic, "expected a mapping joint -> {joint, multiplier, offset}")
-    for name, spec in raw_mimic.items():
+    for name, spec in (top.mimic or {}).items():
         joint(f"mimic.{name}", name)
         if not isinstance(spec, dict) or set(spec) - {"joint", "multiplier", "offset"} or "joint" not in spec:
             raise fail(f"mimic.{name}", spec, "expected {joint, multiplier, offset}")
@@ -192,11 +251,8 @@ def _parse_config(raw: Any, where: pathlib.Path, urdf_override: pathlib.Path | N
         if m.joint in mimic:
             raise fail(f"mimic.{name}.joint", m.joint, "mimics a joint that is itself a mimic joint")
 
-    stow_raw = top.get("stow", {}) or {}
-    if not isinstance(stow_raw, dict):
-        raise fail("stow", stow_raw, "expected a mapping joint -> value")
     stow = {}
-    for name, v in stow_raw.items():
+    for name, v in (top.stow or {}).items():
         joint(f"stow.{name}", name)
         if name in mimic:
             raise fail(f"stow.{name}", v, "is a mimic joint (derived, not set)")
@@ -206,28 +262,16 @@ def _parse_config(raw: Any, where: pathlib.Path, urdf_override: pathlib.Path | N
             raise fail(f"stow.{name}", v, f"outside the joint limits [{j.lower}, {j.upper}]")
 
     pairs = set()
-    raw_pairs = top.get("self_collision_ignore", []) or []
-    if not isinstance(raw_pairs, list):
-        raise fail("self_collision_ignore", raw_pairs, "expected a list of [link, link]")
-    for i, p in enumerate(raw_pairs):
-        if not (isinstance(p, list) and len(p) == 2):
-            raise fail(f"self_collision_ignore[{i}]", p, "expected [link, link]")
-        pairs.add(frozenset((link(f"self_collision_ignore[{i}]", p[0]), link(f"self_collision_ignore[{i}]", p[1]))))
+    for i, (a, b) in enumerate(top.self_collision_ignore or ()):
+        pairs.add(frozenset((link(f"self_collision_ignore[{i}]", a), link(f"self_collision_ignore[{i}]", b))))
 
-    free = ikt.get("free_joints", ["arm_lift_joint", "arm_flex_joint", "arm_roll_joint", "wrist_flex_joint", "wrist_roll_joint"])
-    if not isinstance(free, list):
-        raise fail("ik.touch.free_joints", free, "expected a list")
+    free = top.ik.touch.free_joints
     for f in free:
         if f not in BASE_DOFS:
             joint("ik.touch.free_joints", f)
 
     arm_poses = []
-    raw_arm = ikc.get("arm_poses", []) or []
-    if not isinstance(raw_arm, list):
-        raise fail("ik.camera.arm_poses", raw_arm, "expected a list of mappings joint -> value")
-    for i, pose in enumerate(raw_arm):
-        if not isinstance(pose, dict):
-            raise fail(f"ik.camera.arm_poses[{i}]", pose, "expected a mapping joint -> value")
+    for i, pose in enumerate(ikc.arm_poses or ()):
         out = {}
         for name, v in pose.items():
             key = f"ik.camera.arm_poses[{i}].{name}"
@@ -238,30 +282,26 @@ def _parse_config(raw: Any, where: pathlib.Path, urdf_override: pathlib.Path | N
                 raise fail(key, v, f"outside the joint limits [{j.lower}, {j.upper}]")
         arm_poses.append(out)
 
-    def int_(key, v):
-        if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
-            raise fail(key, v, "expected a positive integer")
-        return v
-
+    root = (urdf.root,)
     cfg = RobotConfig(
         path=where,
         urdf=urdf_path,
-        camera_link=link("sensors.camera.link", cam.get("link", "head_rgbd_sensor_link")),
-        camera_size=(int_("sensors.camera.width", cam.get("width", 640)), int_("sensors.camera.height", cam.get("height", 480))),
-        camera_hfov_rad=number("sensors.camera.hfov_rad", cam.get("hfov_rad", 1.047), positive=True),
-        lidar_link=link("sensors.lidar.link", lid.get("link", "base_range_sensor_link")),
-        lidar_ignore_links=tuple(link("sensors.lidar.ignore_links", x) for x in lid.get("ignore_links", [urdf.root])),
-        palm_link=link("sensors.palm.link", palm.get("link", "hand_palm_link")),
+        camera_link=link("sensors.camera.link", cam.link),
+        camera_size=(cam.width, cam.height),
+        camera_hfov_rad=cam.hfov_rad,
+        lidar_link=link("sensors.lidar.link", lid.link),
+        lidar_ignore_links=tuple(link("sensors.lidar.ignore_links", x) for x in (root if lid.ignore_links is None else lid.ignore_links)),
+        palm_link=link("sensors.palm.link", palm.link),
         palm_approach_axis=axis,
-        ft_link=link("sensors.force_torque.link", ft["link"]) if "link" in ft else None,
-        base_radius_m=number("base.radius_m", base.get("radius_m", 0.225), positive=True),
-        floor_contact_links=tuple(link("base.floor_contact_links", x) for x in base.get("floor_contact_links", [urdf.root])),
+        ft_link=link("sensors.force_torque.link", ft.link) if ft.link is not None else None,
+        base_radius_m=base.radius_m,
+        floor_contact_links=tuple(link("base.floor_contact_links", x) for x in (root if base.floor_contact_links is None else base.floor_contact_links)),
         stow=stow,
         mimic=mimic,
         self_collision_ignore=frozenset(pairs),
-        camera_lift_joint=joint("ik.camera.lift_joint", ikc.get("lift_joint", "arm_lift_joint")),
-        camera_pan_joint=joint("ik.camera.pan_joint", ikc.get("pan_joint", "head_pan_joint")),
-        camera_tilt_joint=joint("ik.camera.tilt_joint", ikc.get("tilt_joint", "head_tilt_joint")),
+        camera_lift_joint=joint("ik.camera.lift_joint", ikc.lift_joint),
+        camera_pan_joint=joint("ik.camera.pan_joint", ikc.pan_joint),
+        camera_tilt_joint=joint("ik.camera.tilt_joint", ikc.tilt_joint),
         touch_free_joints=tuple(free),
         camera_arm_poses=tuple(arm_poses),
     )

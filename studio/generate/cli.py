@@ -95,7 +95,7 @@ def options_from_args(args):
 
 
 def cmd_generate(args) -> int:
-    from pipeline.scene_spec import SpecError
+    from pipeline.scene.spec import SpecError
     from studio.generate import layout
 
     try:

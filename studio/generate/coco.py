@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline import skeleton
+from pipeline.body import skeleton
 
 # COCO's person skeleton, 1-based keypoint index pairs (as in person_keypoints_*.json)
 COCO_SKELETON = [[16, 14], [14, 12], [17, 15], [15, 13], [12, 13], [6, 12], [7, 13], [6, 7], [6, 8], [7, 9],

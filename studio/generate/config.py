@@ -1,8 +1,9 @@
 """The ``generate`` config: the distributions a dataset is drawn from (typed dataclasses, no bpy).
 
 A config file is a YAML mapping merged over the defaults below (so ``generate --num 10`` needs no
-file); unknown keys, wrong types and bad values raise :class:`pipeline.scene_spec.SpecError` with
-one line naming the file, the key path and the value, exactly as scene files do. Ranges are
+file); duplicated keys, unknown keys, wrong types and bad values raise
+:class:`pipeline.parsing.SpecError` with one line naming the file, the key path and the value,
+exactly as scene files do (the same parser, :mod:`pipeline.parsing`). Ranges are
 ``[min, max]`` lists drawn uniformly. Lengths in metres, angles in degrees where the key says so
 (``*_deg``), radians otherwise (``hfov_rad``, the robot's joint values).
 
@@ -19,10 +20,9 @@ from typing import Any
 
 import yaml
 
-from pipeline.scene_spec import (
-    LidarSpec, RenderSpec, SpecError, TouchSpec, _fail, _field, _parse_dataclass, preset_names, to_dict,
-)
-from pipeline.skeleton import EVAL_JOINT_NAMES
+from pipeline.parsing import SpecError, fail, field, parse_dataclass, parse_yaml
+from pipeline.scene.spec import LidarSpec, RenderSpec, TouchSpec, preset_names, to_dict
+from pipeline.body.skeleton import EVAL_JOINT_NAMES
 
 CONFIG_FORMAT = 1
 RANGE = tuple[float, float]
@@ -31,15 +31,15 @@ RANGE = tuple[float, float]
 @dataclasses.dataclass(frozen=True)
 class SubjectsConfig:
     """Who is in the scene. ``phenotype``: "paper" draws adults whose stature and mass fall in the
-    ranges (``pipeline.samplers.sample_phenotype``, rejection sampling with Anny), "neutral" is
+    ranges (``pipeline.body.samplers.sample_phenotype``, rejection sampling with Anny), "neutral" is
     Anny's average body. ``clothing``: "random" draws skin, top and bottom colours from palettes,
     "preset" keeps the scene preset's colours."""
 
-    phenotype: str = _field("paper", choices=("paper", "neutral"))
-    height_range_m: RANGE = _field((1.63, 1.87), lo=1.0, hi=2.2)
-    mass_range_kg: RANGE = _field((60.0, 110.0), lo=30.0, hi=200.0)
-    age_range_years: RANGE = _field((20.0, 65.0), lo=18.0, hi=110.0)
-    clothing: str = _field("random", choices=("random", "preset"))
+    phenotype: str = field("paper", choices=("paper", "neutral"))
+    height_range_m: RANGE = field((1.63, 1.87), lo=1.0, hi=2.2)
+    mass_range_kg: RANGE = field((60.0, 110.0), lo=30.0, hi=200.0)
+    age_range_years: RANGE = field((20.0, 65.0), lo=18.0, hi=110.0)
+    clothing: str = field("random", choices=("random", "preset"))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,10 +47,10 @@ class PosesConfig:
     """How poses are drawn, within the pose group of the scene's support (floor: standing, chair:
     sitting, bed: lying). "sampler": a library pose of the group plus Gaussian noise of
     ``noise_scale`` x the sampler's default per-joint scale, clamped to the joint limits
-    (``pipeline.samplers.sample_pose``); "library": a library pose of the group as it is."""
+    (``pipeline.body.samplers.sample_pose``); "library": a library pose of the group as it is."""
 
-    source: str = _field("sampler", choices=("sampler", "library"))
-    noise_scale: float = _field(1.0, lo=0.0, hi=4.0)
+    source: str = field("sampler", choices=("sampler", "library"))
+    noise_scale: float = field(1.0, lo=0.0, hi=4.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,26 +62,26 @@ class CameraConfig:
     robot cannot take (or that see less than ``min_visible_fraction`` of the image as the
     person) are drawn again, up to ``view_draws`` times."""
 
-    distance_m: RANGE = _field((0.4, 1.5), lo=0.1, hi=5.0)
-    height_m: RANGE = _field((0.97, 1.31), lo=0.1, hi=3.0)
-    azimuth_deg: RANGE = _field((-180.0, 180.0), lo=-360.0, hi=360.0)
-    look_at: tuple[str, ...] = _field(("Spine", "Pelvis", "Thorax", "Neck", "L Knee", "R Knee"), choices=tuple(EVAL_JOINT_NAMES))
-    look_at_jitter_m: float = _field(0.05, lo=0.0, hi=0.5)
-    image_size: tuple[int, int] = _field((640, 480), lo=16, hi=8192)
-    hfov_rad: float = _field(1.047, lo=0.05, hi=3.0)
-    view_draws: int = _field(12, lo=1, hi=1000)
-    min_visible_fraction: float = _field(0.02, lo=0.0, hi=1.0, doc="of the image's pixels showing the person")
+    distance_m: RANGE = field((0.4, 1.5), lo=0.1, hi=5.0)
+    height_m: RANGE = field((0.97, 1.31), lo=0.1, hi=3.0)
+    azimuth_deg: RANGE = field((-180.0, 180.0), lo=-360.0, hi=360.0)
+    look_at: tuple[str, ...] = field(("Spine", "Pelvis", "Thorax", "Neck", "L Knee", "R Knee"), choices=tuple(EVAL_JOINT_NAMES))
+    look_at_jitter_m: float = field(0.05, lo=0.0, hi=0.5)
+    image_size: tuple[int, int] = field((640, 480), lo=16, hi=8192)
+    hfov_rad: float = field(1.047, lo=0.05, hi=3.0)
+    view_draws: int = field(12, lo=1, hi=1000)
+    min_visible_fraction: float = field(0.02, lo=0.0, hi=1.0, doc="of the image's pixels showing the person")
 
 
 @dataclasses.dataclass(frozen=True)
 class LightingConfig:
     """Uniform ranges of the scene lights (``LightSpec``)."""
 
-    sun_strength: RANGE = _field((0.5, 2.0), lo=0.0, hi=100.0)
-    sun_elevation_deg: RANGE = _field((25.0, 80.0), lo=0.0, hi=90.0)
-    sun_azimuth_deg: RANGE = _field((0.0, 360.0), lo=-360.0, hi=360.0)
-    ceiling_power: RANGE = _field((40.0, 220.0), lo=0.0, hi=10000.0)
-    world_strength: RANGE = _field((0.05, 0.3), lo=0.0, hi=10.0)
+    sun_strength: RANGE = field((0.5, 2.0), lo=0.0, hi=100.0)
+    sun_elevation_deg: RANGE = field((25.0, 80.0), lo=0.0, hi=90.0)
+    sun_azimuth_deg: RANGE = field((0.0, 360.0), lo=-360.0, hi=360.0)
+    ceiling_power: RANGE = field((40.0, 220.0), lo=0.0, hi=10000.0)
+    world_strength: RANGE = field((0.05, 0.3), lo=0.0, hi=10.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,12 +90,12 @@ class BlanketOccluder:
     with this probability (a preset that has a blanket always keeps it); ``cover`` drawn from
     the list."""
 
-    probability: float = _field(0.35, lo=0.0, hi=1.0)
-    supports: tuple[str, ...] = _field(("bed", "chair"), choices=("chair", "bed"))
-    cover: tuple[str, ...] = _field(("legs", "lower_body", "full"), choices=("legs", "lower_body", "full"))
-    resolution: int = _field(40, lo=4, hi=400, doc="grid vertices per side")
-    frames: int = _field(40, lo=1, hi=1000)
-    quality: int = _field(5, lo=1, hi=80)
+    probability: float = field(0.35, lo=0.0, hi=1.0)
+    supports: tuple[str, ...] = field(("bed", "chair"), choices=("chair", "bed"))
+    cover: tuple[str, ...] = field(("legs", "lower_body", "full"), choices=("legs", "lower_body", "full"))
+    resolution: int = field(40, lo=4, hi=400, doc="grid vertices per side")
+    frames: int = field(40, lo=1, hi=1000)
+    quality: int = field(5, lo=1, hi=80)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -105,12 +105,12 @@ class FurnitureOccluder:
     camera is then drawn within ``view_spread_deg`` of the table's direction and beyond it, so
     the table stands between the robot and the person."""
 
-    probability: float = _field(0.3, lo=0.0, hi=1.0)
-    size_m: RANGE = _field((0.35, 0.6), lo=0.05, hi=2.0, doc="side lengths [m]")
-    height_m: RANGE = _field((0.45, 0.8), lo=0.05, hi=2.0)
-    gap_m: RANGE = _field((0.02, 0.2), lo=0.0, hi=2.0, doc="clearance to the body and furniture [m]")
-    view_spread_deg: float = _field(40.0, lo=0.0, hi=180.0)
-    color: tuple[float, float, float] = _field((0.55, 0.42, 0.30), lo=0.0, hi=1.0)
+    probability: float = field(0.3, lo=0.0, hi=1.0)
+    size_m: RANGE = field((0.35, 0.6), lo=0.05, hi=2.0, doc="side lengths [m]")
+    height_m: RANGE = field((0.45, 0.8), lo=0.05, hi=2.0)
+    gap_m: RANGE = field((0.02, 0.2), lo=0.0, hi=2.0, doc="clearance to the body and furniture [m]")
+    view_spread_deg: float = field(40.0, lo=0.0, hi=180.0)
+    color: tuple[float, float, float] = field((0.55, 0.42, 0.30), lo=0.0, hi=1.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -118,16 +118,16 @@ class ArmOccluder:
     """The robot's own arm raised in front of its head camera with this probability: the upper arm
     tilted forward by ``arm_flex_rad`` (HSR ``arm_flex_joint``), the wrist by ``wrist_flex_rad``."""
 
-    probability: float = _field(0.2, lo=0.0, hi=1.0)
-    arm_flex_rad: RANGE = _field((-1.0, -0.4), lo=-2.62, hi=0.0)
-    wrist_flex_rad: RANGE = _field((-1.57, 0.0), lo=-1.92, hi=1.22)
+    probability: float = field(0.2, lo=0.0, hi=1.0)
+    arm_flex_rad: RANGE = field((-1.0, -0.4), lo=-2.62, hi=0.0)
+    wrist_flex_rad: RANGE = field((-1.57, 0.0), lo=-1.92, hi=1.22)
 
 
 @dataclasses.dataclass(frozen=True)
 class OccludersConfig:
-    blanket: BlanketOccluder = _field(factory=BlanketOccluder)
-    furniture: FurnitureOccluder = _field(factory=FurnitureOccluder)
-    arm: ArmOccluder = _field(factory=ArmOccluder)
+    blanket: BlanketOccluder = field(factory=BlanketOccluder)
+    furniture: FurnitureOccluder = field(factory=FurnitureOccluder)
+    arm: ArmOccluder = field(factory=ArmOccluder)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -135,10 +135,10 @@ class SensorsConfig:
     """The renderer and the robot's sensors (``RenderSpec``, ``LidarSpec``, ``TouchSpec`` of scene
     files). ``touch_contacts`` touches per sample at random body points (0: none)."""
 
-    render: RenderSpec = _field(factory=RenderSpec)
-    lidar: LidarSpec = _field(factory=LidarSpec)
-    touch: TouchSpec = _field(factory=TouchSpec)
-    touch_contacts: int = _field(0, lo=0, hi=20)
+    render: RenderSpec = field(factory=RenderSpec)
+    lidar: LidarSpec = field(factory=LidarSpec)
+    touch: TouchSpec = field(factory=TouchSpec)
+    touch_contacts: int = field(0, lo=0, hi=20)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -147,8 +147,8 @@ class RetriesConfig:
     error) is drawn again from ``[seed, index, attempt]`` up to ``attempts`` times, then recorded
     in failures.json. A worker process that dies on a sample is retried ``crash_retries`` times."""
 
-    attempts: int = _field(3, lo=1, hi=100)
-    crash_retries: int = _field(2, lo=0, hi=10)
+    attempts: int = field(3, lo=1, hi=100)
+    crash_retries: int = field(2, lo=0, hi=10)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -156,15 +156,15 @@ class GenerateConfig:
     """A dataset's distributions. ``scenes``: scene preset name -> relative weight (the preset
     gives the support, furniture and room; pose, subject, view, lights and occluders are drawn)."""
 
-    name: str = _field("hmr-studio-occlusion")
-    scenes: dict = _field(factory=lambda: {"standing": 1.0, "sitting": 1.0, "lying": 1.0})
-    subjects: SubjectsConfig = _field(factory=SubjectsConfig)
-    poses: PosesConfig = _field(factory=PosesConfig)
-    camera: CameraConfig = _field(factory=CameraConfig)
-    lighting: LightingConfig = _field(factory=LightingConfig)
-    occluders: OccludersConfig = _field(factory=OccludersConfig)
-    sensors: SensorsConfig = _field(factory=SensorsConfig)
-    retries: RetriesConfig = _field(factory=RetriesConfig)
+    name: str = field("hmr-studio-occlusion")
+    scenes: dict = field(factory=lambda: {"standing": 1.0, "sitting": 1.0, "lying": 1.0})
+    subjects: SubjectsConfig = field(factory=SubjectsConfig)
+    poses: PosesConfig = field(factory=PosesConfig)
+    camera: CameraConfig = field(factory=CameraConfig)
+    lighting: LightingConfig = field(factory=LightingConfig)
+    occluders: OccludersConfig = field(factory=OccludersConfig)
+    sensors: SensorsConfig = field(factory=SensorsConfig)
+    retries: RetriesConfig = field(factory=RetriesConfig)
 
 
 _RANGE_KEYS = {
@@ -186,19 +186,19 @@ def _check(cfg: GenerateConfig, source: str) -> GenerateConfig:
     """Cross-field rules the dataclass parser cannot express."""
     presets = preset_names()
     if not cfg.scenes:
-        raise _fail(source, "scenes", "must name at least one scene preset", cfg.scenes)
+        raise fail(source, "scenes", "must name at least one scene preset", cfg.scenes)
     for name, w in cfg.scenes.items():
         if name not in presets:
-            raise _fail(source, f"scenes.{name}", f"unknown scene preset; expected one of {', '.join(presets)}", w)
+            raise fail(source, f"scenes.{name}", f"unknown scene preset; expected one of {', '.join(presets)}", w)
         if isinstance(w, bool) or not isinstance(w, (int, float)) or not 0 <= float(w) < float("inf"):
-            raise _fail(source, f"scenes.{name}", "weight must be a number >= 0", w)
+            raise fail(source, f"scenes.{name}", "weight must be a number >= 0", w)
     if not sum(float(w) for w in cfg.scenes.values()) > 0:
-        raise _fail(source, "scenes", "at least one weight must be > 0", cfg.scenes)
+        raise fail(source, "scenes", "at least one weight must be > 0", cfg.scenes)
     for section, keys in _RANGE_KEYS.items():
         for k in keys:
             lo, hi = getattr(_get(cfg, section), k)
             if lo > hi:
-                raise _fail(source, f"{section}.{k}", "min must be <= max", [lo, hi])
+                raise fail(source, f"{section}.{k}", "min must be <= max", [lo, hi])
     return dataclasses.replace(cfg, scenes={k: float(v) for k, v in sorted(cfg.scenes.items())})
 
 
@@ -207,8 +207,8 @@ def parse_config(data: Any, source: str = "<config>") -> GenerateConfig:
     if data is None:
         data = {}
     if not isinstance(data, dict):
-        raise _fail(source, "<top>", "a generate config must be a mapping", data)
-    cfg = _parse_dataclass(GenerateConfig, data, GenerateConfig(), source, "")  # a given `scenes` replaces the default
+        raise fail(source, "<top>", "a generate config must be a mapping", data)
+    cfg = parse_dataclass(GenerateConfig, data, GenerateConfig(), source, "")  # a given `scenes` replaces the default
     return _check(cfg, source)
 
 
@@ -220,14 +220,10 @@ def load_config(path: str | None) -> GenerateConfig:
     if not p.is_file():
         raise SpecError(f"--config: no such file (got {str(path)!r})")
     try:
-        data = yaml.safe_load(p.read_text())
-    except yaml.YAMLError as e:
-        line = getattr(getattr(e, "problem_mark", None), "line", None)
-        where = f"line {line + 1}" if line is not None else "?"
-        raise SpecError(f"{p}: not valid YAML at {where}: {getattr(e, 'problem', e)}") from None
+        text = p.read_text()
     except UnicodeDecodeError:
         raise SpecError(f"{p}: not a text file (got {str(path)!r})") from None
-    return parse_config(data, str(p))
+    return parse_config(parse_yaml(text, str(p)), str(p))  # strict: a duplicated key is an error
 
 
 def config_dict(cfg: GenerateConfig) -> dict:

@@ -17,7 +17,7 @@ import pathlib
 import cv2
 import numpy as np
 
-from studio.dataset_writer import atomic_write_bytes
+from pipeline.files import atomic_write_bytes
 from studio.generate import card, coco, labels, layout
 from studio.generate.config import GenerateConfig, config_digest, dump_config
 

@@ -29,8 +29,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline import skeleton
-from pipeline.body_model import PHENOTYPE_NAMES
+from pipeline.body import skeleton
+from pipeline.body.model import PHENOTYPE_NAMES
 
 PER_SAMPLE = {  # labels.npz key -> gt.npz key
     "pose": "pose", "global_orient": "global_orient", "transl": "transl", "shape": "phenotype",

@@ -27,8 +27,8 @@ import zipfile
 
 import numpy as np
 
-from pipeline.scene_spec import SpecError
-from studio.dataset_writer import atomic_write_bytes
+from pipeline.scene.spec import SpecError
+from pipeline.files import atomic_write_bytes, atomic_write_dir
 from studio.generate.config import CONFIG_FORMAT, GenerateConfig, config_dict, config_digest
 
 SAMPLES_DIR = "samples"
@@ -94,13 +94,6 @@ def json_bytes(obj, indent: int | None = 1) -> bytes:
     return (json.dumps(clean_json(obj), indent=indent, allow_nan=False) + "\n").encode()
 
 
-def _fsync_write(path: pathlib.Path, data: bytes) -> None:
-    with open(path, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-
-
 def _partial_prefix(index: int) -> str:
     return f".{sample_name(index)}.partial-"
 
@@ -110,23 +103,9 @@ def write_sample(root: pathlib.Path, index: int, files: dict[str, bytes]) -> pat
     samples = pathlib.Path(root) / SAMPLES_DIR
     samples.mkdir(parents=True, exist_ok=True)
     final = samples / sample_name(index)
-    tmp = samples / f"{_partial_prefix(index)}{socket.gethostname()}-{os.getpid()}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir()
-    for name, data in files.items():
-        _fsync_write(tmp / name, data)
-    fd = os.open(tmp, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-    try:
-        os.replace(tmp, final)
-    except OSError:
-        if not final.is_dir():  # not "already there" (a concurrent shard wrote the same, identical sample)
-            raise
-        shutil.rmtree(tmp)
+    # a concurrent shard that wrote the same (identical) sample first wins
+    atomic_write_dir(final, files, tmp=samples / f"{_partial_prefix(index)}{socket.gethostname()}-{os.getpid()}",
+                     exists="keep")
     failure = pathlib.Path(root) / FAILURES_DIR / f"{sample_name(index)}.json"
     if failure.exists():  # an earlier run's crash record of this sample
         failure.unlink()

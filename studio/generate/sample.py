@@ -17,10 +17,10 @@ import math
 
 import numpy as np
 
-from pipeline import skeleton
-from pipeline.placement import Box
-from pipeline.scene_resolve import SUPPORT_GROUP
-from pipeline.scene_spec import (
+from pipeline.body import skeleton
+from pipeline.scene.placement import Box
+from pipeline.scene.resolve import SUPPORT_GROUP
+from pipeline.scene.spec import (
     AppearanceSpec, AssistSpec, BlanketSpec, CameraSpec, LightSpec, RobotSpec, SceneSpec, ViewSpec, load_scene,
 )
 from studio.generate.config import GenerateConfig
@@ -79,7 +79,7 @@ class SampleDraw:
 
 @functools.lru_cache(maxsize=None)
 def _pose_library():
-    from pipeline.pose_library import load_pose_library
+    from pipeline.body.pose_library import load_pose_library
 
     return load_pose_library()
 
@@ -93,7 +93,7 @@ def _pose(cfg: GenerateConfig, group: str, rng: np.random.Generator) -> tuple[di
     """A pose of ``group`` as the scene file's mapping joint -> [x, y, z] degrees, and its base pose."""
     import torch
 
-    from pipeline import samplers
+    from pipeline.body import samplers
 
     lib = _pose_library()
     if cfg.poses.source == "library":
@@ -109,8 +109,8 @@ def _pose(cfg: GenerateConfig, group: str, rng: np.random.Generator) -> tuple[di
 
 
 def _phenotype(cfg: GenerateConfig, rng: np.random.Generator):
-    from pipeline import samplers
-    from pipeline.body_model import PHENOTYPE_NAMES
+    from pipeline.body import samplers
+    from pipeline.body.model import PHENOTYPE_NAMES
 
     s = cfg.subjects
     if s.phenotype == "neutral":

@@ -66,7 +66,7 @@ def init_worker(quiet: bool = True, watch_parent: bool = True) -> None:
 
 def _model():
     if "model" not in _STATE:
-        from pipeline.body_model import BodyModel
+        from pipeline.body.model import BodyModel
 
         _STATE["model"] = BodyModel()
     return _STATE["model"]
@@ -106,7 +106,7 @@ def make_sample(task: SampleTask) -> SampleResult:
 
 
 def _reason(e: BaseException) -> str:
-    from pipeline.scene_spec import SpecError
+    from pipeline.scene.spec import SpecError
 
     msg = str(e).splitlines()[0] if str(e) else ""
     return msg if isinstance(e, (SpecError, SampleError)) else f"{type(e).__name__}: {msg}"
@@ -127,14 +127,14 @@ def _check_blanket(stats: dict, vertices: np.ndarray, spec, src: str) -> None:
 
 
 def _make_attempt(task: SampleTask, attempt: int, earlier: list[dict]) -> tuple[dict[str, bytes], dict]:
-    from pipeline import ground_truth as gtm
-    from pipeline import skeleton
-    from pipeline.raycast import RayCaster
-    from pipeline.scene_resolve import SceneMesh, resolve_scene
-    from pipeline.scene_robot import attach_robot
-    from pipeline.scene_spec import SpecError
+    from pipeline.visibility import ground_truth as gtm
+    from pipeline.body import skeleton
+    from pipeline.visibility.raycast import RayCaster
+    from pipeline.scene.resolve import SceneMesh, resolve_scene
+    from pipeline.scene.robot_views import attach_robot
+    from pipeline.scene.spec import SpecError
     from studio.generate import sample as smp
-    from studio.sim_world import SimWorld
+    from pipeline.scene.sim_world import SimWorld
 
     cfg, index = task.config, task.index
     src = f"sample {layout.sample_name(index)} (attempt {attempt})"
@@ -142,7 +142,7 @@ def _make_attempt(task: SampleTask, attempt: int, earlier: list[dict]) -> tuple[
     model = _model()
     robot = _robot(draw.spec.robot.description)
     resolved = resolve_scene(draw.spec, model, src)
-    joints = {n: resolved.body.joints[0, i].double().numpy() for i, n in enumerate(skeleton.EVAL_JOINT_NAMES)}
+    joints = skeleton.joints_by_name(resolved.body.joints[0])
 
     table = smp.place_table(draw, cfg, resolved.human_vertices, resolved.placement.translation,
                             list(resolved.placement.furniture))
@@ -225,9 +225,11 @@ def _touches(world, resolved, model, state, n: int, rng: np.random.Generator) ->
     drive (the image is taken)."""
     import trimesh
 
+    from pipeline.robot import BASE_DOFS
+
     verts = resolved.human_vertices
     normals = trimesh.Trimesh(verts, model.faces, process=False).vertex_normals
-    free = ("base_x", "base_y", "base_yaw") + tuple(resolved.robot.config.touch_free_joints)
+    free = BASE_DOFS + tuple(resolved.robot.config.touch_free_joints)
     out = []
     for _ in range(n):
         i = int(rng.integers(len(verts)))
@@ -249,9 +251,9 @@ def _flags(names, points_world, flags, camera_from_world) -> dict:
 
 def _sample_files(task, draw, resolved, model, obs, rgb, camera, state, amodal, visible, truncation, occlusion,
                   scan, touches, table, blanket_stats, view, look_joint, view_draws, earlier) -> dict[str, bytes]:
-    from pipeline import skeleton
-    from pipeline.body_model import PHENOTYPE_NAMES
-    from pipeline.ground_truth import INSTANCE_IDS
+    from pipeline.body import skeleton
+    from pipeline.body.model import PHENOTYPE_NAMES
+    from pipeline.visibility.ground_truth import INSTANCE_IDS
     from studio.dataset_writer import png_bytes
     from studio.generate import coco
 

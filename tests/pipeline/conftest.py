@@ -1,6 +1,6 @@
 import pytest
 
-from pipeline.body_model import BodyModel
+from pipeline.body.model import BodyModel
 
 
 @pytest.fixture(scope="session")

@@ -7,9 +7,9 @@ import bpy
 import numpy as np
 import pytest
 
-from pipeline import skeleton
-from pipeline.scene_resolve import resolve_scene
-from pipeline.scene_spec import BlanketSpec, SpecError, load_scene, parse_scene
+from pipeline.body import skeleton
+from pipeline.scene.resolve import resolve_scene
+from pipeline.scene.spec import BlanketSpec, SpecError, load_scene, parse_scene
 from studio import blanket
 
 # coarse and short: the settling, draping and penetration properties already show at this size
@@ -22,11 +22,11 @@ def _datablocks() -> dict[str, int]:
 
 @pytest.fixture(scope="module")
 def scene():
-    from pipeline.body_model import BodyModel
+    from pipeline.body.model import BodyModel
 
     resolved = resolve_scene(load_scene("lying"), BodyModel())
     human = resolved.meshes[resolved.human_index]
-    joints = {n: resolved.body.joints[0, i].double().numpy() for i, n in enumerate(skeleton.EVAL_JOINT_NAMES)}
+    joints = skeleton.joints_by_name(resolved.body.joints[0])
     colliders = [(m.name, m.vertices, m.faces) for m in resolved.meshes if m.kind == "furniture" or m.name == "floor"]
     return human.vertices, human.faces, joints, colliders
 

@@ -5,17 +5,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.body_model import BodyModel
-from pipeline.closed_loop import ClosedLoop, LoopConfig
-from pipeline.detections import Detection2D
-from pipeline.estimator import CameraEstimator
-from pipeline.ground_truth import INSTANCE_IDS
-from pipeline.pose_prior import default_pose_prior
-from pipeline.scene_resolve import view_eye_target
-from pipeline.scene_spec import ViewSpec, load_scene
-from pipeline.simulated_detector import SimulatedDetector
+from pipeline.body.model import BodyModel
+from pipeline.evaluation.episodes import stage_metrics
+from pipeline.loop.closed_loop import ClosedLoop, LoopConfig
+from pipeline.sensing.detections import Detection2D
+from pipeline.estimation.estimator import CameraEstimator
+from pipeline.visibility.ground_truth import INSTANCE_IDS
+from pipeline.estimation.prior import default_pose_prior
+from pipeline.scene.resolve import view_eye_target
+from pipeline.scene.spec import ViewSpec, load_scene
+from pipeline.sensing.simulated_detector import SimulatedDetector
 from studio.scene_build import build_resolved
-from studio.sim_world import SimWorld
+from pipeline.scene.sim_world import SimWorld
 
 
 class NobodyDetector:
@@ -30,12 +31,12 @@ class NobodyDetector:
 
 @pytest.fixture(scope="module")
 def setup():
-    from pipeline import skeleton
+    from pipeline.body import skeleton
 
     model = BodyModel()
     resolved = build_resolved(load_scene("standing"), model)
     world = SimWorld(resolved, model)
-    joints = {n: resolved.body.joints[0, i].double().numpy() for i, n in enumerate(skeleton.EVAL_JOINT_NAMES)}
+    joints = skeleton.joints_by_name(resolved.body.joints[0])
     eye, target = view_eye_target(ViewSpec(name="s", azimuth_deg=0.0, height_m=1.0, distance_m=0.7), resolved.spec,
                                   resolved.placement.translation, joints)
     plan = world.plan_view(eye, target)
@@ -56,7 +57,7 @@ def test_episode_runs_every_stage_with_real_measurements(setup):
     ep = _run(setup, SimulatedDetector(seed=0))
     assert [s.name for s in ep.stages] == ["initial", "camera", "touch", "lidar", "final"]
     gt = resolved.body.joints[0].double().numpy()
-    m = ep.metrics(gt)
+    m = stage_metrics(ep, gt)
     for rec in m["stages"]:
         assert set(rec["errors_mm"]) == {"Head", "Pelvis", "R Wrist", "L Wrist", "R Ankle", "L Ankle", "All"}
         assert np.isfinite(rec["mpjpe_mm"]) and np.isfinite(rec["pa_mpjpe_mm"])

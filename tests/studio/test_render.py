@@ -11,12 +11,12 @@ import pytest
 from bpy_extras.object_utils import world_to_camera_view
 from mathutils import Vector
 
-from pipeline import skeleton
-from pipeline.body_model import BodyModel
+from pipeline.body import skeleton
+from pipeline.body.model import BodyModel
 from pipeline.camera import Camera, Intrinsics
-from pipeline.ground_truth import INSTANCE_IDS
-from pipeline.scene_resolve import resolve_scene
-from pipeline.scene_spec import load_scene
+from pipeline.visibility.ground_truth import INSTANCE_IDS
+from pipeline.scene.resolve import resolve_scene
+from pipeline.scene.spec import load_scene
 from studio import cli
 from studio.world import BlenderWorld
 

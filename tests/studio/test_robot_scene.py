@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from mathutils import Vector
 
-from pipeline.body_model import BodyModel
-from pipeline.ground_truth import INSTANCE_IDS
-from pipeline.scene_spec import SpecError, load_scene
+from pipeline.body.model import BodyModel
+from pipeline.visibility.ground_truth import INSTANCE_IDS
+from pipeline.scene.spec import SpecError, load_scene
 from studio import cli
 from studio.scene_build import build_resolved
 from studio.world import BlenderWorld
@@ -28,7 +28,7 @@ def model():
 @pytest.fixture(scope="module")
 def standing_render(tmp_path_factory, model):
     """``render --scene standing --touch`` on a point of the right thigh (Workbench for speed)."""
-    from pipeline.scene_resolve import resolve_scene
+    from pipeline.scene.resolve import resolve_scene
 
     resolved = resolve_scene(load_scene("standing"), model)
     v = resolved.human_vertices
@@ -43,7 +43,7 @@ def standing_render(tmp_path_factory, model):
 
 
 def _part(name: str) -> int:
-    from pipeline import skeleton
+    from pipeline.body import skeleton
 
     return skeleton.BODY_PART_IDS[name]
 
@@ -126,7 +126,7 @@ def test_robot_in_blender_matches_ray_cast_geometry(model):
 
 
 def test_unreachable_view_is_a_clear_error(model):
-    from pipeline.scene_spec import ViewSpec
+    from pipeline.scene.spec import ViewSpec
 
     spec = load_scene("standing")
     spec = dataclasses.replace(spec, views=(ViewSpec(name="too_high", height_m=2.2, distance_m=0.7),))
@@ -144,7 +144,7 @@ def test_bad_robot_arm_is_a_clear_error(model):
 @pytest.fixture(scope="module")
 def blanket_render(tmp_path_factory, model):
     """The blanket preset (cloth simulated, cached by its inputs) with a touch on the near thigh."""
-    from pipeline.scene_resolve import resolve_scene
+    from pipeline.scene.resolve import resolve_scene
 
     resolved = resolve_scene(load_scene("blanket"), model)
     v = resolved.human_vertices

@@ -1,0 +1,13 @@
+"""Estimation: the camera estimator, pose priors, pose distributions, uncertainty, sensor fusion.
+
+Its public names, by module, are the table below (imported on first use).
+"""
+from pipeline import exports_of, lazy_exports
+
+__getattr__, __dir__, __all__ = lazy_exports(__name__, exports_of({
+    "estimator": "CameraEstimator EstimatorConfig",
+    "prior": "PosePrior PhenotypePrior GaussianPrior default_pose_prior",
+    "distribution": "PoseDistribution params_to_vector vector_to_params sample_gaussian",
+    "uncertainty": "Uncertainty uncertainty vertex_sigma joint_sigma",
+    "fusion": "FusionConfig FusionResult fuse posterior_after closest_sample",
+}))

@@ -1,0 +1,820 @@
+"""Sensor fusion of sparse body-surface measurements into a pose distribution (paper Sec. "Sensor
+Fusion", eq. 11-14), and the closest-sample (CS) baseline.
+
+    t_offset = E_{(theta, beta) ~ p(.|I)} [ 1/K sum_k (w_k - m_k) ],  w_k = argmin_v |v - m_k|     (11-12)
+    theta*   = argmin_theta L                                                                      (13)
+    L        = -log p(theta, beta | I) + data(theta)                                               (14)
+
+Design (docs/estimator.md, "Sensor fusion", has the reasoning and the measured numbers). The
+switches named below (``data_term``, ``prior``, ``free_offset``, ...) are the fields of
+:class:`FusionConfig`, passed to :func:`fuse` as one settings object:
+
+* **Global offset** (:func:`global_offset`, picked by ``FusionConfig.offset``): ``method="paper"`` is eq. 11-12 literally (one step,
+  nearest vertices); ``method="icp"`` iterates it to its fixed point (translation-only
+  point-to-plane ICP with a Gaussian prior on the offset), which recovers a rigidly translated body
+  to ~1 mm. :func:`fuse` uses the paper's single step on the ML mesh by default: when the *pose* is
+  wrong (the usual case) the iterated fit explains pose error by translation and slides along the
+  legs (measured: +4 cm in z, ML error 21 -> 35 mm instead of 26 -> 21 mm). The samples are then
+  shifted by ``-t_offset`` so they meet the measurements.
+* **Local optimisation** (:func:`fuse`): every sample (and the image's ML pose, as one extra
+  candidate) is optimised in one batched torch graph. The data term uses the distance from each
+  measurement to the sample's down-sampled surface (``pipeline.body.surface``).
+  ``data_term="gaussian"`` (default) is the measurement log-likelihood of isotropic Gaussian
+  noise, ``sum_k d_k^2 / (2 sigma_k^2)`` with ``sigma_k = max(measurements.sigma_m, sigma_floor_m)``:
+  on the same scale as our density (``-log p`` of a Gaussian is ``1/2 |whitened residual|^2``), so
+  a 2 cm-noise point moves the pose as far as the Bayes rule says. ``data_term="paper"`` is the
+  literal ``alpha / K sum_k d_k`` (alpha = 0.01 was tuned against ProHMR's log-density; with our
+  density it barely moves anything, kept for comparison).
+* **Which density term**: ``prior="sample"`` (default) anchors each sample at itself,
+  ``1/2 (x - x_s)^T P (x - x_s)``, with its measurements perturbed by its own noise draw
+  (randomise-then-optimise / randomised maximum likelihood: for a linear-Gaussian model the
+  optimised samples are exact posterior samples, so unmeasured parts keep their spread and
+  sigma_mesh stays meaningful for the next active measurement). ``prior="density"`` is the paper's
+  ``-log p(theta, beta | I)`` for every sample (all samples drift towards one mode). The ML
+  candidate always uses ``-log p`` and the unperturbed measurements: it is the MAP estimate.
+  By default the density sees the shifted translation (``free_offset=False``): the offset is a
+  starting point, and a wrong one is pulled back by the image's translation uncertainty (our
+  density, unlike ProHMR's, has the translation, and its covariance is the depth ambiguity);
+  ``free_offset=True`` is the paper's behaviour (the offset is not charged).
+* **Parameters**: pose, global orientation and translation (63 numbers) by default; the phenotype
+  is held at each sample's value (``optimise_phenotype=True`` optimises all 69). Reason: sparse
+  points barely identify 6 shape numbers (their spread is already covered by the samples and the
+  offset absorbs the size/depth ambiguity), and a phenotype step re-evaluates Anny's 136 blend
+  shapes and rest frames each iteration, several times the whole budget below.
+* **Speed**: the posed coarse surface is computed by a reduced, exact re-implementation of Anny's
+  forward for the kept vertices only: the rest state (blend shapes, rest frames, identity-pose
+  transforms) once per call without gradient, then per step 19 joint rotations about their
+  reference-pose heads and a 20-bone linear blend skinning of the ~2,000 kept vertices (bones that
+  are not posed move with their nearest posed ancestor, so their weights merge). The optimiser is
+  L-BFGS (strong Wolfe, lr 1) on whitened coordinates ``z = L^T (x - x_0)`` (``P = L L^T``), where
+  the density term is ``1/2 |z|^2`` and the problem is well conditioned.
+
+Measurements are world points (``SurfacePoints``); nothing here imports Blender.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import numpy as np
+import torch
+
+from pipeline.body import skeleton
+from pipeline.body.model import BodyModel, BodyParams, stack_params
+from pipeline.sensing.measurements import SurfacePoints
+from pipeline.estimation.distribution import PARAM_DIM, SLICES, PoseDistribution, params_to_vector, vector_to_params
+from pipeline.rotations import axis_angle_to_matrix, euler_xyz_to_matrix
+from pipeline.body.surface import DownsampledSurface, downsampled_surface, nearest_vertex, point_to_surface
+
+_OPT_DIM = SLICES["phenotype"].start  # 63: pose, global_orient, transl
+
+
+# ----------------------------------------------------------------------------------------------
+# the posed coarse surface, fast
+
+
+class SurfaceForward:
+    """Posed kept vertices of the down-sampled surface, exactly as ``BodyModel`` would give them
+    (``model(params).vertices[:, surface.vertex_index]``), at a fraction of the cost.
+
+    ``rest_state(phenotype)`` -> per-sample constants (differentiable w.r.t. the phenotype);
+    ``vertices(state, pose, global_orient, transl)`` -> (S, n, 3) world vertices (float32 by default).
+    Exact to float32 rounding (< 1 um, tests/pipeline/estimation/test_fusion.py).
+    """
+
+    def __init__(self, model: BodyModel, surface: DownsampledSurface | None = None, dtype=torch.float32):
+        self.model = model
+        self.surface = surface or downsampled_surface()
+        self.dtype = dtype
+        a = model._anny
+        self._anny = a
+        self._vi = torch.as_tensor(self.surface.vertex_index, dtype=torch.long)
+        parents = [int(p) for p in a.bone_parents]
+        self._parents = torch.tensor([0] + parents[1:], dtype=torch.long)
+        nb = len(parents)
+        posed = model._pose_bone_index.tolist()  # bone index of each posable joint
+        eff_nodes = [0] + posed  # effective bones: root + 19 posed
+        node_of = {b: i for i, b in enumerate(eff_nodes)}
+        eff = []  # nearest effective ancestor-or-self of every bone, as a node index
+        for j in range(nb):
+            b = j
+            while b not in node_of:
+                b = parents[b]
+            eff.append(node_of[b])
+        self._eff = torch.tensor(eff, dtype=torch.long)
+        # effective parent of each posed node, in a topological order (parents first)
+        eff_parent = [0] + [eff[parents[b]] for b in posed]
+        depth = [0] * len(eff_nodes)
+        for i in range(1, len(eff_nodes)):
+            d, p = 1, eff_parent[i]
+            while p != 0:
+                d, p = d + 1, eff_parent[p]
+            depth[i] = d
+        self._order = sorted(range(1, len(eff_nodes)), key=lambda i: (depth[i], i))
+        self._eff_parent = eff_parent
+        self._posed = torch.tensor(posed, dtype=torch.long)
+        # ancestors (inclusive) matrix for the reference-pose heads: w_c = sum_{b in path} q_off_b
+        anc = torch.zeros(nb, nb, dtype=a.template_vertices.dtype)
+        for c in range(nb):
+            b = c
+            while True:
+                anc[c, b] = 1.0
+                if b == 0:
+                    break
+                b = parents[b]
+        self._anc = anc
+        w_idx = a.vertex_bone_indices[self._vi].long()  # (n, 9)
+        w = a.vertex_bone_weights[self._vi]  # (n, 9)
+        nz = w > 0
+        N = 1 + len(posed)
+        pv = torch.arange(len(self._vi))[:, None].expand_as(w_idx)[nz]  # (P,) kept vertex of each pair
+        pb = w_idx[nz]  # (P,) bone
+        pw = w[nz]  # (P,) weight
+        # pairs grouped by bone (one batched product per bone in rest_state)
+        o = torch.argsort(pb * len(self._vi) + pv)
+        pv, pb, pw = pv[o], pb[o], pw[o]
+        self._pair_vertex, self._pair_bone, self._pair_w = pv, pb, pw
+        bones, counts = torch.unique_consecutive(pb, return_counts=True)
+        ends = torch.cumsum(counts, 0)
+        self._bone_segments = [(int(b), int(e - c), int(e)) for b, c, e in zip(bones, counts, ends)]
+        # the (kept vertex, effective bone) slots that carry weight (~2.5 per vertex, at most 6),
+        # ordered by effective bone (one batched product per effective bone in ``vertices``)
+        slot = self._eff[pb] * len(self._vi) + pv
+        uniq, self._pair_slot = torch.unique(slot, return_inverse=True)
+        self._slot_node = uniq // len(self._vi)
+        self._slot_vertex = uniq % len(self._vi)
+        nodes, ncounts = torch.unique_consecutive(self._slot_node, return_counts=True)
+        nends = torch.cumsum(ncounts, 0)
+        self._node_segments = [(int(a_), int(e - c), int(e)) for a_, c, e in zip(nodes, ncounts, nends)]
+        self._tmpl = a.template_vertices[self._vi]  # (n, 3)
+        C = a.blendshapes.shape[0]
+        self._bs = a.blendshapes[:, self._vi].reshape(C, -1)  # (C, n * 3)
+
+    @property
+    def num_nodes(self) -> int:
+        return 1 + len(self._posed)
+
+    def rest_state(self, phenotype: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Per-sample constants of the skinning for phenotypes (S, 6)."""
+        a = self._anny
+        dt = a.template_vertices.dtype
+        S = phenotype.shape[0]
+        _, ph, lc, fa = a.get_tensor_inputs(None, phenotype.to(dt), None, None)
+        coeffs = a._get_phenotype_blendshape_coefficients(ph, lc, fa)  # (S, C)
+        n = self._tmpl.shape[0]
+        rest_v = self._tmpl[None] + (coeffs @ self._bs).reshape(S, n, 3)  # (S, n, 3)
+        h = a.template_bone_heads[None] + torch.einsum("cbd,sc->sbd", a.bone_heads_blendshapes, coeffs)
+        if a.bone_orientation == "cached" and a.rest_orientation_refiner is None:
+            import roma
+
+            M = a.bone_template_orientation_matrices[None] + torch.einsum(
+                "sa,akij->skij", coeffs, a.bone_orientation_blendshapes
+            )
+            R = roma.special_procrustes(M)
+            if a.root_identity_orientation:
+                R = torch.cat([torch.eye(3, dtype=dt).expand(S, 1, 3, 3), R[:, 1:]], 1)
+        else:  # other rig variants: Anny's own rest model (slower, same result)
+            rm = a.get_rest_model(coeffs)
+            R, h = rm["rest_bone_poses"][..., :3, :3], rm["rest_bone_poses"][..., :3, 3]
+        U = a.reference_bone_orientations.to(dt)  # (nb, 3, 3), constant
+        par = self._parents
+        # identity-pose ("reference") bone poses W0_c = [U_c | w_c], w_c = sum over the path of
+        # A_p (h_c - h_p) with A_p = U_p R_p^T (A_root = I); see anny.utils.kinematics.forward_kinematic
+        A = U[None] @ R.transpose(-1, -2)
+        A = torch.cat([torch.eye(3, dtype=dt).expand(S, 1, 3, 3), A[:, 1:]], 1)
+        q_off = (A[:, par] @ (h - h[:, par])[..., None])[..., 0]  # (S, nb, 3)
+        w_ref = torch.einsum("cb,sbd->scd", self._anc, q_off)  # (S, nb, 3)
+        # T0_c = W0_c P_c^-1 = [U_c R_c^T | w_c - U_c R_c^T h_c]
+        G = U[None] @ R.transpose(-1, -2)
+        t0 = w_ref - (G @ h[..., None])[..., 0]
+        # per (kept vertex, bone) pair with a weight: w T0_j v_rest, summed onto the effective bones
+        pv = self._pair_vertex
+        rv = rest_v[:, pv]  # (S, P, 3)
+        pj = torch.cat(
+            [torch.baddbmm(t0[:, b, None, :], rv[:, s0:s1], G[:, b].transpose(1, 2)) for b, s0, s1 in self._bone_segments], 1
+        )  # (S, P, 3): T0_j v_rest
+        wj = self._pair_w[None, :, None].expand(S, -1, 1)
+        vals = torch.cat([pj * wj, wj], -1)  # (S, P, 4)
+        nslot = self._slot_vertex.shape[0]
+        u = torch.zeros(S, nslot, 4, dtype=dt).index_add(1, self._pair_slot, vals)  # (S, Q, 4)
+        heads = w_ref[:, self._posed]  # (S, 19, 3) reference-pose heads of the posed joints
+        return {"u": u.to(self.dtype), "heads": heads.to(self.dtype)}
+
+    def vertices(self, state: dict, pose: torch.Tensor, global_orient: torch.Tensor, transl: torch.Tensor) -> torch.Tensor:
+        """(S, n, 3) world positions of the kept vertices."""
+        dt = self.dtype
+        S = pose.shape[0]
+        D = euler_xyz_to_matrix(pose.to(dt))  # (S, 19, 3, 3)
+        heads = state["heads"]
+        t_local = heads - (D @ heads[..., None])[..., 0]  # rotation of joint a about its head
+        eye = torch.eye(3, dtype=dt).expand(S, 3, 3)
+        Zr = [eye] + [None] * len(self._order)
+        Zt = [torch.zeros(S, 3, dtype=dt)] + [None] * len(self._order)
+        for i in self._order:  # Z_a = Z_parent [D_a | h_a - D_a h_a]
+            p = self._eff_parent[i]
+            Zr[i] = Zr[p] @ D[:, i - 1]
+            Zt[i] = (Zr[p] @ t_local[:, i - 1, :, None])[..., 0] + Zt[p]
+        Zr, Zt = torch.stack(Zr, 1), torch.stack(Zt, 1)  # (S, 20, 3, 3), (S, 20, 3)
+        Z = torch.cat([Zr, Zt[..., None]], -1).transpose(-1, -2)  # (S, 20, 4, 3): [Z_a]^T
+        u = state["u"]  # (S, Q, 4) per (vertex, effective bone) slot: weighted T0 v_rest, weight
+        contrib = torch.cat([torch.bmm(u[:, s0:s1], Z[:, a_]) for a_, s0, s1 in self._node_segments], 1)
+        n = self._vi.shape[0]
+        v = torch.zeros(S, n, 3, dtype=dt).index_add(1, self._slot_vertex, contrib)
+        R_p = axis_angle_to_matrix(global_orient.to(dt))
+        return v @ R_p.transpose(-1, -2) + transl.to(dt)[:, None, :]
+
+    def __call__(self, params: BodyParams) -> torch.Tensor:
+        state = self.rest_state(params.phenotype)
+        return self.vertices(state, params.pose, params.global_orient, params.transl)
+
+
+_FORWARDS: dict[int, tuple[BodyModel, DownsampledSurface, SurfaceForward]] = {}
+
+
+def surface_forward(model: BodyModel, surface: DownsampledSurface | None = None) -> SurfaceForward:
+    """The (cached per model and surface) :class:`SurfaceForward`."""
+    surface = surface or downsampled_surface()
+    key = (id(model), id(surface))
+    hit = _FORWARDS.get(key)
+    if hit is None or hit[0] is not model or hit[1] is not surface:
+        hit = (model, surface, SurfaceForward(model, surface))
+        _FORWARDS[key] = hit
+    return hit[2]
+
+
+# ----------------------------------------------------------------------------------------------
+# global offset (eq. 11-12)
+
+
+def _as_points(points, dtype=torch.float32) -> torch.Tensor:
+    if isinstance(points, SurfacePoints):
+        points = points.points
+    return torch.as_tensor(np.asarray(points) if not torch.is_tensor(points) else points).to(dtype).reshape(-1, 3)
+
+
+def global_offset(
+    dist_vertices: torch.Tensor,
+    points,
+    surface: DownsampledSurface | None = None,
+    method: str = "icp",
+    iters: int = 10,
+    blend: float = 0.1,
+    sigma_m=0.01,
+    prior_cov: torch.Tensor | None = None,
+    prior_center: torch.Tensor | None = None,
+    point_var=None,
+    tol_m: float = 5e-4,
+) -> torch.Tensor:
+    """t_offset (3,) float64 of paper eq. 11-12: shifting every sample by ``-t_offset`` makes them
+    meet the measurements.
+
+    dist_vertices: (S, V, 3) full Anny vertices or (S, n, 3) kept vertices of ``surface``
+    points:        (K, 3) measurements (or a ``SurfacePoints``); ``sigma_m`` scalar or (K,) [m]
+    method:
+      * ``"paper"``: one step, t = mean over samples and measurements of (w_k - m_k), w_k the nearest
+        vertex of each sample (eq. 11-12 literally);
+      * ``"icp"`` (default): the same equation solved to its fixed point by Gauss-Newton on the
+        translation (translation-only ICP over all samples at once), w_k the nearest *surface*
+        point, each residual r = w_k - m_k weighted by ``n n^T + blend I`` (n the closest triangle's
+        normal: point-to-plane, so tangential offsets are found too, with a little point-to-point
+        where the normals leave a direction free) and by ``1 / (sigma_k^2 + v_k)``, v_k the spread
+        of the samples' closest points to m_k (a point where the samples disagree says little
+        about a common offset); ``point_var`` (K,) [m^2], if given, replaces v_k (``fuse`` passes the
+        samples' spread there while aligning the ML mesh alone). ``prior_cov`` (3, 3) adds the Gaussian prior
+        ``(t - prior_center)^T prior_cov^-1 (t - prior_center)`` (``fuse`` passes the image
+        density's translation covariance): without it a translation-only fit of badly posed
+        samples can slide far along a limb.
+    """
+    pts = _as_points(points, torch.float64)
+    V = dist_vertices.detach().double()
+    K = pts.shape[0]
+    if K == 0:
+        return torch.zeros(3, dtype=torch.float64)
+    if method == "paper":
+        _, w = nearest_vertex(V, pts)
+        return (w - pts[None]).reshape(-1, 3).mean(0)
+    if method != "icp":
+        raise ValueError(f"unknown offset method {method!r}; expected 'icp' or 'paper'")
+    surface = surface or downsampled_surface()
+    vi, faces, _ = surface.torch_tensors()
+    if V.shape[1] != surface.num_vertices:
+        V = V[:, vi]
+    S = V.shape[0]
+    sig2 = torch.as_tensor(sigma_m, dtype=torch.float64).expand(K) ** 2
+    tri = V[:, faces]  # (S, F, 3, 3)
+    fn = torch.linalg.cross(tri[:, :, 1] - tri[:, :, 0], tri[:, :, 2] - tri[:, :, 0])
+    fn = fn / fn.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    eye = torch.eye(3, dtype=torch.float64)
+    Lam = torch.zeros(3, 3, dtype=torch.float64) if prior_cov is None else torch.linalg.inv(prior_cov.double())
+    c = torch.zeros(3, dtype=torch.float64) if prior_center is None else prior_center.double()
+    t = torch.zeros(3, dtype=torch.float64)
+    for _ in range(max(1, int(iters))):
+        # meshes shifted by -t vs points m  <=>  meshes vs points m + t
+        _, w, face = point_to_surface(V, pts + t, surface, return_faces=True)
+        r = w - (pts + t)  # (S, K, 3) = w' - m on the shifted meshes
+        if point_var is None:
+            spread = ((w - w.mean(0, keepdim=True)) ** 2).sum(-1).mean(0) / 3.0  # (K,)
+        else:
+            spread = torch.as_tensor(point_var, dtype=torch.float64).expand(K)
+        wk = (1.0 / (S * (sig2 + spread)))[None, :, None, None]  # (1, K, 1, 1)
+        n = fn[torch.arange(S)[:, None], face]  # (S, K, 3)
+        Wm = (n[..., :, None] * n[..., None, :] + blend * eye) * wk  # (S, K, 3, 3)
+        A = Wm.sum((0, 1)) + Lam
+        b = (Wm @ r[..., None]).sum((0, 1))[:, 0] - Lam @ (t - c)
+        delta = torch.linalg.solve(A, b)
+        t = t + delta
+        if float(delta.norm()) < tol_m:
+            break
+    return t
+
+
+# ----------------------------------------------------------------------------------------------
+# fusion (eq. 13-14)
+
+
+# the allowed values of the string fields of FusionConfig
+METHODS = ("sf", "offset", "cs")
+DATA_TERMS = ("gaussian", "paper")
+PRIORS = ("sample", "density")
+OFFSETS = ("paper", "icp", "none")
+OFFSET_FROM = ("ml", "samples")
+_CHOICES = {"method": METHODS, "data_term": DATA_TERMS, "prior": PRIORS, "offset": OFFSETS,
+            "offset_from": OFFSET_FROM}
+
+
+@dataclasses.dataclass(frozen=True)
+class FusionConfig:
+    """Settings of :func:`fuse` (one object instead of loose keyword switches, like an options
+    struct: build it once, pass it to every update; ``dataclasses.replace(cfg, iters=30)`` for a
+    variant). The defaults are the pipeline's; the module docstring and docs/estimator.md
+    ("Sensor fusion") give the reasoning and the measured numbers. The string fields are checked
+    on construction (ValueError naming the field and the value).
+
+    alpha:      weight of the paper's data term (``data_term="paper"``: alpha / K sum_k d_k); a
+                float, default 0.01 (tuned against ProHMR's density, negligible against ours)
+    method:     "sf" (default: global offset + local optimisation, the paper's SF), "offset" (the
+                offset only, no optimisation) or "cs" (the closest-sample baseline: no offset, no
+                optimisation, ``ml`` = :func:`closest_sample`)
+    iters:      L-BFGS iterations, an int >= 0 (``max_iter`` of one ``torch.optim.LBFGS.step``,
+                strong Wolfe, lr 1; 0 = no step); used by method "sf" only. Default 10.
+    data_term:  "gaussian" (default: sum_k d_k^2 / 2 sigma_k^2, the measurement log-likelihood,
+                sigma_k = max(measurements.sigma_m, sigma_floor_m)) or "paper" (alpha / K sum_k d_k)
+    prior:      "sample" (default: each sample anchored at its image-density draw,
+                1/2 (x - x_s)^T P (x - x_s), its measurements perturbed by its own noise draw:
+                randomise-then-optimise) or "density" (-log p(theta | I) for every sample: the
+                paper's, all samples drift towards one mode). The ML candidate always uses -log p.
+    optimise_phenotype: False (default): optimise pose, global orientation and translation (63
+                numbers), the phenotype held at each sample's value; True: all 69 (~10x slower)
+    perturb:    with prior="sample", perturb each sample's measurements by N(0, sigma_k^2)
+                (default True); False: every sample sees the measured points
+    sigma_floor_m: floor of the measurement standard deviation sigma_k [m] (a float > 0, default
+                0.005); also replaces a non-finite ``sigma_m``
+    offset:     the global offset (eq. 11-12): "paper" (default: one step, nearest vertices),
+                "icp" (iterated to its fixed point, see :func:`global_offset`) or "none"
+    offset_from: "ml" (default: the paper's text, nearest vertices of V_ML) or "samples" (eq. 11's
+                expectation over the samples)
+    free_offset: False (default): the density sees the shifted translation (the offset is only the
+                starting point, a wrong one is pulled back); True: the paper's behaviour, the offset
+                is not charged to the density
+    offset_gate: True (default): keep the offset only for the candidates whose starting objective it
+                lowers (applies when ``free_offset`` is False and ``offset`` is not "none")
+    include_ml: True (default): optimise the image ML pose too (density prior, unperturbed points)
+                as one more candidate for ``ml``; False: ``ml`` is the best optimised sample
+    clamp_limits: True (default): clamp the optimised poses to the joint limits and the phenotype
+                to [0, 1] before the final objective
+    """
+
+    alpha: float = 0.01
+    method: str = "sf"
+    iters: int = 10
+    data_term: str = "gaussian"
+    prior: str = "sample"
+    optimise_phenotype: bool = False
+    perturb: bool = True
+    sigma_floor_m: float = 0.005
+    offset: str = "paper"
+    offset_from: str = "ml"
+    free_offset: bool = False
+    offset_gate: bool = True
+    include_ml: bool = True
+    clamp_limits: bool = True
+
+    def __post_init__(self):
+        for name, allowed in _CHOICES.items():
+            value = getattr(self, name)
+            if value not in allowed:
+                raise ValueError(f"FusionConfig.{name}: unknown value {value!r}; expected one of {allowed}")
+
+
+@dataclasses.dataclass
+class FusionResult:
+    """Outcome of one fusion update.
+
+    samples:    BodyParams (S): the optimised samples (translation shifted by -t_offset, pose clamped
+                to the joint limits)
+    ml:         BodyParams (1): the candidate with the lowest posterior objective ``loss`` (the
+                optimised image ML pose, or one of the samples): the ML pose after fusion
+    t_offset:   (3,) float64 the global offset of this update [m] (eq. 11)
+    loss:       (S,) float64 posterior objective of each optimised sample:
+                ``1/2 (x + o - mean)^T P (x + o - mean)`` (= -log p(x + o | I) up to its constant;
+                o = the accumulated offset) + the data term with the unperturbed measurements
+    ml_loss:    the same for ``ml``
+    ml_source:  "ml" (the optimised image ML pose won) or "sample <i>"
+    timings:    seconds: "rest", "offset", "optimise", "final", "total"
+    iterations: objective evaluations of the optimiser (all samples at once)
+    diagnostics: mean point-to-surface distance [m] over samples before / after, settings, ...
+    """
+
+    samples: BodyParams
+    ml: BodyParams
+    t_offset: torch.Tensor
+    loss: torch.Tensor
+    ml_loss: float
+    ml_source: str
+    timings: dict
+    iterations: int
+    diagnostics: dict = dataclasses.field(default_factory=dict)
+
+
+def _measurement_sigmas(measurements: SurfacePoints, floor: float) -> torch.Tensor:
+    """(K,) float64 sigma_k = max(sigma_m, floor), a non-finite sigma_m replaced by the floor."""
+    s = np.asarray(measurements.sigma_m, dtype=np.float64)
+    s = np.where(np.isfinite(s), s, floor)
+    return torch.as_tensor(np.maximum(s, floor))
+
+
+def _noise(S: int, K: int, seed: int) -> torch.Tensor:
+    """(S, K, 3) standard normal draws, column k from its own generator (seed, k): the draw of a
+    measurement does not change when more measurements are added later."""
+    cols = []
+    for k in range(K):
+        g = torch.Generator().manual_seed(int(seed) * 1_000_003 + 7919 * k + 1)
+        cols.append(torch.randn(S, 3, generator=g, dtype=torch.float64))
+    return torch.stack(cols, 1) if cols else torch.zeros(S, 0, 3, dtype=torch.float64)
+
+
+def _fusion_state(dist: PoseDistribution) -> tuple[torch.Tensor, torch.Tensor]:
+    """(anchor (S, 69) in the image frame, accumulated offset (3,)) from an earlier fusion, or the
+    samples themselves and 0."""
+    st = dist.diagnostics.get("fusion_state") if dist.diagnostics else None
+    if st is not None and st["anchor"].shape[0] == dist.num_samples:
+        return st["anchor"].double(), st["t_offset_total"].double()
+    return params_to_vector(dist.samples).double(), torch.zeros(3, dtype=torch.float64)
+
+
+# the objective (eq. 14) of the R candidates: rows [ml (if included), samples]
+
+
+@dataclasses.dataclass(frozen=True)
+class _Objective:
+    """The constants of one update's objective, for R = r0 + S candidates (row 0 = the image ML
+    pose when ``r0 == 1``, then the S samples).
+
+    fwd, surface: the fast posed coarse surface and its triangles (n kept vertices)
+    sigma:      (K,) float64 measurement standard deviations sigma_k [m]
+    mean:       (69,) float64 image-density mean (image frame)
+    chol:       (69, 69) float64 lower Cholesky factor L of the image precision P = L L^T
+    anchor:     (S, 69) float64 each sample's image-density draw (image frame)
+    o_vec:      (69,) float64 the accumulated offset placed in the translation slot (zero unless
+                ``free_offset``): a candidate x is x + o_vec in the image frame
+    r0:         1 if row 0 is the ML candidate, else 0
+    data_term, alpha: see :class:`FusionConfig`
+    """
+
+    fwd: SurfaceForward
+    surface: DownsampledSurface
+    sigma: torch.Tensor
+    mean: torch.Tensor
+    chol: torch.Tensor
+    anchor: torch.Tensor
+    o_vec: torch.Tensor
+    r0: int
+    data_term: str
+    alpha: float
+
+
+def _data_cost(d: torch.Tensor, sigma: torch.Tensor, data_term: str, alpha: float) -> torch.Tensor:
+    """Data term of each candidate: distances d (R, K) [m] -> (R,) float64.
+
+    "gaussian": sum_k d_k^2 / (2 sigma_k^2), sigma (K,); "paper": alpha / K sum_k d_k."""
+    d = d.double()
+    if data_term == "gaussian":
+        return (0.5 * d**2 / sigma[None] ** 2).sum(-1)
+    return alpha / max(d.shape[-1], 1) * d.sum(-1)
+
+
+def _mahalanobis(x: torch.Tensor, mean: torch.Tensor, chol: torch.Tensor) -> torch.Tensor:
+    """1/2 (x - mean)^T P (x - mean) for x (R, 69) float64 in the image frame, P = chol chol^T
+    (69, 69): -log p(x | I) up to its constant. -> (R,) float64."""
+    y = (x - mean) @ chol
+    return 0.5 * (y * y).sum(-1)
+
+
+def _candidate_costs(obj: _Objective, x: torch.Tensor, pts_rows: torch.Tensor, state: dict | None,
+                     prior: str) -> tuple[torch.Tensor, torch.Tensor]:
+    """Objective of every candidate (differentiable w.r.t. x).
+
+    x:        (R, 69) float64 candidate parameters (fusion frame: the image frame minus o_vec)
+    pts_rows: (R, K, 3) float32 each candidate's measurement points
+    state:    ``SurfaceForward.rest_state`` of the R candidates (phenotype held), or None to
+              recompute it from x's phenotype clamped to [0, 1]
+    prior:    "density" (-log p for all) or "sample" (rows r0: anchored at ``obj.anchor``; row 0,
+              the ML candidate, keeps -log p)
+    -> (cost (R,) float64 = density term + data term, distances d (R, K) float32 [m])
+    """
+    p = vector_to_params(x)
+    if state is None:
+        state = obj.fwd.rest_state(p.phenotype.clamp(0.0, 1.0))
+    verts = obj.fwd.vertices(state, p.pose, p.global_orient, p.transl)
+    d, _ = point_to_surface(verts, pts_rows, obj.surface)
+    data = _data_cost(d, obj.sigma, obj.data_term, obj.alpha)
+    dens = _mahalanobis(x + obj.o_vec, obj.mean, obj.chol)
+    if prior == "sample":  # each sample anchored at its image-density draw (image frame)
+        y = (x[obj.r0 :] + obj.o_vec - obj.anchor) @ obj.chol
+        pr = torch.cat([dens[: obj.r0], 0.5 * (y * y).sum(-1)])
+    else:
+        pr = dens
+    return pr + data, d
+
+
+# the steps of fuse
+
+
+def _unoptimised_result(model: BodyModel, dist: PoseDistribution, measurements: SurfacePoints, method: str,
+                        surface: DownsampledSurface, t_start: float) -> FusionResult:
+    """The result for method "cs" (ml = :func:`closest_sample`) or for no measurements (ml = the
+    image ML): samples unchanged, zero offset, zero (S,) loss, ``ml_loss`` NaN."""
+    K, S = len(measurements), dist.num_samples
+    best = closest_sample(model, dist, measurements, surface=surface) if K else dist.ml
+    timings = {"total": time.perf_counter() - t_start}
+    zero = torch.zeros(S, dtype=torch.float64)
+    return FusionResult(dist.samples, best, torch.zeros(3, dtype=torch.float64), zero, float("nan"),
+                        "closest sample" if K else "ml", timings, 0, {"method": method, "K": K})
+
+
+def _candidates(dist: PoseDistribution, include_ml: bool) -> tuple[torch.Tensor, int]:
+    """(X0 (R, 69) float64: [ml (1) if include_ml, samples (S)], r0 = the row of the first sample)."""
+    X0 = params_to_vector(dist.samples).double()
+    if include_ml:
+        X0 = torch.cat([params_to_vector(dist.ml).double(), X0], 0)
+    return X0, (1 if include_ml else 0)
+
+
+def _rest_and_vertices(fwd: SurfaceForward, X0: torch.Tensor) -> tuple[dict, torch.Tensor]:
+    """Without gradient: (rest state of the R candidates' phenotypes, their posed kept vertices
+    V0 (R, n, 3) float32) for X0 (R, 69)."""
+    with torch.no_grad():
+        state = fwd.rest_state(X0[:, SLICES["phenotype"]])
+        p0 = vector_to_params(X0)
+        V0 = fwd.vertices(state, p0.pose, p0.global_orient, p0.transl)
+    return state, V0
+
+
+def _update_offset(cfg: FusionConfig, fwd: SurfaceForward, surface: DownsampledSurface, dist: PoseDistribution,
+                   V0: torch.Tensor, r0: int, pts: torch.Tensor, sig: torch.Tensor,
+                   o_prev: torch.Tensor) -> torch.Tensor:
+    """t_offset (3,) float64 of this update (eq. 11-12; zero for ``offset="none"``).
+
+    V0: (R, n, 3) candidates' kept vertices (rows r0: the samples); pts (K, 3) float32; sig (K,);
+    o_prev (3,) the accumulated offset of earlier updates (the prior's centre is -o_prev, its
+    covariance the image density's translation covariance)."""
+    if cfg.offset == "none":
+        return torch.zeros(3, dtype=torch.float64)
+    cov_t = dist.covariance[SLICES["transl"], SLICES["transl"]]
+    if cfg.offset_from == "ml":  # the paper's text: nearest vertices of V_ML
+        if r0:
+            Voff = V0[:1]
+        else:
+            with torch.no_grad():
+                pm = dist.ml
+                Voff = fwd.vertices(fwd.rest_state(pm.phenotype.double()), pm.pose, pm.global_orient, pm.transl)
+    else:  # "samples", the paper's eq. 11: expectation over the samples
+        Voff = V0[r0:]
+    with torch.no_grad():  # sigma_mesh-like spread of the samples' surfaces at each measurement
+        _, wq = point_to_surface(V0[r0:], pts, surface)
+        pvar = ((wq.double() - wq.double().mean(0, keepdim=True)) ** 2).sum(-1).mean(0) / 3.0
+    return global_offset(Voff, pts, surface, method=cfg.offset, sigma_m=sig, prior_cov=cov_t, prior_center=-o_prev,
+                         point_var=pvar if cfg.offset_from == "ml" else None)
+
+
+def _measurement_rows(pts: torch.Tensor, R: int, r0: int, sig: torch.Tensor, perturbed: bool,
+                      seed: int) -> torch.Tensor:
+    """(R, K, 3) float32 per-candidate measurement points from pts (K, 3): the ML row unperturbed,
+    the sample rows r0: plus sigma_k times their own noise draw (:func:`_noise`) if ``perturbed``
+    (randomised maximum likelihood)."""
+    rows = pts[None].expand(R, -1, -1).double().clone()
+    if perturbed:
+        rows[r0:] += _noise(R - r0, pts.shape[0], seed) * sig[None, :, None]
+    return rows.float()
+
+
+def _starting_points(obj: _Objective, X0: torch.Tensor, t_off: torch.Tensor, pts_rows: torch.Tensor,
+                     state: dict | None, cfg: FusionConfig) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """Where the optimisation starts: the candidates X0 (R, 69) shifted by -t_off (3,) so that they
+    meet the measurements; with ``cfg.offset_gate`` (and a charged, non-zero offset) the shift is
+    kept only for the candidates whose starting objective it lowers (a wrong offset is a bad
+    starting point: the density charges it and the nearest-surface data term has local minima).
+
+    pts_rows (R, K, 3), state as in :func:`_candidate_costs`.
+    -> (starting points (R, 69) float64, kept (R,) bool or None when not gated)."""
+    X0s = X0.clone()
+    X0s[:, SLICES["transl"]] -= t_off
+    if not (cfg.offset_gate and not cfg.free_offset and cfg.offset != "none"):
+        return X0s, None
+    with torch.no_grad():
+        c_shift, _ = _candidate_costs(obj, X0s, pts_rows, state, cfg.prior)
+        c_keep, _ = _candidate_costs(obj, X0, pts_rows, state, cfg.prior)
+    gated = c_shift <= c_keep
+    return torch.where(gated[:, None], X0s, X0), gated
+
+
+def _whitening(precision: torch.Tensor, nopt: int) -> torch.Tensor:
+    """L^-T (nopt, nopt) float64 for the leading block P = precision[:nopt, :nopt] = L L^T: the
+    optimised coordinates x[:, :nopt] = x0 + z L^-1, so the density term is 1/2 |z|^2."""
+    L = torch.linalg.cholesky(precision[:nopt, :nopt])
+    return torch.linalg.solve_triangular(L.T, torch.eye(nopt, dtype=torch.float64), upper=True)
+
+
+def _from_whitened(z: torch.Tensor, X0s: torch.Tensor, minv_t: torch.Tensor) -> torch.Tensor:
+    """Candidates (R, 69) from whitened steps z (R, nopt): the first nopt parameters X0s + z L^-1,
+    the rest (the phenotype, when nopt = 63) held at X0s."""
+    nopt = z.shape[1]
+    xo = X0s[:, :nopt] + z @ minv_t.T
+    return xo if nopt == X0s.shape[1] else torch.cat([xo, X0s[:, nopt:]], 1)
+
+
+def _optimise(obj: _Objective, X0s: torch.Tensor, minv_t: torch.Tensor, pts_rows: torch.Tensor, state: dict | None,
+              prior: str, iters: int) -> tuple[torch.Tensor, int]:
+    """L-BFGS (strong Wolfe, lr 1, ``max_iter=iters``) on the whitened coordinates of all R
+    candidates at once (one objective: the sum of theirs), starting at X0s (R, 69).
+
+    minv_t: (nopt, nopt) from :func:`_whitening`; pts_rows (R, K, 3); state as in
+    :func:`_candidate_costs`. -> (optimised candidates (R, 69) float64, objective evaluations)."""
+    z = torch.zeros(X0s.shape[0], minv_t.shape[0], dtype=torch.float64, requires_grad=True)
+    opt = torch.optim.LBFGS([z], lr=1.0, max_iter=int(iters), history_size=10, line_search_fn="strong_wolfe",
+                            tolerance_grad=1e-6, tolerance_change=1e-10)
+    evaluations = 0
+
+    def closure():  # the zero-argument callable torch.optim.LBFGS.step needs
+        nonlocal evaluations
+        evaluations += 1
+        opt.zero_grad()
+        cost, _ = _candidate_costs(obj, _from_whitened(z, X0s, minv_t), pts_rows, state, prior)
+        total = cost.sum()
+        total.backward()
+        return total
+
+    if iters > 0:
+        opt.step(closure)
+    return _from_whitened(z.detach(), X0s, minv_t), evaluations
+
+
+def _clamp_to_limits(X: torch.Tensor) -> torch.Tensor:
+    """X (R, 69) with the pose clamped to the joint limits and the phenotype to [0, 1]."""
+    from pipeline.body.joint_limits import default_joint_limits
+
+    p = vector_to_params(X)
+    return params_to_vector(BodyParams(default_joint_limits().clamp(p.pose), p.global_orient, p.transl,
+                                       p.phenotype.clamp(0.0, 1.0))).double()
+
+
+def _final_objective(obj: _Objective, X: torch.Tensor, pts: torch.Tensor, state: dict | None,
+                     clamp_limits: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The optimised candidates X (R, 69), detached (and clamped, if ``clamp_limits``), and their
+    posterior objective: -log p for every row, the unperturbed measurements pts (K, 3).
+    -> (X (R, 69) float64, objective (R,) float64, distances (R, K) float32 [m])."""
+    X = X.detach().clone()
+    if clamp_limits:
+        X = _clamp_to_limits(X)
+    with torch.no_grad():
+        post, d_after = _candidate_costs(obj, X, pts[None].expand(X.shape[0], -1, -1), state, "density")
+    return X, post, d_after
+
+
+def _diagnostics(cfg: FusionConfig, K: int, S: int, d_before: float, gated: torch.Tensor | None,
+                 d_after: torch.Tensor, r0: int, o_total: torch.Tensor, anchor: torch.Tensor) -> dict:
+    """``FusionResult.diagnostics`` of an optimised update; d_after (R, K), gated (R,) bool or None
+    (no gate), o_total (3,) the accumulated offset, anchor (S, 69) (read back by
+    :func:`posterior_after`)."""
+    return {
+        "method": cfg.method, "K": K, "S": S, "data_term": cfg.data_term, "prior": cfg.prior,
+        "optimise_phenotype": cfg.optimise_phenotype,
+        "mean_distance_before_m": d_before,
+        "offset_kept": None if gated is None else int(gated.sum()),
+        "mean_distance_after_m": float(d_after[r0:].double().mean()),
+        "t_offset_total": o_total,
+        "anchor": anchor,
+    }
+
+
+def fuse(
+    model: BodyModel,
+    dist: PoseDistribution,
+    measurements: SurfacePoints,
+    config: FusionConfig = FusionConfig(),
+    *,
+    seed: int = 0,
+    surface: DownsampledSurface | None = None,
+) -> FusionResult:
+    """Fuse surface measurements into ``dist`` (paper Sec. "Sensor Fusion"); see the module docstring.
+
+    config:  the settings (:class:`FusionConfig`; the defaults are the pipeline's)
+    seed:    measurement-noise draws of the samples (deterministic)
+    surface: the down-sampled surface (default: :func:`pipeline.body.surface.downsampled_surface`)
+    """
+    cfg = config
+    t_start = time.perf_counter()
+    timings: dict[str, float] = {}
+    surface = surface or downsampled_surface()
+    fwd = surface_forward(model, surface)
+    K, S = len(measurements), dist.num_samples
+    pts = _as_points(measurements, torch.float32)  # (K, 3)
+    sig = _measurement_sigmas(measurements, cfg.sigma_floor_m)  # (K,)
+    anchor, o_prev = _fusion_state(dist)
+    chol = torch.linalg.cholesky(dist.precision)  # (69, 69); before the early return: raises for any method
+    if cfg.method == "cs" or K == 0:
+        return _unoptimised_result(model, dist, measurements, cfg.method, surface, t_start)
+
+    X0, r0 = _candidates(dist, cfg.include_ml)  # (R, 69): [ml, samples]
+    R = X0.shape[0]
+    t = time.perf_counter()
+    state, V0 = _rest_and_vertices(fwd, X0)
+    timings["rest"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    t_off = _update_offset(cfg, fwd, surface, dist, V0, r0, pts, sig, o_prev)
+    timings["offset"] = time.perf_counter() - t
+    o_total = o_prev + t_off if cfg.free_offset else torch.zeros(3, dtype=torch.float64)
+    o_vec = torch.zeros(PARAM_DIM, dtype=torch.float64)
+    o_vec[SLICES["transl"]] = o_total
+    obj = _Objective(fwd, surface, sig, dist.mean, chol, anchor, o_vec, r0, cfg.data_term, cfg.alpha)
+    with torch.no_grad():
+        d_before = point_to_surface(V0[r0:], pts, surface)[0].double().mean().item()
+    pts_rows = _measurement_rows(pts, R, r0, sig, cfg.prior == "sample" and cfg.perturb, seed)
+    fixed_state = None if cfg.optimise_phenotype else state  # None: recomputed from the phenotype
+    X0s, gated = _starting_points(obj, X0, t_off, pts_rows, fixed_state, cfg)
+
+    t = time.perf_counter()
+    X, iterations = X0s, 0
+    if cfg.method == "sf":
+        minv_t = _whitening(dist.precision, PARAM_DIM if cfg.optimise_phenotype else _OPT_DIM)
+        X, iterations = _optimise(obj, X0s, minv_t, pts_rows, fixed_state, cfg.prior, cfg.iters)
+    timings["optimise"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    X, post, d_after = _final_objective(obj, X, pts, fixed_state, cfg.clamp_limits)
+    best = int(torch.argmin(post))
+    timings["final"] = time.perf_counter() - t
+    timings["total"] = time.perf_counter() - t_start
+    dtype = dist.samples.pose.dtype
+    return FusionResult(
+        samples=vector_to_params(X[r0:]).to(dtype),
+        ml=vector_to_params(X[best : best + 1]).to(dtype),
+        t_offset=t_off,
+        loss=post[r0:].double(),
+        ml_loss=float(post[best]),
+        ml_source="ml" if (cfg.include_ml and best == 0) else f"sample {best - r0}",
+        timings=timings,
+        iterations=iterations,
+        diagnostics=_diagnostics(cfg, K, S, d_before, gated, d_after, r0, o_total, anchor),
+    )
+
+
+def posterior_after(dist: PoseDistribution, result: FusionResult) -> PoseDistribution:
+    """The distribution after a fusion update: samples and ml replaced by the fused ones (so
+    ``uncertainty.vertex_sigma`` gives the updated sigma_mesh), the density kept as the image
+    density p(theta, beta | I) (mean, precision). The measurement term is not folded into the
+    density: the next :func:`fuse` must be run with *all* measurements so far; it finds the samples'
+    image-density anchors and the accumulated offset in ``diagnostics["fusion_state"]`` and starts
+    from the fused samples."""
+    diag = dict(dist.diagnostics or {})
+    hist = list(diag.get("fusion_history", []))
+    hist.append({"K": result.diagnostics.get("K"), "t_offset": [float(v) for v in result.t_offset],
+                 "ml_loss": result.ml_loss, "ml_source": result.ml_source, "timings": dict(result.timings)})
+    diag["fusion_history"] = hist
+    if "anchor" in result.diagnostics:
+        diag["fusion_state"] = {"anchor": result.diagnostics["anchor"],
+                                "t_offset_total": result.diagnostics["t_offset_total"]}
+    return PoseDistribution(
+        samples=result.samples, ml=result.ml, mean=dist.mean, precision=dist.precision,
+        detector=dist.detector, diagnostics=diag,
+    )
+
+
+def closest_sample(
+    model: BodyModel, dist: PoseDistribution, measurements: SurfacePoints, surface: DownsampledSurface | None = None,
+    return_index: bool = False,
+):
+    """The paper's CS baseline: the sample whose (coarse) surface is closest to the measurements
+    (mean point-to-surface distance over them), without offset or optimisation. BodyParams (1)."""
+    surface = surface or downsampled_surface()
+    fwd = surface_forward(model, surface)
+    pts = _as_points(measurements, torch.float32)
+    with torch.no_grad():
+        p = dist.samples
+        V = fwd(p)
+        d, _ = point_to_surface(V, pts, surface)
+        i = int(torch.argmin(d.double().mean(1)))
+    best = dist.samples.index(i)
+    return (best, i) if return_index else best

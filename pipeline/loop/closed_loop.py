@@ -1,0 +1,453 @@
+"""The closed loop of the seed paper, run against a :class:`pipeline.sensing.World`.
+
+One episode (the paper's order, one placement at a time):
+
+1. **initial**: the robot looks from its start pose; the detector and the camera estimator give
+   p(θ, β | I) as S samples; σ_mesh (eq. 4–5) on the samples.
+2. **camera**: score the candidate viewpoints (8 directions × 3 heights at 0.7 m around the
+   estimated person, each reachable by the camera IK) by Σ σ_i f_visible_i on the ML mesh (eq. 6),
+   take the best, capture it, re-estimate from both images (initialised at the previous ML; the
+   paper re-ran its estimator on the new image alone, which here loses what only the first view
+   saw: measured 24 -> 57 mm all-joint error on the standing demo).
+3. **touch** ×k: i* = argmax σ_i Suc_i (eq. 8–9) with Suc_i from the robot's batched touch IK,
+   touch it in the world, fuse all measurements so far (eq. 11–14), update σ_mesh, repeat.
+4. **lidar**: the LiDAR senses its plane from where the base is (it cannot aim): scan, keep the
+   leg detector's accepted points, fuse.
+5. **final**: the ML pose after all fusions.
+
+Baselines (``method``): AM (active measurement, above) or RM (random reachable vertices for the
+touches); SF (sensor fusion) or CS (choose the sample closest to the measurements).
+
+Nothing here imports Blender: the world executes; the pipeline decides. Ground truth is only used
+by the caller for scoring (``gt_joints``).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import Callable
+
+import numpy as np
+import torch
+
+from pipeline.body import skeleton
+from pipeline.body.model import BodyModel, BodyParams
+from pipeline.body.surface import vertex_normals
+from pipeline.estimation import fusion
+from pipeline.estimation.distribution import PoseDistribution
+from pipeline.estimation.uncertainty import vertex_sigma
+from pipeline.loop import active_measurement as am
+from pipeline.robot import BASE_DOFS
+from pipeline.robot.collision import Obstacles
+from pipeline.robot.ik import touch_reachability
+from pipeline.sensing.leg_detector import detect_legs
+from pipeline.sensing.measurements import SurfacePoints
+from pipeline.sensing.simulated_detector import observation_evidence
+from pipeline.sensing.world import World
+
+
+# touch candidates must lie this far from the robot's map (floor, furniture) [m]
+MAP_CLEARANCE_M = 0.04
+# a contact this close to the map felt the floor or furniture, not the person: it is not fused [m]
+MAP_CONTACT_M = 0.03
+
+
+@dataclasses.dataclass(frozen=True)
+class LoopConfig:
+    """Settings of one episode (defaults: the paper's)."""
+
+    num_samples: int = 64
+    view_heights: tuple[float, ...] = (1.0, 1.15, 1.3)
+    view_directions: int = 8
+    view_distance_m: float = 0.7
+    active_camera: bool = True
+    num_touches: int = 3
+    use_lidar: bool = True
+    touch_base: str = "fixed"          # "fixed": the camera step fixed the base; "free": it may drive
+    touch_candidates: int = 512        # at most this many vertices' touch IK is tried (in σ order)
+    selection: str = "am"              # "am" (active) or "rm" (random reachable vertices)
+    fusion: str = "sf"                 # "sf" (sensor fusion) or "cs" (closest sample)
+    support_hint: str | None = None    # "floor" for a standing person
+    lidar_only_stage: bool = False     # also fuse the LiDAR points alone (the tables' "+ LiDAR" row)
+    touch_path_clearance: bool = False # only targets whose palm path past them stays clear of the map
+    seed: int = 0
+
+
+@dataclasses.dataclass
+class Stage:
+    """The estimate after one step of the loop.
+
+    ml:       BodyParams (batch 1), the maximum-likelihood pose
+    joints:   (17, 3) evaluation joints of ``ml`` [m], world
+    vertices: (V, 3) ML mesh; sigma: (V,) σ_mesh [m²] of the current samples
+    info:     what the step did (chosen view, scores, contacts, scan, timings)"""
+
+    name: str
+    ml: BodyParams
+    joints: np.ndarray
+    vertices: np.ndarray
+    sigma: np.ndarray
+    info: dict = dataclasses.field(default_factory=dict)
+    seconds: float = 0.0
+
+
+@dataclasses.dataclass
+class Episode:
+    stages: list[Stage]
+    observations: dict            # name -> Observation ("initial", "camera")
+    detections: dict              # name -> Detection2D
+    measurements: SurfacePoints
+    contacts: list
+    scan: object | None = None
+    legs: object | None = None
+    view_candidates: list = dataclasses.field(default_factory=list)
+    view_scores: np.ndarray | None = None
+    view_reachable: np.ndarray | None = None
+    view_chosen: int | None = None
+    timings: dict = dataclasses.field(default_factory=dict)
+
+    def stage(self, name: str) -> Stage:
+        return stage_by(self.stages, name)
+
+
+def _forward(model: BodyModel, params: BodyParams):
+    with torch.no_grad():
+        return model(params.to(model.dtype) if hasattr(params, "to") else params)
+
+
+def _stage(name, model, dist, info, t0) -> Stage:
+    out = _forward(model, dist.ml)
+    return Stage(
+        name=name, ml=dist.ml,
+        joints=out.joints[0].double().numpy(), vertices=out.vertices[0].double().numpy(),
+        sigma=np.asarray(vertex_sigma(model, dist), dtype=np.float64), info=info,
+        seconds=time.perf_counter() - t0,
+    )
+
+
+def _heading(ml_joints: np.ndarray) -> float:
+    """The estimated person's yaw (0 = facing world −Y), from the hip line (left − right)."""
+    names = skeleton.EVAL_JOINT_NAMES
+    lr = ml_joints[names.index("L Hip")] - ml_joints[names.index("R Hip")]
+    return math.atan2(lr[1], lr[0])  # the left hip is at +X for a person facing −Y
+
+
+def _ray_hits(vertices: np.ndarray, origin: np.ndarray, direction: np.ndarray, max_travel: float,
+              radius_m: float = 0.03) -> int:
+    """The first vertex (index) of ``vertices`` within ``radius_m`` of the ray origin + t·direction,
+    0 <= t <= max_travel, or -1."""
+    d = vertices - origin
+    t = d @ direction
+    perp = np.linalg.norm(d - t[:, None] * direction, axis=1)
+    ok = (t >= 0) & (t <= max_travel) & (perp < radius_m)
+    if not ok.any():
+        return -1
+    idx = np.flatnonzero(ok)
+    return int(idx[np.argmin(t[idx])])
+
+
+@dataclasses.dataclass
+class _EpisodeState:
+    """What one episode has so far (the stages read and extend it in order)."""
+
+    world: World
+    detector: object
+    touch_path: tuple | None
+    rng: np.random.Generator
+    camera_state: object = None
+    dist: PoseDistribution | None = None         # the current posterior
+    image_dist: PoseDistribution | None = None   # the images' posterior (what every fusion starts from)
+    evidence: list = dataclasses.field(default_factory=list)
+    stages: list = dataclasses.field(default_factory=list)
+    observations: dict = dataclasses.field(default_factory=dict)
+    detections: dict = dataclasses.field(default_factory=dict)
+    measurements: SurfacePoints = dataclasses.field(default_factory=lambda: SurfacePoints(
+        np.zeros((0, 3)), np.zeros(0, dtype="<U5"), np.zeros(0)))
+    contacts: list = dataclasses.field(default_factory=list)
+    tried: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 3)))  # touched or tried targets
+    scan: object = None
+    legs: object = None
+    view_candidates: list = dataclasses.field(default_factory=list)
+    view_scores: np.ndarray | None = None
+    view_reachable: np.ndarray | None = None
+    view_chosen: int | None = None
+    timings: dict = dataclasses.field(default_factory=lambda: {
+        "active_camera_ms": [], "active_touch_ms": [], "fusion_ms": [], "fit_s": []})
+
+
+class ClosedLoop:
+    """Runs episodes against a world: ``run(world, detector, start_state)``."""
+
+    def __init__(self, model: BodyModel, estimator, config: LoopConfig = LoopConfig(),
+                 progress: Callable[[str], None] | None = None):
+        self.model = model
+        self.estimator = estimator
+        self.config = config
+        self.progress = progress or (lambda msg: None)
+        self.faces = np.asarray(model.faces)
+
+    def _fit(self, evidence, init=None, seed_offset=0):
+        cfg = self.config
+        return self.estimator.fit(evidence, init=init, support_hint=cfg.support_hint,
+                                  num_samples=cfg.num_samples, seed=cfg.seed * 1000 + seed_offset)
+
+    def _timed_fit(self, ep: _EpisodeState, evidence, init=None, seed_offset=0) -> PoseDistribution:
+        tf = time.perf_counter()
+        dist = self._fit(evidence, init=init, seed_offset=seed_offset)
+        ep.timings["fit_s"].append(time.perf_counter() - tf)
+        return dist
+
+    # -- the episode -------------------------------------------------------------------------
+    def run(self, world: World, detector, start_state, touch_path=None) -> Episode:
+        """One episode from ``start_state``. ``touch_path``: None (touch anywhere reachable), or
+        (waypoints (N, 3), approach (3,)) of a task trajectory (standing aid): each touch then
+        starts the palm at a waypoint and moves it along ``approach``; the loop only chooses which
+        waypoint (argmax σ of the estimated body point the palm would meet), the base may drive."""
+        ep = _EpisodeState(world, detector, touch_path, np.random.default_rng([self.config.seed, 21]))
+        self._initial(ep, start_state)
+        self._active_camera(ep)
+        self._touches(ep)
+        self._lidar(ep)
+        self._final(ep)
+        return Episode(ep.stages, ep.observations, ep.detections, ep.measurements, ep.contacts, ep.scan, ep.legs,
+                       ep.view_candidates, ep.view_scores, ep.view_reachable, ep.view_chosen, ep.timings)
+
+    def _initial(self, ep: _EpisodeState, start_state) -> None:
+        """1. The start view: capture, detect, fit."""
+        t0 = time.perf_counter()
+        self.progress("initial view: rendering")
+        obs = ep.world.capture(start_state)
+        ep.observations["initial"] = obs
+        ev = observation_evidence(obs, ep.detector)
+        det = ev.detection
+        ep.evidence.append(ev)
+        ep.detections["initial"] = det
+        self.progress(f"initial view: {det.detector} found {int((det.confidence > 0).sum())} keypoints"
+                      + ("" if det.person_found else f" ({det.message})") + "; fitting")
+        ep.dist = self._timed_fit(ep, ev, seed_offset=1)
+        ep.stages.append(_stage("initial", self.model, ep.dist, {"person_found": det.person_found,
+                                                                   "message": det.message}, t0))
+        ep.camera_state = start_state
+
+    def _active_camera(self, ep: _EpisodeState) -> None:
+        """2. Score the candidate views on the ML mesh (eq. 6), capture the best reachable one and
+        refit both images."""
+        cfg, world = self.config, ep.world
+        t0 = time.perf_counter()
+        reachable = None
+        if cfg.active_camera:
+            cur = ep.stages[-1]
+            names = skeleton.EVAL_JOINT_NAMES
+            root = cur.joints[names.index("Pelvis")]
+            cand = am.candidate_views(
+                center_xy=root[:2], heights=cfg.view_heights, num_directions=cfg.view_directions,
+                distance_m=cfg.view_distance_m, look_at=cur.joints[names.index("Spine")], heading_rad=_heading(cur.joints),
+            )
+            plans = [world.plan_view(c.eye, c.target) for c in cand]
+            reachable = np.array([p is not None and p.success for p in plans])
+            intrinsics = ep.observations["initial"].camera.intrinsics
+            free_cams = am.candidate_cameras(cand, intrinsics)
+            cams = [world.robot.camera(p.state, intrinsics) if ok else fc
+                    for fc, p, ok in zip(free_cams, plans, reachable)]
+            ta = time.perf_counter()
+            ep.view_scores = am.score_views(cur.vertices, self.faces, cur.sigma, cams)
+            ep.timings["active_camera_ms"].append(1000 * (time.perf_counter() - ta))
+            ep.view_candidates, ep.view_reachable = cand, reachable
+            if reachable.any():
+                chosen = int(np.argmax(np.where(reachable, ep.view_scores, -np.inf)))
+                ep.view_chosen = chosen
+                ep.camera_state = plans[chosen].state
+                self.progress(f"active camera: {int(reachable.sum())}/{len(cand)} views reachable; "
+                              f"chose {cand[chosen].name}; rendering")
+                obs2 = world.capture(ep.camera_state)
+                ep.observations["camera"] = obs2
+                ev2 = observation_evidence(obs2, ep.detector)
+                ep.detections["camera"] = ev2.detection
+                ep.evidence.append(ev2)
+                # both images: the chosen view adds evidence, it does not replace the first view's
+                ep.dist = self._timed_fit(ep, list(ep.evidence), init=ep.dist.ml, seed_offset=2)
+            else:
+                self.progress("active camera: no candidate view is reachable; keeping the start view")
+        ep.stages.append(_stage("camera", self.model, ep.dist, {
+            "chosen": None if ep.view_chosen is None else ep.view_candidates[ep.view_chosen].name,
+            "reachable": None if reachable is None else int(reachable.sum()),
+        }, t0))
+
+    def _touches(self, ep: _EpisodeState) -> None:
+        """3. k touches: choose (eq. 8-9 or along the task path), touch, fuse all points so far."""
+        cfg, world = self.config, ep.world
+        ep.image_dist = ep.dist
+        t0 = time.perf_counter()
+        arm = tuple(world.robot.config.touch_free_joints)
+        free = arm if cfg.touch_base == "fixed" else BASE_DOFS + arm
+        for k in range(cfg.num_touches):
+            cur = _stage("tmp", self.model, ep.dist, {}, time.perf_counter())
+            normals = vertex_normals(cur.vertices, self.faces)
+            ta = time.perf_counter()
+            if ep.touch_path is None:
+                choice = self._choose_touch(world, cur, normals, ep.camera_state, free, ep.tried, ep.rng)
+            else:
+                choice = self._choose_on_path(world, cur, ep.touch_path, ep.tried)
+            ep.timings["active_touch_ms"].append(1000 * (time.perf_counter() - ta))
+            if choice is None:
+                self.progress(f"touch {k + 1}: no reachable vertex")
+                break
+            touch_free = free if ep.touch_path is None else BASE_DOFS + arm
+            contact, ik = world.touch(choice.point, choice.approach, ep.rng, state=ep.camera_state,
+                                      free_joints=touch_free)
+            ep.tried = np.concatenate([ep.tried, choice.point[None]])
+            on_map = bool(contact.success) and self._on_map(world, contact.point)
+            ep.contacts.append({"vertex": int(choice.vertex), "target": choice.point.tolist(), "contact": contact,
+                                "on_map": on_map})
+            self.progress(f"touch {k + 1}: vertex {choice.vertex}: {contact.reason}"
+                          + (" on the map (floor or furniture): not the person, not fused" if on_map else ""))
+            if not contact.success or on_map:
+                continue
+            ep.measurements = _append(ep.measurements, contact.point[None], "touch", 0.02)
+            ep.dist = self._fuse(ep.image_dist, ep.measurements, ep.timings)
+        n = int(sum(c["contact"].success and not c["on_map"] for c in ep.contacts))
+        ep.stages.append(_stage("touch", self.model, ep.dist, {"num_contacts": n}, t0))
+
+    def _lidar(self, ep: _EpisodeState) -> None:
+        """4. The LiDAR from the camera step's base (it cannot aim): scan, keep the leg detector's
+        accepted points, fuse; optionally the LiDAR's points alone (the tables' "+ LiDAR" row)."""
+        cfg = self.config
+        t0 = time.perf_counter()
+        if cfg.use_lidar:
+            ep.scan = ep.world.scan(ep.rng, state=ep.camera_state)
+            ep.legs = detect_legs(ep.scan)
+            pts = ep.scan.points_world[ep.legs.leg_mask]
+            self.progress(f"lidar: {len(ep.legs.clusters)} clusters, {sum(c.accepted for c in ep.legs.clusters)} legs, "
+                          f"{len(pts)} points")
+            if len(pts):
+                ep.measurements = _append(ep.measurements, pts, "lidar", 0.02)
+                ep.dist = self._fuse(ep.image_dist, ep.measurements, ep.timings)
+        ep.stages.append(_stage("lidar", self.model, ep.dist,
+                                {"leg_points": 0 if ep.legs is None else int(ep.legs.leg_mask.sum())}, t0))
+        if cfg.lidar_only_stage:
+            t0 = time.perf_counter()
+            m = ep.measurements
+            lid = SurfacePoints(m.points[m.source == "lidar"], m.source[m.source == "lidar"], m.sigma_m[m.source == "lidar"])
+            d_l = self._fuse(ep.image_dist, lid, ep.timings) if len(lid) else ep.image_dist
+            ep.stages.append(_stage("lidar_only", self.model, d_l, {"leg_points": len(lid)}, t0))
+
+    def _final(self, ep: _EpisodeState) -> None:
+        """5. The ML pose after all fusions."""
+        final = dataclasses.replace(stage_by(ep.stages, "lidar"), name="final",
+                                    info={"num_measurements": len(ep.measurements.points)})
+        ep.stages.append(final)
+
+    def _choose_touch(self, world, cur: Stage, normals, start_state, free, tried: np.ndarray, rng):
+        cfg = self.config
+        map_obs, clear_obs = self._map_obstacles(world)
+        # the person as the robot believes it is (the ML mesh) is an obstacle too
+        person = Obstacles.from_meshes([("person_estimate", cur.vertices, self.faces)], floor_name=None)
+        obstacles = Obstacles(map_obs.names + person.names, np.concatenate([map_obs.points, person.points]),
+                              np.concatenate([map_obs.labels, person.labels + len(map_obs.names)]), map_obs.floor_z)
+        # a body point lying on the floor or on furniture cannot be told apart by touch (the hand
+        # would feel the support): only vertices clear of the map are candidates
+        clear = np.ones(len(cur.vertices), dtype=bool)
+        if clear_obs.floor_z is not None:
+            clear &= cur.vertices[:, 2] > clear_obs.floor_z + MAP_CLEARANCE_M
+        if clear_obs.tree is not None:
+            d, _ = clear_obs.tree.query(cur.vertices, k=1, distance_upper_bound=MAP_CLEARANCE_M)
+            clear &= d > MAP_CLEARANCE_M
+        # one candidate per 2 cm voxel (~3,700 of 13,718 vertices): neighbours share their IK
+        sub = np.zeros(len(cur.vertices), dtype=bool)
+        sub[am.touch_candidates(cur.vertices, 0.02)] = True
+        clear &= sub
+        if cfg.touch_path_clearance:
+            clear &= self._path_clear(world, cur.vertices, normals, clear_obs)
+
+        def reachable_fn(points: np.ndarray, approaches: np.ndarray):
+            return touch_reachability(world.robot, start_state, points, approaches, obstacles, 0.10, free)
+
+        measured = tried if len(tried) else None
+        # AM: argmax sigma_i Suc_i; RM: the same lazy search over random keys = a uniformly random
+        # reachable vertex (the paper's RM baseline draws among the kinematically possible ones)
+        keys = cur.sigma if cfg.selection == "am" else rng.random(len(cur.sigma))
+        choice = am.choose_touch_target(keys, cur.vertices, normals, reachable_fn, candidates=clear,
+                                        measured_points=measured, max_evaluations=cfg.touch_candidates)
+        return None if choice.vertex < 0 else choice
+
+    def _choose_on_path(self, world, cur: Stage, touch_path, tried: np.ndarray):
+        """The untried waypoint whose palm ray meets the estimated body at the most uncertain vertex."""
+        waypoints, approach = touch_path
+        a = np.asarray(approach, dtype=np.float64)
+        a = a / np.linalg.norm(a)
+        standoff = world.touch_standoff_m
+        best, best_score = None, -np.inf
+        for w in np.asarray(waypoints, dtype=np.float64):
+            target = w + standoff * a
+            if len(tried) and (np.linalg.norm(tried - target, axis=1) < 1e-6).any():
+                continue
+            i = _ray_hits(cur.vertices, w, a, standoff + world.touch_travel_m)
+            score = cur.sigma[i] if i >= 0 else -1.0
+            if score > best_score:
+                best, best_score = (i, target), score
+        if best is None:
+            return None
+        return am.TouchChoice(vertex=best[0], point=best[1], approach=a, score=float(best_score),
+                           reason="waypoint of the task trajectory", evaluated=len(waypoints))
+
+    def _path_clear(self, world, vertices: np.ndarray, normals: np.ndarray, clear_obs) -> np.ndarray:
+        """(V,) bool: the palm's guarded move past the target (along -normal, as far as the touch
+        travels beyond it) stays ``MAP_CLEARANCE_M`` clear of the floor and furniture, so a miss
+        (the person is not where estimated) does not end on the map."""
+        beyond = max(world.touch_travel_m - world.touch_standoff_m, 0.0)
+        ok = np.ones(len(vertices), dtype=bool)
+        for t in np.linspace(beyond / 3, beyond, 3):
+            pts = vertices - t * normals
+            if clear_obs.floor_z is not None:
+                ok &= pts[:, 2] > clear_obs.floor_z + MAP_CLEARANCE_M
+            if clear_obs.tree is not None:
+                d, _ = clear_obs.tree.query(pts, k=1, distance_upper_bound=MAP_CLEARANCE_M)
+                ok &= d > MAP_CLEARANCE_M
+        return ok
+
+    def _on_map(self, world, point: np.ndarray) -> bool:
+        """Whether a contact lies on the robot's map (floor, furniture; not the blanket, through
+        which the hand feels the body): the hand touched the support, not the person."""
+        _, clear_obs = self._map_obstacles(world)
+        p = np.asarray(point, dtype=np.float64).reshape(1, 3)
+        if clear_obs.floor_z is not None and p[0, 2] < clear_obs.floor_z + MAP_CONTACT_M:
+            return True
+        if clear_obs.tree is not None:
+            d, _ = clear_obs.tree.query(p, k=1, distance_upper_bound=MAP_CONTACT_M)
+            return bool(d[0] <= MAP_CONTACT_M)
+        return False
+
+    def _map_obstacles(self, world):
+        """The robot's map as IK obstacles, and the map without the blanket (through a blanket the
+        hand still feels the body, ~1 cm out) for the touch candidates' clearance; cached."""
+        key = id(world)
+        if getattr(self, "_map_key", None) != key:
+            meshes = world.map_meshes()
+            self._map_cache = (Obstacles.from_meshes(meshes),
+                               Obstacles.from_meshes([m for m in meshes if m[0] != "blanket"]))
+            self._map_key = key
+        return self._map_cache
+
+    def _fuse(self, image_dist, measurements: SurfacePoints, timings):
+        t = time.perf_counter()
+        if self.config.fusion == "cs":
+            best = fusion.closest_sample(self.model, image_dist, measurements)
+            out = dataclasses.replace(image_dist, ml=best)
+        else:
+            res = fusion.fuse(self.model, image_dist, measurements)
+            out = fusion.posterior_after(image_dist, res)
+        timings["fusion_ms"].append(1000 * (time.perf_counter() - t))
+        return out
+
+
+def stage_by(stages: list[Stage], name: str) -> Stage:
+    return next(s for s in stages if s.name == name)
+
+
+def _append(m: SurfacePoints, points: np.ndarray, source: str, sigma: float) -> SurfacePoints:
+    return SurfacePoints(
+        np.concatenate([m.points, points]),
+        np.concatenate([np.asarray(m.source, dtype="<U5"), np.full(len(points), source, dtype="<U5")]),
+        np.concatenate([m.sigma_m, np.full(len(points), sigma)]),
+    )

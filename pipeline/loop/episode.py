@@ -1,0 +1,124 @@
+"""One episode set-up for every caller (``hmr-studio demo``, the evaluation suites, a user's
+script): the robot's start view, the loop's settings, the support hint, and the detector and
+estimator chosen by name (:mod:`pipeline.loop.registry`).
+
+An episode's scene has the robot's start view as ``spec.views[0]`` (:func:`episode_spec` puts it
+there; the suites' cases are made that way), so the start state is the camera IK solution the scene
+resolution already checked: a start the robot cannot take is a one-line ``SpecError`` naming it.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+from pipeline.loop.closed_loop import ClosedLoop, Episode, LoopConfig
+from pipeline.loop.registry import DETECTORS, ESTIMATORS
+from pipeline.scene.spec import SceneSpec, SpecError, ViewSpec
+
+NUM_START_POSITIONS = 8          # the paper's start positions, 45° apart around the person
+START_HEIGHT_M = 1.0             # camera height of the start view [m]
+START_DISTANCE_M = 0.7           # horizontal distance of the start view [m]
+
+
+def start_view(start: int, height_m: float = START_HEIGHT_M, distance_m: float = START_DISTANCE_M) -> ViewSpec:
+    """The robot's start position ``start`` (0..7): azimuth 45° × start around the person."""
+    if not 0 <= start < NUM_START_POSITIONS:
+        raise SpecError(f"start: must be 0..{NUM_START_POSITIONS - 1} (one of the {NUM_START_POSITIONS} positions "
+                        f"at {360 // NUM_START_POSITIONS} deg) (got {start})")
+    return ViewSpec(name=f"start{start}", azimuth_deg=45.0 * start, height_m=height_m, distance_m=distance_m,
+                    look_at="Spine")
+
+
+def episode_spec(spec: SceneSpec, start: int, height_m: float = START_HEIGHT_M,
+                 distance_m: float = START_DISTANCE_M) -> SceneSpec:
+    """``spec`` with the robot enabled and the start view first (its own views follow)."""
+    view = start_view(start, height_m, distance_m)
+    if any(v.name == view.name for v in spec.views):
+        raise SpecError(f"views: the name {view.name!r} is the episode's start view; rename the scene's view "
+                        f"(got {view.name!r})")
+    robot = spec.robot if spec.robot.enabled else dataclasses.replace(spec.robot, enabled=True)
+    return dataclasses.replace(spec, robot=robot, views=(view,) + tuple(spec.views))
+
+
+def support_hint(spec: SceneSpec) -> str | None:
+    """What the robot's map tells the estimator: "floor" when the person stands on the floor."""
+    return "floor" if spec.human.support == "floor" else None
+
+
+@dataclasses.dataclass(frozen=True)
+class EpisodeOptions:
+    """What a caller chooses for an episode (the rest follows from the scene).
+
+    detector, estimator: registry names (``pipeline.loop.registry``)
+    num_samples:         pose samples S; touches: touches per episode
+    touch_base:          "free" (the base may drive for a touch once the images are taken) or "fixed"
+    lidar_only_stage:    also fuse the LiDAR's points alone (the robot tables' "+ LiDAR" row)
+    """
+
+    detector: str = "simulated"
+    estimator: str = "fit"
+    num_samples: int = 64
+    touches: int = 3
+    touch_base: str = "free"
+    lidar_only_stage: bool = False
+
+    def __post_init__(self):
+        if self.num_samples < 2:
+            raise SpecError(f"num_samples: must be >= 2 (got {self.num_samples})")
+        if self.touches < 0:
+            raise SpecError(f"touches: must be >= 0 (got {self.touches})")
+        if self.touch_base not in ("free", "fixed"):
+            raise SpecError(f"touch_base: must be 'free' or 'fixed' (got {self.touch_base!r})")
+
+
+def make_detector(name: str, seed: int, cache: dict | None = None):
+    """The detector ``name`` for a scene of seed ``seed``; a shared one is taken from ``cache``."""
+    entry = DETECTORS.entry(name)
+    if entry.shared and cache is not None:
+        key = ("detector", name)
+        if key not in cache:
+            cache[key] = entry.factory(seed=seed)
+        return cache[key]
+    return entry.factory(seed=seed)
+
+
+def make_estimator(name: str, model, support: str, cache: dict | None = None):
+    """The estimator ``name`` for a person on ``support``; a shared one is taken from ``cache``."""
+    entry = ESTIMATORS.entry(name)
+    if entry.shared and cache is not None:
+        key = ("estimator", name, support)
+        if key not in cache:
+            cache[key] = entry.factory(model=model, support=support)
+        return cache[key]
+    return entry.factory(model=model, support=support)
+
+
+@dataclasses.dataclass
+class EpisodeSetup:
+    """Everything one episode needs besides the world: ``run(world)``."""
+
+    loop: ClosedLoop
+    detector: object
+    start_state: object
+    touch_path: tuple | None = None
+
+    def run(self, world) -> Episode:
+        return self.loop.run(world, self.detector, self.start_state, touch_path=self.touch_path)
+
+
+def set_up_episode(resolved, model, options: EpisodeOptions = EpisodeOptions(), cache: dict | None = None,
+                   progress=None) -> EpisodeSetup:
+    """The episode of ``resolved`` (a ``ResolvedScene`` whose ``spec.views[0]`` is the start view):
+    the loop with its config, the detector and estimator by name, the start state, and (standing
+    aid) the task trajectory the touches follow."""
+    from pipeline.scene.robot_views import assist_trajectory
+
+    spec = resolved.spec
+    if resolved.robot is None:
+        raise SpecError("robot.enabled: an episode needs the robot (got false)")
+    cfg = LoopConfig(num_samples=options.num_samples, num_touches=options.touches, touch_base=options.touch_base,
+                     support_hint=support_hint(spec), seed=spec.seed, lidar_only_stage=options.lidar_only_stage)
+    detector = make_detector(options.detector, spec.seed, cache)
+    estimator = make_estimator(options.estimator, model, spec.human.support, cache)
+    path = assist_trajectory(resolved) if spec.assist.enabled else None
+    return EpisodeSetup(ClosedLoop(model, estimator, cfg, progress=progress), detector,
+                        resolved.robot_states[spec.views[0].name], path)

@@ -1,0 +1,134 @@
+"""Detectors and estimators chosen by name: one registry per kind, filled by the project's own
+entries and by Python entry points, so a user's detector or estimator plugs in without editing the
+project.
+
+Built in:
+
+========== ============ =====================================================================
+kind       name         what
+========== ============ =====================================================================
+detector   simulated    ``pipeline.sensing.SimulatedDetector`` (reads the ground truth, noisy)
+detector   blazepose    ``pipeline.sensing.BlazePoseDetector`` (the real pretrained model;
+                        needs the ``blazepose`` extra)
+estimator  fit          ``pipeline.estimation.CameraEstimator`` with the pose prior of the
+                        person's support (floor: standing, chair: sitting, bed: lying)
+========== ============ =====================================================================
+
+A plug-in is an entry point in the group ``hmr_studio.detectors`` or ``hmr_studio.estimators``
+whose object is a factory: ``factory(seed=...) -> Detector`` for a detector,
+``factory(model=..., support=...) -> estimator`` for an estimator (``model``: the
+:class:`~pipeline.body.BodyModel`, ``support``: "floor" | "chair" | "bed", what the robot's map says
+the person is on). In a package's ``pyproject.toml``::
+
+    [project.entry-points."hmr_studio.detectors"]
+    my-detector = "my_package.detector:make_detector"
+"""
+from __future__ import annotations
+
+import dataclasses
+import importlib.metadata
+from typing import Callable
+
+
+class RegistryError(ValueError):
+    """An unknown name, or a plug-in that cannot be loaded (one line naming it)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Entry:
+    """name: what users type; factory: makes one (keyword arguments per kind, see the module doc);
+    shared: one instance may serve many episodes in a process (no per-scene state), so callers
+    may cache it; description: one line for ``--help``."""
+
+    name: str
+    factory: Callable[..., object]
+    shared: bool = False
+    description: str = ""
+
+
+class Registry:
+    """Named factories of one kind, plus the entry points of ``group``."""
+
+    def __init__(self, kind: str, group: str):
+        self.kind = kind
+        self.group = group
+        self._entries: dict[str, Entry] = {}
+        self._plugins_loaded = False
+
+    def register(self, name: str, factory: Callable[..., object], shared: bool = False, description: str = "") -> None:
+        if name in self._entries:
+            raise RegistryError(f"{self.kind} {name!r} is registered twice")
+        self._entries[name] = Entry(name, factory, shared, description)
+
+    def _load_plugins(self) -> None:
+        if self._plugins_loaded:
+            return
+        self._plugins_loaded = True
+        for ep in importlib.metadata.entry_points(group=self.group):
+            if ep.name not in self._entries:
+                self._entries[ep.name] = Entry(ep.name, _LazyFactory(ep, self.kind), False, f"plug-in {ep.value}")
+
+    def names(self) -> list[str]:
+        self._load_plugins()
+        return list(self._entries)
+
+    def entry(self, name: str) -> Entry:
+        self._load_plugins()
+        if name not in self._entries:
+            raise RegistryError(f"unknown {self.kind} {name!r}; expected one of {', '.join(self._entries)}")
+        return self._entries[name]
+
+    def create(self, name: str, **kwargs) -> object:
+        """A new instance of ``name`` (``kwargs`` as the kind's factories take them)."""
+        return self.entry(name).factory(**kwargs)
+
+
+@dataclasses.dataclass
+class _LazyFactory:
+    """An entry point, loaded when first used (a broken plug-in only fails when chosen)."""
+
+    ep: importlib.metadata.EntryPoint
+    kind: str
+
+    def __call__(self, **kwargs):
+        try:
+            factory = self.ep.load()
+        except Exception as e:  # noqa: BLE001 - any import error of a user's package
+            raise RegistryError(f"{self.kind} {self.ep.name!r}: cannot load {self.ep.value!r}: "
+                                f"{type(e).__name__}: {e}") from None
+        return factory(**kwargs)
+
+
+def _simulated_detector(seed: int = 0):
+    from pipeline.sensing.simulated_detector import SimulatedDetector
+
+    return SimulatedDetector(seed=seed)
+
+
+def _blazepose_detector(seed: int = 0):
+    try:
+        from pipeline.sensing.blazepose import BlazePoseDetector
+
+        return BlazePoseDetector()
+    except ImportError as e:
+        raise RegistryError(f"detector 'blazepose' needs the optional extra "
+                            f"(HMR_EXTRAS=blazepose bash scripts/setup.sh): {e}") from None
+
+
+def _fit_estimator(model, support: str):
+    from pipeline.estimation.estimator import CameraEstimator
+    from pipeline.estimation.prior import default_pose_prior
+    from pipeline.scene.resolve import SUPPORT_GROUP
+
+    return CameraEstimator(model, prior=default_pose_prior(SUPPORT_GROUP[support]))
+
+
+DETECTORS = Registry("detector", "hmr_studio.detectors")
+DETECTORS.register("simulated", _simulated_detector,
+                   description="reads the ground-truth keypoint flags; pixel noise, drop-outs, false positives")
+DETECTORS.register("blazepose", _blazepose_detector, shared=True,
+                   description="mediapipe's pretrained BlazePose (optional extra)")
+
+ESTIMATORS = Registry("estimator", "hmr_studio.estimators")
+ESTIMATORS.register("fit", _fit_estimator, shared=True,
+                    description="Anny fitted to keypoints and silhouette, Laplace posterior")

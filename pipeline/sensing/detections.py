@@ -1,0 +1,97 @@
+"""What a 2D person detector reports, and the evidence the camera estimator fits to.
+
+``Detection2D``: COCO-17 keypoints in pixels (``skeleton.COCO_KEYPOINT_NAMES`` order, pixel centres
+at integer coordinates, see docs/conventions.md) with per-keypoint confidence in [0, 1] (0 = not
+detected). ``Evidence``: a detection, an optional person silhouette and the (known) camera.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Protocol
+
+import numpy as np
+
+from pipeline.body import skeleton
+from pipeline.camera import Camera
+
+NUM_KEYPOINTS = len(skeleton.COCO_KEYPOINT_NAMES)
+
+
+@dataclasses.dataclass(frozen=True)
+class Detection2D:
+    """One person's 2D keypoints in one image.
+
+    detector:      name of the detector that made it (e.g. "simulated")
+    keypoints_uv:  (17, 2) float pixels (u = column, v = row), COCO order; undefined where confidence is 0
+    confidence:    (17,) in [0, 1]; 0 = not detected
+    person_found:  False when the detector saw nobody (then every confidence is 0)
+    message:       a human-readable note ("ok", "no person found", ...)
+    image_size:    (W, H) of the image
+    """
+
+    detector: str
+    keypoints_uv: np.ndarray
+    confidence: np.ndarray
+    person_found: bool
+    message: str
+    image_size: tuple[int, int]
+
+    def __post_init__(self):
+        uv = np.asarray(self.keypoints_uv, dtype=np.float64).reshape(NUM_KEYPOINTS, 2)
+        c = np.asarray(self.confidence, dtype=np.float64).reshape(NUM_KEYPOINTS)
+        if np.any(c < 0) or np.any(c > 1) or not np.all(np.isfinite(c)):
+            raise ValueError(f"Detection2D: confidence must lie in [0, 1], got {c}")
+        uv = np.where(c[:, None] > 0, uv, 0.0)
+        if not np.all(np.isfinite(uv)):
+            raise ValueError("Detection2D: detected keypoints must have finite pixel coordinates")
+        object.__setattr__(self, "keypoints_uv", uv)
+        object.__setattr__(self, "confidence", c)
+        object.__setattr__(self, "image_size", (int(self.image_size[0]), int(self.image_size[1])))
+
+    @property
+    def detected(self) -> np.ndarray:
+        """(17,) bool: confidence > 0."""
+        return self.confidence > 0
+
+    @staticmethod
+    def empty(detector: str, image_size: tuple[int, int], message: str = "no person found") -> "Detection2D":
+        return Detection2D(
+            detector, np.zeros((NUM_KEYPOINTS, 2)), np.zeros(NUM_KEYPOINTS), False, message, image_size
+        )
+
+
+class Detector(Protocol):
+    """Anything that finds a person's COCO keypoints in an observation (``pipeline.sensing.world``)."""
+
+    name: str
+
+    def detect(self, observation) -> Detection2D: ...
+
+
+@dataclasses.dataclass(frozen=True)
+class Evidence:
+    """What the camera estimator fits to.
+
+    detection:  the 2D keypoints
+    camera:     the camera the image was taken with (known: the robot knows where its camera is)
+    silhouette: optional (H, W) bool person mask
+    occluders:  optional (H, W) bool mask of pixels where something else (robot, blanket, furniture)
+                is in front: model vertices projecting there are not required to be in the silhouette
+    """
+
+    detection: Detection2D
+    camera: Camera
+    silhouette: np.ndarray | None = None
+    occluders: np.ndarray | None = None
+
+    def __post_init__(self):
+        w, h = self.camera.intrinsics.width, self.camera.intrinsics.height
+        if tuple(self.detection.image_size) != (w, h):
+            raise ValueError(f"Evidence: detection image size {self.detection.image_size} != camera's {(w, h)}")
+        for name in ("silhouette", "occluders"):
+            m = getattr(self, name)
+            if m is not None:
+                m = np.asarray(m, dtype=bool)
+                if m.shape != (h, w):
+                    raise ValueError(f"Evidence: {name} must have shape {(h, w)}, got {m.shape}")
+                object.__setattr__(self, name, m)

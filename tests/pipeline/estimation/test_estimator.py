@@ -1,0 +1,168 @@
+"""The camera estimator: fit accuracy in a fully visible view, determinism, prior-only fallback."""
+import dataclasses
+import functools
+
+import numpy as np
+import pytest
+import torch
+
+from pipeline.body import skeleton
+from pipeline.sensing.detections import Detection2D, Evidence
+from pipeline.estimation.estimator import CameraEstimator
+from pipeline.estimation.distribution import PARAM_DIM, params_to_vector, vector_to_params
+from pipeline.estimation.prior import PhenotypePrior, PosePrior
+from pipeline.scene.resolve import resolve_scene, view_camera
+from pipeline.scene.spec import ViewSpec, load_scene
+from pipeline.sensing.simulated_detector import SimulatedDetector, observation_evidence
+from pipeline.scene.sim_world import SimWorld
+
+
+@functools.lru_cache(maxsize=1)
+def _scene(model):
+    spec = load_scene("standing")
+    # a larger room so that a camera 3 m away is not inside the wall
+    spec = dataclasses.replace(
+        spec, robot=dataclasses.replace(spec.robot, enabled=False), room=dataclasses.replace(spec.room, size=(10.0, 10.0))
+    )
+    return resolve_scene(spec, model)
+
+
+@pytest.fixture(scope="module")
+def far_fit(body_model):
+    r = _scene(body_model)
+    joints = skeleton.joints_by_name(r.body.joints[0])
+    cam = view_camera(ViewSpec("far", 0.0, 1.1, 3.0, "Spine"), r.spec, r.placement.translation, joints)
+    obs = SimWorld(r, body_model).ground_truth(cam)
+    assert obs.keypoints.visible.all()
+    ev = observation_evidence(obs, SimulatedDetector(seed=1))
+    est = CameraEstimator(body_model)
+    return r, ev, est, est.fit(ev, support_hint="floor")
+
+
+def test_vector_roundtrip():
+    x = torch.randn(4, PARAM_DIM, dtype=torch.float64)
+    np.testing.assert_array_equal(params_to_vector(vector_to_params(x)).numpy(), x.numpy())
+
+
+def test_pose_prior_prefers_library_poses():
+    prior = PosePrior("standing")
+    neutral = prior.mean_pose[None].double()
+    bent = neutral.clone()
+    bent[0, skeleton.POSE_JOINT_NAMES.index("knee.L"), 0] += 0.8
+    outside = neutral.clone()
+    outside[0, skeleton.POSE_JOINT_NAMES.index("knee.L"), 0] = -0.5  # beyond the limits
+    nll = prior.neg_log_prob(torch.cat([neutral, bent, outside]))
+    assert nll[0] < nll[1] < nll[2]
+    x = neutral.clone().requires_grad_(True)
+    prior.neg_log_prob(x).sum().backward()
+    assert torch.isfinite(x.grad).all()
+    ph = PhenotypePrior()
+    assert ph.neg_log_prob(ph.mean[None]) < ph.neg_log_prob(torch.full((1, 6), 0.05, dtype=torch.float64))
+
+
+def test_fit_recovers_joints_in_full_view(far_fit):
+    r, ev, est, dist = far_fit
+    with torch.no_grad():
+        j = est.model(dist.ml.to(torch.float64)).joints[0]
+    err = (j - r.body.joints[0].double()).norm(dim=-1).numpy()
+    assert err.mean() < 0.08, err  # measured ~5 cm: depth/size stays ambiguous from one view
+    assert err.max() < 0.15, err
+    res = dist.diagnostics["keypoint_residual_px"]
+    assert np.median(list(res.values())) < 5.0
+    assert dist.diagnostics["timings"]["total"] < 60
+
+
+def test_distribution_shapes_and_density(far_fit):
+    r, ev, est, dist = far_fit
+    assert dist.samples.batch_size == est.config.num_samples and dist.ml.batch_size == 1
+    assert dist.detector == "simulated"
+    assert est.prior.limits.within(dist.samples.pose, tol=1e-5)
+    p = dist.samples.to(torch.float64)
+    p.pose.requires_grad_(True)
+    ld = dist.log_density(p)
+    assert ld.shape == (dist.samples.batch_size,)
+    ld.sum().backward()
+    assert torch.isfinite(p.pose.grad).all() and p.pose.grad.abs().sum() > 0
+    assert float(dist.log_density(dist.ml.to(torch.float64))[0]) >= float(ld.detach().max())
+
+
+def test_same_seed_same_samples(far_fit):
+    r, ev, est, dist = far_fit
+    a, b, c = dist.draw(16, seed=4), dist.draw(16, seed=4), dist.draw(16, seed=5)
+    for x, y in zip(a.tensors(), b.tensors()):
+        assert torch.equal(x, y)
+    assert not torch.equal(a.pose, c.pose)
+
+
+def test_no_person_gives_prior_only(body_model, far_fit):
+    r, ev, est, _ = far_fit
+    empty = Evidence(Detection2D.empty("simulated", (640, 480)), ev.camera)
+    d1 = est.fit(empty, seed=3)
+    d2 = est.fit(empty, seed=3)
+    assert d1.diagnostics["prior_only"]
+    for x, y in zip(d1.samples.tensors(), d2.samples.tensors()):
+        assert torch.equal(x, y)
+    std = d1.std_params()
+    assert float(std.transl.min()) > 0.5  # nothing says where the person is
+    assert float(std.global_orient[0, 2]) > 1.0  # nor which way they face
+    with torch.no_grad():
+        v = body_model(d1.samples).vertices
+    assert torch.isfinite(v).all()
+
+
+def test_one_view_list_is_the_single_evidence_fit(far_fit):
+    r, ev, est, dist = far_fit
+    d = est.fit([ev], support_hint="floor")
+    assert torch.equal(d.mean, dist.mean) and torch.equal(d.precision, dist.precision)
+    assert d.diagnostics["keypoint_residual_px"] == dist.diagnostics["keypoint_residual_px"]
+    assert d.diagnostics["num_views"] == 1 and len(d.diagnostics["views"]) == 1
+    with pytest.raises(ValueError):
+        est.fit([])
+
+
+def _in_frame(cam, pts):
+    T = cam.camera_from_world
+    c = pts @ T[:3, :3].T + T[:3, 3]
+    i = cam.intrinsics
+    u, v = i.fx * c[:, 0] / c[:, 2] + i.cx, i.fy * c[:, 1] / c[:, 2] + i.cy
+    return (c[:, 2] > 0) & (u >= 0) & (u < i.width) & (v >= 0) & (v < i.height)
+
+
+def test_two_views_combine_evidence(body_model):
+    """A truncated front view (0.7 m, h = 1.0: no head, no knees) plus a view from 45 deg, 1.5 m,
+    h = 1.3 (head and knees in frame): the joint fit is at least as good as each single-view fit on
+    the joints that view sees, and the parts only the second view sees get narrower than in the
+    first view's fit."""
+    from pipeline.estimation.uncertainty import uncertainty
+
+    r = _scene(body_model)
+    names = skeleton.EVAL_JOINT_NAMES
+    gt = r.body.joints[0].double().numpy()
+    joints = {n: gt[i] for i, n in enumerate(names)}
+    views = [ViewSpec("front", 0.0, 1.0, 0.7, "Spine"), ViewSpec("side", 45.0, 1.3, 1.5, "Spine")]
+    cams = [view_camera(v, r.spec, r.placement.translation, joints) for v in views]
+    evs = [observation_evidence(SimWorld(r, body_model).ground_truth(c), SimulatedDetector(seed=1)) for c in cams]
+    seen = [_in_frame(c, gt) for c in cams]
+    head = names.index("Head")
+    knees = [names.index("L Knee"), names.index("R Knee")]
+    assert not seen[0][head] and seen[1][head] and not seen[0][knees].any() and seen[1][knees].all()
+    est = CameraEstimator(body_model)
+    fits = [est.fit(evs[0]), est.fit(evs[1]), est.fit(evs)]
+    err, std = [], []
+    for d in fits:
+        with torch.no_grad():
+            j = est.model(d.ml.to(torch.float64)).joints[0].numpy()
+        err.append(np.linalg.norm(j - gt, axis=1))
+        js = uncertainty(body_model, d).joint_std_by_name()
+        std.append(np.array([js[n] for n in names]))
+    both = fits[2].diagnostics
+    assert both["num_views"] == 2 and [v["num_keypoints"] for v in both["views"]] == [
+        f.diagnostics["num_keypoints"] for f in fits[:2]
+    ]
+    # measured: all joints 55 / 82 mm (front / side alone) -> 21 mm together
+    assert err[2].mean() <= min(err[0].mean(), err[1].mean()), [e.mean() for e in err]
+    for v in (0, 1):
+        assert err[2][seen[v]].mean() <= err[v][seen[v]].mean(), (v, [e[seen[v]].mean() for e in err])
+    # measured: head std 6.1 cm (front alone) -> 1.8 cm, knees 6.2 -> 1.9 cm
+    assert std[2][head] < 0.6 * std[0][head], (std[0][head], std[2][head])
+    assert np.all(std[2][knees] < 0.6 * std[0][knees]), (std[0][knees], std[2][knees])

@@ -1,0 +1,227 @@
+"""Sensor fusion (pipeline/estimation/fusion.py) and the coarse surface distance (pipeline/body/surface.py).
+
+The pose distribution is built by hand (no estimator): mean = a known pose with offsets on the leg
+joints, precision = diag(1 / sigma^2) with sigma 0.15 rad on the legs.
+"""
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from pipeline.body import skeleton
+from pipeline.body.model import BodyParams
+from pipeline.estimation.fusion import (
+    FusionConfig,
+    SurfaceForward,
+    closest_sample,
+    fuse,
+    global_offset,
+    posterior_after,
+    surface_forward,
+)
+from pipeline.sensing.measurements import SurfacePoints
+from pipeline.estimation.distribution import PARAM_DIM, SLICES, PoseDistribution, params_to_vector, sample_gaussian, vector_to_params
+from pipeline.body.surface import downsampled_surface, point_to_surface
+from pipeline.estimation.uncertainty import forward_samples
+
+J = skeleton.POSE_JOINT_NAMES
+LEGS = ["hip.L", "hip.R", "knee.L", "knee.R", "ankle.L", "ankle.R"]
+LEG_PARTS = ["thigh.L", "thigh.R", "shin.L", "shin.R", "foot.L", "foot.R"]
+
+
+def _true_params() -> BodyParams:
+    pose = torch.zeros(1, skeleton.NUM_POSE_JOINTS, 3)
+    for name, v in {"hip.L": [-0.5, 0, 0.1], "knee.L": [0.8, 0, 0], "hip.R": [-0.2, 0, 0], "knee.R": [0.3, 0, 0]}.items():
+        pose[0, J.index(name)] = torch.tensor(v)
+    return BodyParams(pose, torch.tensor([[0.0, 0.0, 0.3]]), torch.tensor([[0.2, 1.5, 0.9]]), torch.full((1, 6), 0.5))
+
+
+def _distribution(S: int, seed: int = 1, depth_error_m: float = 0.0) -> PoseDistribution:
+    true = _true_params()
+    sd = torch.full((PARAM_DIM,), 0.05, dtype=torch.float64)
+    off = torch.zeros(PARAM_DIM, dtype=torch.float64)
+    for n in LEGS:
+        j = J.index(n)
+        sd[3 * j : 3 * j + 3] = 0.15
+        off[3 * j] = 0.15 if j % 2 else -0.15
+    sd[SLICES["transl"]] = 0.05
+    off[SLICES["transl"].start + 1] = depth_error_m  # the camera's depth ambiguity (the offset's job)
+    mean = params_to_vector(true).double()[0] + off
+    prec = torch.diag(1.0 / sd**2)
+    samples = sample_gaussian(mean, torch.linalg.cholesky(prec), S, seed=seed)
+    return PoseDistribution(samples, vector_to_params(mean[None]).to(torch.float32), mean, prec, "hand-made")
+
+
+@pytest.fixture(scope="module")
+def truth(body_model):
+    with torch.no_grad():
+        return body_model(_true_params())
+
+
+def _leg_measurements(body_model, truth, K=10, sigma=0.01, seed=0) -> SurfacePoints:
+    rng = np.random.default_rng(seed)
+    ids = [skeleton.BODY_PART_IDS[n] for n in LEG_PARTS]
+    cand = np.flatnonzero(np.isin(body_model.vertex_parts, ids))
+    sel = rng.choice(cand, K, replace=False)
+    return SurfacePoints(truth.vertices[0].numpy()[sel], ["touch"] * K, [sigma] * K)
+
+
+def _joint_error(body_model, params, truth) -> torch.Tensor:
+    out = forward_samples(body_model, params)
+    return (out.joints - truth.joints).norm(dim=-1).mean(-1)
+
+
+def test_downsampled_surface_is_deterministic_and_of_anny_vertices(body_model):
+    s = downsampled_surface()
+    assert 1500 <= s.num_vertices <= 2500
+    assert s.vertex_index.min() >= 0 and s.vertex_index.max() < body_model.num_vertices
+    assert len(np.unique(s.vertex_index)) == s.num_vertices
+    assert s.faces.max() < s.num_vertices and s.faces.shape[1] == 3
+    from pipeline.body.surface import build_downsampled_surface
+
+    with torch.no_grad():
+        v = body_model(BodyParams.neutral(1)).vertices[0].double().numpy()
+    again = build_downsampled_surface(v, body_model.faces, s.num_vertices)
+    np.testing.assert_array_equal(again.vertex_index, s.vertex_index)
+    np.testing.assert_array_equal(again.faces, s.faces)
+
+
+def test_surface_forward_matches_body_model(body_model):
+    g = torch.Generator().manual_seed(3)
+    S = 3
+    p = BodyParams(torch.randn(S, 19, 3, generator=g) * 0.3, torch.randn(S, 3, generator=g) * 0.5,
+                   torch.randn(S, 3, generator=g), torch.rand(S, 6, generator=g))
+    f = SurfaceForward(body_model)
+    with torch.no_grad():
+        ref = body_model(p).vertices[:, downsampled_surface().vertex_index]
+        mine = f(p)
+    assert float((ref - mine).abs().max()) < 1e-5
+
+
+def test_point_to_surface_exact_on_coarse_and_close_to_full_mesh(body_model, truth):
+    s = downsampled_surface()
+    v = truth.vertices[0].double()
+    coarse = trimesh.Trimesh(v[s.vertex_index].numpy(), s.faces, process=False)
+    full = trimesh.Trimesh(v.numpy(), body_model.faces, process=False)
+    rng = np.random.default_rng(1)
+    # points around the body (not hands or head, whose detail the coarse surface drops)
+    body = [skeleton.BODY_PART_IDS[n] for n in ("torso", "pelvis", "thigh.L", "thigh.R", "shin.L", "shin.R",
+                                                "upper_arm.L", "upper_arm.R", "forearm.L", "forearm.R")]
+    cand = np.flatnonzero(np.isin(body_model.vertex_parts, body) & (s.cluster >= 0))
+    idx = rng.choice(cand, 400, replace=False)
+    q = v.numpy()[idx] + full.vertex_normals[idx] * rng.uniform(-0.005, 0.03, (400, 1))
+    d, cp = point_to_surface(v[None], torch.tensor(q), s)
+    d = d[0].numpy()
+    _, d_coarse, _ = trimesh.proximity.closest_point(coarse, q)
+    np.testing.assert_allclose(d, d_coarse, atol=1e-5)  # distances are floored at 1 um (gradient at 0)
+    np.testing.assert_allclose(np.linalg.norm(cp[0].numpy() - q, axis=1), d, atol=1e-5)
+    _, d_full, _ = trimesh.proximity.closest_point(full, q)
+    err = np.abs(d - d_full)
+    assert np.median(err) < 0.002 and np.percentile(err, 95) < 0.006, (np.median(err), np.percentile(err, 95))
+
+
+def test_point_to_surface_is_differentiable(truth):
+    v = truth.vertices[:, downsampled_surface().vertex_index].double().clone().requires_grad_(True)
+    q = v.detach()[0, :5] + torch.tensor([0.0, 0.0, 0.02], dtype=torch.float64)
+    d, _ = point_to_surface(v, q)
+    d.sum().backward()
+    assert torch.isfinite(v.grad).all() and float(v.grad.abs().sum()) > 0
+
+
+def test_global_offset_recovers_a_translation(body_model, truth):
+    shift = torch.tensor([0.1, -0.05, 0.02], dtype=torch.float64)
+    rng = np.random.default_rng(2)
+    s = downsampled_surface()
+    sel = rng.choice(np.flatnonzero(s.cluster >= 0), 10, replace=False)  # points over the whole body
+    m = truth.vertices[0].double()[sel]
+    V = truth.vertices.double() + shift  # the estimate sits 11 cm off
+    t = global_offset(V, m, method="icp", iters=20)
+    assert float((t - shift).norm()) < 0.005, t
+    # the sign: shifting the samples by -t_offset brings them onto the measurements
+    d_before = point_to_surface(V, m)[0].mean()
+    d_after = point_to_surface(V - t, m)[0].mean()
+    assert d_after < 0.2 * d_before
+    # the paper's single step points the same way
+    tp = global_offset(V, m, method="paper")
+    assert float(tp @ shift) > 0
+
+
+def test_fusion_reduces_joint_error(body_model, truth):
+    dist = _distribution(16, depth_error_m=0.1)
+    meas = _leg_measurements(body_model, truth, K=10)
+    e_ml0 = float(_joint_error(body_model, dist.ml, truth))
+    e_s0 = float(_joint_error(body_model, dist.samples, truth).mean())
+    res = fuse(body_model, dist, meas, FusionConfig(iters=30))
+    e_ml1 = float(_joint_error(body_model, res.ml, truth))
+    e_s1 = float(_joint_error(body_model, res.samples, truth).mean())
+    assert e_ml1 < 0.75 * e_ml0, (e_ml0, e_ml1)
+    assert e_s1 < 0.85 * e_s0, (e_s0, e_s1)
+    assert res.diagnostics["mean_distance_after_m"] < 0.5 * res.diagnostics["mean_distance_before_m"]
+    assert res.samples.batch_size == 16 and res.ml.batch_size == 1 and res.loss.shape == (16,)
+    assert res.ml_loss <= float(res.loss.min()) + 1e-9
+    assert set(res.timings) >= {"rest", "offset", "optimise", "final", "total"}
+
+
+def test_fusion_is_deterministic(body_model, truth):
+    dist = _distribution(8)
+    meas = _leg_measurements(body_model, truth, K=5)
+    a = fuse(body_model, dist, meas, FusionConfig(iters=5))
+    b = fuse(body_model, dist, meas, FusionConfig(iters=5))
+    for x, y in zip(a.samples.tensors() + a.ml.tensors(), b.samples.tensors() + b.ml.tensors()):
+        assert torch.equal(x, y)
+    assert torch.equal(a.t_offset, b.t_offset) and torch.equal(a.loss, b.loss)
+
+
+def test_paper_data_term_with_alpha_001_barely_moves(body_model, truth):
+    """Documents the calibration: alpha = 0.01 against our Gaussian density is negligible."""
+    dist = _distribution(8)
+    meas = _leg_measurements(body_model, truth, K=10)
+    g = fuse(body_model, dist, meas, FusionConfig(iters=10, offset="none"))
+    p = fuse(body_model, dist, meas, FusionConfig(iters=10, offset="none", data_term="paper"))
+    assert p.diagnostics["mean_distance_after_m"] > 0.9 * p.diagnostics["mean_distance_before_m"]
+    assert g.diagnostics["mean_distance_after_m"] < 0.5 * g.diagnostics["mean_distance_before_m"]
+
+
+def test_closest_sample_picks_the_sample_nearest_the_measurements(body_model, truth):
+    true = _true_params()
+    S = 6
+    # sample i is the true body moved by 4 (i - 3) cm along x: sample 3 is exact
+    tr = true.transl + torch.tensor([[0.04, 0.0, 0.0]]) * (torch.arange(S)[:, None] - 3)
+    samples = BodyParams(true.pose.expand(S, -1, -1).clone(), true.global_orient.expand(S, -1).clone(), tr,
+                         true.phenotype.expand(S, -1).clone())
+    mean = params_to_vector(true).double()[0]
+    dist = PoseDistribution(samples, true, mean, torch.eye(PARAM_DIM, dtype=torch.float64) * 100, "hand-made")
+    meas = _leg_measurements(body_model, truth, K=6)
+    best, i = closest_sample(body_model, dist, meas, return_index=True)
+    assert i == 3
+    assert torch.equal(best.transl, samples.transl[3:4])
+    r = fuse(body_model, dist, meas, FusionConfig(method="cs"))
+    assert torch.equal(r.ml.transl, samples.transl[3:4])
+
+
+def test_posterior_after_replaces_samples_and_keeps_density(body_model, truth):
+    dist = _distribution(8)
+    meas = _leg_measurements(body_model, truth, K=5)
+    res = fuse(body_model, dist, meas, FusionConfig(iters=5))
+    post = posterior_after(dist, res)
+    assert torch.equal(post.samples.pose, res.samples.pose) and torch.equal(post.ml.pose, res.ml.pose)
+    assert torch.equal(post.mean, dist.mean) and torch.equal(post.precision, dist.precision)
+    # the next update keeps the image-density anchors of the samples
+    assert torch.equal(post.diagnostics["fusion_state"]["anchor"], params_to_vector(dist.samples).double())
+    res2 = fuse(body_model, post, _leg_measurements(body_model, truth, K=8), FusionConfig(iters=5))
+    assert res2.samples.batch_size == 8
+    assert surface_forward(body_model) is surface_forward(body_model)
+
+
+def test_fusion_config_defaults_and_validation():
+    import dataclasses
+
+    cfg = FusionConfig()
+    assert (cfg.method, cfg.iters, cfg.data_term, cfg.prior, cfg.offset, cfg.offset_from) == (
+        "sf", 10, "gaussian", "sample", "paper", "ml")
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.iters = 3
+    assert dataclasses.replace(cfg, iters=3).iters == 3
+    for field in ("method", "data_term", "prior", "offset", "offset_from"):
+        with pytest.raises(ValueError, match=f"FusionConfig.{field}: unknown value 'bogus'"):
+            FusionConfig(**{field: "bogus"})
