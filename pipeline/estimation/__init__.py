@@ -10,4 +10,8 @@ __getattr__, __dir__, __all__ = lazy_exports(__name__, exports_of({
     "distribution": "PoseDistribution params_to_vector vector_to_params sample_gaussian",
     "uncertainty": "Uncertainty uncertainty vertex_sigma joint_sigma",
     "fusion": "FusionConfig FusionResult fuse posterior_after closest_sample",
+    "flow": "ConditionalFlow FlowConfig TargetCodec Targets camera_attitude",
+    "training_data": "TrainingDataGenerator TrainingDataConfig TrainingBatch PoseSource PhenotypeSource DetectorModel",
+    "training": "Trainer TrainingConfig load_weights",
+    "learned": "LearnedEstimator",
 }))

@@ -12,6 +12,8 @@ detector   blazepose    ``pipeline.sensing.BlazePoseDetector`` (the real pretrai
                         needs the ``blazepose`` extra)
 estimator  fit          ``pipeline.estimation.CameraEstimator`` with the pose prior of the
                         person's support (floor: standing, chair: sitting, bed: lying)
+estimator  learned      ``pipeline.estimation.learned.LearnedEstimator`` (the flow; several
+                        views refined by ``fit``); needs trained weights
 ========== ============ =====================================================================
 
 A plug-in is an entry point in the group ``hmr_studio.detectors`` or ``hmr_studio.estimators``
@@ -123,6 +125,18 @@ def _fit_estimator(model, support: str):
     return CameraEstimator(model, prior=default_pose_prior(SUPPORT_GROUP[support]))
 
 
+def _learned_estimator(model, support: str):
+    from pipeline.estimation.estimator import CameraEstimator
+    from pipeline.estimation.learned import LearnedEstimator
+    from pipeline.estimation.prior import default_pose_prior
+    from pipeline.scene.resolve import SUPPORT_GROUP
+
+    try:
+        return LearnedEstimator(model, refine_views=CameraEstimator(model, prior=default_pose_prior(SUPPORT_GROUP[support])))
+    except FileNotFoundError as e:
+        raise RegistryError(str(e)) from None
+
+
 DETECTORS = Registry("detector", "hmr_studio.detectors")
 DETECTORS.register("simulated", _simulated_detector,
                    description="reads the ground-truth keypoint flags; pixel noise, drop-outs, false positives")
@@ -132,3 +146,5 @@ DETECTORS.register("blazepose", _blazepose_detector, shared=True,
 ESTIMATORS = Registry("estimator", "hmr_studio.estimators")
 ESTIMATORS.register("fit", _fit_estimator, shared=True,
                     description="Anny fitted to keypoints and silhouette, Laplace posterior")
+ESTIMATORS.register("learned", _learned_estimator, shared=True,
+                    description="conditional normalising flow trained on the studio's data (needs its weights)")

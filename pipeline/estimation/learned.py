@@ -1,0 +1,105 @@
+"""The learned estimator: a conditional normalising flow (``pipeline.estimation.flow``) trained on
+the studio's own data (``pipeline.estimation.training_data``), behind the estimator interface.
+
+``LearnedEstimator.fit(evidence)`` reads only what a robot has: the detector's keypoints (pixels,
+a confidence; undetected keypoints are inputs too: "not seen") and the camera's pose from the
+robot's kinematics (height, pitch, roll); never a mask of the ground truth. It draws S samples and
+the mode (z = 0) in the camera frame and puts them in the world with the known camera pose.
+
+Several views (the start view and the chosen view): the flow reads one view; the views are then
+used together by refining the flow's mode with the camera estimator's fit over all views
+(``refine_views``), whose Laplace posterior is returned, its samples the flow's where one view is
+given. The returned :class:`PoseDistribution` keeps the flow's samples and mode; its Gaussian
+density (the one fusion reads today) is the samples' moments in parameter space (a moment match,
+not the flow's density: a stated approximation until fusion optimises in the flow's latent space).
+"""
+from __future__ import annotations
+
+import pathlib
+from typing import Sequence
+
+import numpy as np
+import torch
+
+from pipeline.body.model import BodyModel, BodyParams
+from pipeline.body.joint_limits import default_joint_limits
+from pipeline.estimation.distribution import PARAM_DIM, PoseDistribution, params_to_vector
+from pipeline.estimation.flow import ConditionalFlow, TargetCodec, camera_attitude, features
+from pipeline.paths import ASSETS_DIR
+from pipeline.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+from pipeline.sensing.detections import Evidence
+
+DEFAULT_WEIGHTS = ASSETS_DIR / "estimators" / "learned-simulated.pt"
+COVARIANCE_FLOOR = 1e-4   # added to the sample covariance's diagonal (rad², m²) before inverting
+
+
+def evidence_features(ev: Evidence) -> torch.Tensor:
+    """(1, 71) flow features of one view: keypoints in normalised camera coordinates, detected,
+    confidence, and the camera's height, pitch and roll (its pose, which the robot knows)."""
+    det = ev.detection
+    K = ev.camera.intrinsics.K
+    uv = np.asarray(det.keypoints_uv, dtype=np.float64)
+    xy = (uv - K[:2, 2]) / np.array([K[0, 0], K[1, 1]])
+    detected = np.asarray(det.confidence) > 0
+    h, p, r = camera_attitude(ev.camera.world_from_camera)
+    t = torch.as_tensor
+    return features(t(xy[None]), t(detected[None]), t(np.asarray(det.confidence, dtype=np.float64)[None]),
+                    t(np.array([h])), t(np.array([p])), t(np.array([r])))
+
+
+def to_world(params_cam: BodyParams, world_from_camera: np.ndarray) -> BodyParams:
+    """Camera-frame bodies (global orientation = camera_from_body) placed in the world."""
+    T = torch.as_tensor(np.asarray(world_from_camera), dtype=torch.float32)
+    R = T[:3, :3] @ axis_angle_to_matrix(params_cam.global_orient.float())
+    t = params_cam.transl.float() @ T[:3, :3].T + T[:3, 3]
+    return BodyParams(params_cam.pose.float(), matrix_to_axis_angle(R), t, params_cam.phenotype.float())
+
+
+class LearnedEstimator:
+    """``fit(evidence or [evidence, ...], *, init, support_hint, num_samples, seed)`` -> PoseDistribution."""
+
+    name = "learned"
+
+    def __init__(self, model: BodyModel, weights: str | pathlib.Path = DEFAULT_WEIGHTS, refine_views=None):
+        from pipeline.estimation.training import load_weights
+
+        path = pathlib.Path(weights)
+        if not path.is_file():
+            raise FileNotFoundError(f"estimator 'learned': no trained weights at {path}; train them with "
+                                    f"`hmr-studio train-estimator --out DIR` and pass the file")
+        self.model = model
+        self.flow: ConditionalFlow = load_weights(path)
+        self.codec = TargetCodec()
+        self.limits = default_joint_limits()
+        self.refine_views = refine_views  # a CameraEstimator (or None: the flow's samples only)
+
+    @torch.no_grad()
+    def _flow_params(self, ev: Evidence, num_samples: int, seed: int) -> tuple[BodyParams, BodyParams]:
+        from pipeline.estimation.training import camera_frame_params
+
+        f = evidence_features(ev)
+        g = torch.Generator().manual_seed(int(seed))
+        ys = self.flow.sample(f, num_samples, g)[:, 0]
+        y0 = self.flow.mode(f)
+        T = ev.camera.world_from_camera
+        samples = to_world(camera_frame_params(self.codec.decode(ys)), T)
+        ml = to_world(camera_frame_params(self.codec.decode(y0)), T)
+        return samples, ml
+
+    def fit(self, evidence: Evidence | Sequence[Evidence], *, init: BodyParams | None = None,
+            support_hint: str | None = None, num_samples: int = 64, seed: int = 0) -> PoseDistribution:
+        evs = [evidence] if isinstance(evidence, Evidence) else list(evidence)
+        samples, ml = self._flow_params(evs[0], num_samples, seed)
+        if self.refine_views is not None and len(evs) > 1:
+            dist = self.refine_views.fit(evs, init=ml if init is None else init, support_hint=support_hint,
+                                         num_samples=num_samples, seed=seed)
+            dist.diagnostics["estimator"] = "learned+refined"
+            return dist
+        x = params_to_vector(samples).double()
+        mean = params_to_vector(ml).double()[0]
+        d = x - mean
+        cov = d.T @ d / max(1, len(x) - 1) + COVARIANCE_FLOOR * torch.eye(PARAM_DIM, dtype=torch.float64)
+        det = evs[0].detection
+        return PoseDistribution(samples=samples, ml=ml, mean=mean, precision=torch.linalg.inv(cov),
+                                detector=det.detector,
+                                diagnostics={"estimator": "learned", "person_found": bool(det.person_found)})

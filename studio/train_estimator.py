@@ -1,0 +1,109 @@
+"""``hmr-studio train-estimator``: train the learned estimator's flow on the studio's own data.
+
+    DIR/config.json          the training and data settings (a rerun with others is refused)
+    DIR/checkpoint.pt        weights, optimiser, step, log (atomic; a rerun resumes from it)
+    DIR/training_log.jsonl   one line per step (losses, learning rate, seconds)
+    DIR/weights.pt           the trained flow (float16) when the last step is done
+    DIR/curves.png           the loss curves
+    DIR/heldout.json         held-out numbers on batches the training never drew
+
+Reproducible (same seed and steps: the same weights) and resumable (``--hours`` stops at a
+checkpoint; the same command continues). No Blender: the data come from
+``pipeline.estimation.training_data`` (ray casts of the real Anny mesh, a detector model).
+"""
+from __future__ import annotations
+
+import json
+import pathlib
+import sys
+
+HELDOUT_SEED = 10**9  # batches from here on are never drawn by training (steps < 10^9)
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("train-estimator", help="train the learned estimator (a conditional flow) on generated data")
+    p.add_argument("--out", required=True, help="output folder (weights, config, log, curves; reruns resume)")
+    p.add_argument("--hours", type=float, default=None, help="stop after this much time (resume later)")
+    p.add_argument("--steps", type=int, default=20000, help="optimiser steps in all")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--detector-model", choices=("simulated",), default="simulated",
+                   help="the detector model the training data go through")
+    p.set_defaults(func=cmd_train_estimator)
+
+
+def _fail(msg: str) -> int:
+    print(f"hmr-studio: error: {msg}", file=sys.stderr)
+    return 2
+
+
+def cmd_train_estimator(args) -> int:
+    from pipeline.estimation.training import Trainer, TrainingConfig
+    from pipeline.estimation.training_data import TrainingDataConfig, TrainingDataGenerator
+    from pipeline.files import atomic_write_text
+
+    if args.steps < 1:
+        return _fail(f"--steps: must be >= 1 (got {args.steps})")
+    if args.seed < 0:
+        return _fail(f"--seed: must be >= 0 (got {args.seed})")
+    if args.hours is not None and not args.hours > 0:
+        return _fail(f"--hours: must be > 0 (got {args.hours})")
+    out = pathlib.Path(args.out)
+    if out.exists() and not out.is_dir():
+        return _fail(f"--out: {out} exists and is not a directory (got {str(out)!r})")
+    cfg = TrainingConfig(seed=args.seed, steps=args.steps)
+    data_cfg = TrainingDataConfig()
+    settings = {"training": cfg.to_dict(), "data": repr(data_cfg), "detector_model": args.detector_model}
+    cfg_path = out / "config.json"
+    if cfg_path.exists() and json.loads(cfg_path.read_text()) != json.loads(json.dumps(settings)):
+        return _fail(f"--out: {out} holds a training with other settings; use another --out (got {str(out)!r})")
+    if out.exists() and any(out.iterdir()) and not cfg_path.exists():
+        return _fail(f"--out: {out} is not empty and holds no training; use another --out (got {str(out)!r})")
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(cfg_path, json.dumps(settings, indent=1))
+    gen = TrainingDataGenerator(data_cfg)
+    trainer = Trainer(out, cfg, lambda k: gen.generate(_seed(args.seed, k)))
+    res = trainer.run(None if args.hours is None else 3600.0 * args.hours)
+    _write_curves(out, trainer.history)
+    if res["done"]:
+        from pipeline.estimation.training import smoke_metrics
+
+        held = [smoke_metrics(trainer.flow.eval(), trainer.codec, gen.generate(_seed(args.seed, HELDOUT_SEED + i)))
+                for i in range(4)]
+        atomic_write_text(out / "heldout.json", json.dumps(held, indent=1))
+        print(f"trained {res['step']} steps; held-out NLL/dim {sum(h['nll_per_dim'] for h in held) / len(held):.3f}; "
+              f"wrote {out / 'weights.pt'}")
+    else:
+        print(f"stopped at step {res['step']}/{cfg.steps} (checkpointed); run the same command to continue")
+    return 0
+
+
+def _seed(seed: int, step: int) -> int:
+    """The data seed of batch ``step`` of a training with ``seed`` (disjoint across seeds)."""
+    return seed * (10**9 + 7) + step
+
+
+def _write_curves(out: pathlib.Path, history: list[dict]) -> None:
+    if not history:
+        return
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from pipeline.evaluation.report import atomic_savefig
+
+    steps = np.array([h["step"] for h in history])
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.2))
+    for ax, key, label in zip(axes, ("nll_per_dim", "kp2d", "kp3d_m"),
+                              ("NLL per dimension", "2D keypoint error (normalised)", "3D joint error [m]")):
+        vals = np.array([h.get(key, np.nan) for h in history], dtype=float)
+        k = max(1, len(vals) // 200)
+        smooth = np.convolve(vals, np.ones(k) / k, mode="valid") if len(vals) >= k else vals
+        ax.plot(steps[: len(smooth)] + k // 2, smooth)
+        ax.set_title(label)
+        ax.set_xlabel("step")
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    atomic_savefig(fig, out / "curves.png")
+

@@ -1,0 +1,79 @@
+"""Detectors and estimators by name: the built-in ones, one clear error for an unknown name, and a
+user's plug-in found through a real entry point (a distribution installed on ``sys.path``)."""
+from __future__ import annotations
+
+import sys
+import textwrap
+
+import pytest
+
+from pipeline.loop.episode import make_detector, make_estimator
+from pipeline.loop.registry import DETECTORS, ESTIMATORS, Registry, RegistryError
+from pipeline.sensing.simulated_detector import SimulatedDetector
+
+
+def test_built_in_names():
+    assert {"simulated", "blazepose"} <= set(DETECTORS.names())
+    assert "fit" in ESTIMATORS.names()
+    det = DETECTORS.create("simulated", seed=3)
+    assert isinstance(det, SimulatedDetector) and det.seed == 3
+
+
+def test_unknown_name_is_one_line_naming_it_and_the_choices():
+    with pytest.raises(RegistryError, match=r"unknown detector 'nope'; expected one of simulated, blazepose"):
+        DETECTORS.create("nope", seed=0)
+
+
+def test_shared_instances_come_from_the_cache_and_seeded_ones_do_not(body_model):
+    cache: dict = {}
+    a = make_estimator("fit", body_model, "floor", cache)
+    assert make_estimator("fit", body_model, "floor", cache) is a
+    assert make_estimator("fit", body_model, "chair", cache) is not a
+    assert make_detector("simulated", 1, cache) is not make_detector("simulated", 1, cache)
+
+
+@pytest.fixture
+def plugin_dist(tmp_path, monkeypatch):
+    """A distribution 'my-plugin' with entry points in a test group, importable from tmp_path."""
+    pkg = tmp_path / "my_plugin"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text(textwrap.dedent('''
+        class EveryPixelDetector:
+            name = "every-pixel"
+            def __init__(self, seed):
+                self.seed = seed
+
+        def make(seed=0):
+            return EveryPixelDetector(seed)
+
+        def broken(seed=0):
+            raise AssertionError("never called: the module does not import")
+    '''))
+    (pkg / "bad.py").write_text("raise ImportError('missing dependency xyz')\n")
+    info = tmp_path / "my_plugin-0.1.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: my-plugin\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text(
+        "[hmr_studio_test.detectors]\nevery-pixel = my_plugin:make\nbroken = my_plugin.bad:broken\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    yield
+    sys.modules.pop("my_plugin", None)
+    sys.modules.pop("my_plugin.bad", None)
+
+
+def test_a_plugin_is_found_through_its_entry_point(plugin_dist):
+    reg = Registry("detector", "hmr_studio_test.detectors")
+    reg.register("simulated", lambda seed=0: SimulatedDetector(seed=seed))
+    assert reg.names() == ["simulated", "every-pixel", "broken"]
+    det = reg.create("every-pixel", seed=7)
+    assert det.name == "every-pixel" and det.seed == 7
+    with pytest.raises(RegistryError, match=r"detector 'broken': cannot load 'my_plugin.bad:broken': "
+                                            r"ImportError: missing dependency xyz"):
+        reg.create("broken", seed=0)
+
+
+def test_a_name_registered_twice_is_refused():
+    reg = Registry("estimator", "hmr_studio_test.none")
+    reg.register("a", dict)
+    with pytest.raises(RegistryError, match="registered twice"):
+        reg.register("a", dict)
