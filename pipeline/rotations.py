@@ -62,3 +62,30 @@ def matrix_to_axis_angle(matrix: torch.Tensor) -> torch.Tensor:
     sin = torch.sin(theta)
     scale = torch.where(sin.abs() < 1e-8, 0.5 * torch.ones_like(theta), theta / (2 * sin))
     return w * scale[..., None]
+
+
+def matrix_to_axis_angle_stable(matrix: torch.Tensor) -> torch.Tensor:
+    """Rotation matrices ``(..., 3, 3)`` to rotation vectors ``(..., 3)``, stable for every angle up
+    to pi (through a unit quaternion, Shepperd's largest-component rule) and differentiable.
+    ``matrix_to_axis_angle`` is kept unchanged for its callers' bit-identical results."""
+    m = matrix
+    tr = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2]
+    cands = torch.stack([
+        torch.stack([1 + tr, m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]], -1),
+        torch.stack([m[..., 2, 1] - m[..., 1, 2], 1 + m[..., 0, 0] - m[..., 1, 1] - m[..., 2, 2],
+                     m[..., 0, 1] + m[..., 1, 0], m[..., 0, 2] + m[..., 2, 0]], -1),
+        torch.stack([m[..., 0, 2] - m[..., 2, 0], m[..., 0, 1] + m[..., 1, 0],
+                     1 - m[..., 0, 0] + m[..., 1, 1] - m[..., 2, 2], m[..., 1, 2] + m[..., 2, 1]], -1),
+        torch.stack([m[..., 1, 0] - m[..., 0, 1], m[..., 0, 2] + m[..., 2, 0], m[..., 1, 2] + m[..., 2, 1],
+                     1 - m[..., 0, 0] - m[..., 1, 1] + m[..., 2, 2]], -1),
+    ], -2)  # (..., 4, 4): row k is 4 q_k q (w, x, y, z)
+    diag = torch.stack([1 + tr, 1 + m[..., 0, 0] - m[..., 1, 1] - m[..., 2, 2],
+                        1 - m[..., 0, 0] + m[..., 1, 1] - m[..., 2, 2], 1 - m[..., 0, 0] - m[..., 1, 1] + m[..., 2, 2]], -1)
+    k = diag.argmax(-1)
+    q = torch.gather(cands, -2, k[..., None, None].expand(*k.shape, 1, 4))[..., 0, :]
+    q = q / torch.sqrt((q * q).sum(-1, keepdim=True)).clamp_min(1e-12)
+    q = torch.where(q[..., :1] < 0, -q, q)  # w >= 0: the angle in [0, pi]
+    v = q[..., 1:]
+    s = torch.sqrt((v * v).sum(-1, keepdim=True) + 1e-24)
+    angle = 2 * torch.atan2(s, q[..., :1])
+    return v * (angle / s)

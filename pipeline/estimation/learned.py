@@ -26,7 +26,7 @@ from pipeline.body.joint_limits import default_joint_limits
 from pipeline.estimation.distribution import PARAM_DIM, PoseDistribution, params_to_vector
 from pipeline.estimation.flow import ConditionalFlow, TargetCodec, camera_attitude, features
 from pipeline.paths import ASSETS_DIR
-from pipeline.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+from pipeline.rotations import axis_angle_to_matrix, matrix_to_axis_angle_stable
 from pipeline.sensing.detections import Evidence
 
 DEFAULT_WEIGHTS = ASSETS_DIR / "estimators" / "learned-simulated.pt"
@@ -52,7 +52,7 @@ def to_world(params_cam: BodyParams, world_from_camera: np.ndarray) -> BodyParam
     T = torch.as_tensor(np.asarray(world_from_camera), dtype=torch.float32)
     R = T[:3, :3] @ axis_angle_to_matrix(params_cam.global_orient.float())
     t = params_cam.transl.float() @ T[:3, :3].T + T[:3, 3]
-    return BodyParams(params_cam.pose.float(), matrix_to_axis_angle(R), t, params_cam.phenotype.float())
+    return BodyParams(params_cam.pose.float(), matrix_to_axis_angle_stable(R), t, params_cam.phenotype.float())
 
 
 class LearnedEstimator:

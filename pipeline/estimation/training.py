@@ -27,7 +27,7 @@ import torch
 from pipeline.body.model import BodyModel, BodyParams
 from pipeline.estimation.flow import ConditionalFlow, FlowConfig, TargetCodec, Targets, features
 from pipeline.files import atomic_write_bytes, atomic_write_text
-from pipeline.rotations import matrix_to_axis_angle
+from pipeline.rotations import matrix_to_axis_angle_stable
 
 CHECKPOINT = "checkpoint.pt"
 WEIGHTS = "weights.pt"
@@ -73,20 +73,32 @@ def batch_tensors(batch, codec: TargetCodec) -> dict[str, torch.Tensor]:
 
 def camera_frame_params(targets: Targets) -> BodyParams:
     """BodyParams that place the bodies in the CAMERA frame (global orientation = camera_from_body)."""
-    return BodyParams(targets.pose.float(), matrix_to_axis_angle(targets.rotation.float()),
+    return BodyParams(targets.pose.float(), matrix_to_axis_angle_stable(targets.rotation.float()),
                       targets.root_cam.float(), targets.phenotype.float())
+
+
+# the keypoint losses' depth range: a wild early sample must not overflow Anny's forward [m]
+LOSS_DEPTH_RANGE_M = (0.1, 10.0)
 
 
 def keypoint_losses(model: BodyModel, codec: TargetCodec, y: torch.Tensor, kp_true: torch.Tensor,
                     in_frame: torch.Tensor, joints_cam: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """(2D loss, 3D loss) of targets y (B, 72) against the truth: mean |projection - kp_true| over
-    in-frame keypoints (normalised coordinates), mean |root-relative joint error| [m]."""
-    out = model(camera_frame_params(codec.decode(y)))
-    kp = out.keypoints
+    in-frame keypoints (normalised coordinates), mean |root-relative joint error| [m]. The bodies
+    are posed in their own frame and moved by (R, t) here: no axis-angle on the way."""
+    t = codec.decode(y)
+    B = y.shape[0]
+    local = BodyParams(t.pose.float(), torch.zeros(B, 3), torch.zeros(B, 3), t.phenotype.float())
+    out = model(local)
+    R = t.rotation.float()
+    z = t.root_cam[:, 2:3].clamp(*LOSS_DEPTH_RANGE_M)
+    root = torch.cat([t.root_cam[:, :2] / t.root_cam[:, 2:3] * z, z], -1)
+    kp = out.keypoints @ R.transpose(1, 2) + root[:, None]
+    joints = out.joints @ R.transpose(1, 2)
     proj = kp[..., :2] / kp[..., 2:3].clamp_min(0.05)
     w = in_frame.float()
     l2d = ((proj - kp_true).norm(dim=-1) * w).sum() / w.sum().clamp_min(1.0)
-    rel = out.joints - out.joints[:, :1]
+    rel = joints - joints[:, :1]
     rel_true = joints_cam - joints_cam[:, :1]
     l3d = (rel - rel_true).norm(dim=-1).mean()
     return l2d, l3d
