@@ -101,6 +101,10 @@ def _write_curves(out: pathlib.Path, history: list[dict]) -> None:
         k = max(1, len(vals) // 200)
         smooth = np.convolve(vals, np.ones(k) / k, mode="valid") if len(vals) >= k else vals
         ax.plot(steps[: len(smooth)] + k // 2, smooth)
+        finite = vals[np.isfinite(vals)]
+        if len(finite) > 10:  # an outlier batch must not flatten the curve
+            lo, hi = np.percentile(finite, [1, 99])
+            ax.set_ylim(lo - 0.05 * (hi - lo), hi + 0.05 * (hi - lo))
         ax.set_title(label)
         ax.set_xlabel("step")
         ax.grid(alpha=0.3)
