@@ -1,31 +1,66 @@
 """``hmr-studio``: the one command line, composing pipeline/ (specs, body, ground truth) and studio/ (Blender).
 
-Bad input (scene file, --view, --seed) is reported as one line naming the key and value, with exit
-code 2, before anything is written. Blender is imported only after validation.
+Bad input (scene file, --view, --seed, a flag, an --out folder that is not the command's own, one in
+use by another run) is reported as one line ``hmr-studio: error: ...`` naming the flag or file, the
+key and the value, with exit code 2, before anything is written. A run that fails while writing
+(a full disk, a read-only file system) is one line naming the path, exit code 1, and leaves only
+whole files. Every writing command claims its ``--out`` through ``pipeline.files.claim_output_dir``
+(docs/conventions.md, "Output folders"). Blender is imported only after validation.
 """
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 import math
 import pathlib
 import sys
 import time
 
 EXIT_BAD_INPUT = 2
+EXIT_FAILED = 1
+MAX_SAMPLES = 4096        # Cycles samples per pixel (RenderSpec's bound)
+MAX_TOUCHES = 20          # touches per episode (generate's touch_contacts bound)
+MAX_POSE_SAMPLES = 4096   # pose samples S of an episode
 
 
 class UsageError(ValueError):
     pass
 
 
+def _error(message) -> None:
+    """The project's one line on stderr."""
+    text = " ".join(str(message).split())
+    print(f"hmr-studio: error: {text}", file=sys.stderr)
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with the project's one-line errors (exit code 2) instead of usage + error."""
+
+    def error(self, message):
+        self.exit(EXIT_BAD_INPUT, f"hmr-studio: error: {' '.join(str(message).split())}\n")
+
+
 _VIEW_KEYS = {"name": "name", "az": "azimuth_deg", "azimuth": "azimuth_deg", "h": "height_m", "height": "height_m",
               "d": "distance_m", "distance": "distance_m", "look_at": "look_at"}
 
 
+def _view_error(e, text: str) -> UsageError:
+    """A scene-spec error about one ``--view``, as the flag's own one line (the key without ``views[i].``)."""
+    import re
+
+    from pipeline.parsing import short_repr
+
+    key = getattr(e, "key", None)
+    if key is None:
+        return UsageError(f"--view {short_repr(text)}: {e}")
+    key = re.sub(r"^views\[\d+\]\.", "", key)
+    return UsageError(f"--view {short_repr(text)}: {key}: {e.reason} (got {short_repr(e.value)})")
+
+
 def parse_view(text: str):
     """``--view az=45,h=1.2,d=0.7[,name=N][,look_at=Joint]`` -> ViewSpec (validated)."""
-    from pipeline.scene.spec import ViewSpec, parse_scene
+    from pipeline.scene.spec import SpecError, ViewSpec, parse_scene
 
     fields: dict = {}
     for item in filter(None, text.split(",")):
@@ -46,8 +81,11 @@ def parse_view(text: str):
         fields["name"] = "az{:03.0f}_h{:.2f}_d{:.2f}".format(
             fields.get("azimuth_deg", 0.0) % 360, fields.get("height_m", ViewSpec.height_m), fields.get("distance_m", ViewSpec.distance_m)
         )
-    # validate through the same rules as a scene file
-    spec = parse_scene({"views": [fields]}, source="--view")
+    # validate through the same rules as a scene file (the room's bounds: once merged, _spec_from_args)
+    try:
+        spec = parse_scene({"views": [fields]}, source="--view")
+    except SpecError as e:
+        raise _view_error(e, text) from None
     return spec.views[0]
 
 
@@ -59,13 +97,16 @@ def _scene_source(name_or_path: str) -> str:
 
 
 def _spec_from_args(args):
-    from pipeline.scene.spec import load_scene
+    """The scene of ``--scene`` with ``--seed``, ``--view``, ``--engine``, ``--samples`` applied, all
+    checked; returns (spec, the names of the ``--view`` views)."""
+    from pipeline.scene.spec import MAX_SEED, SpecError, check_scene, load_scene
 
     spec = load_scene(args.scene)
     if args.seed is not None:
-        if args.seed < 0:
-            raise UsageError(f"--seed: must be >= 0 (got {args.seed})")
+        if not 0 <= args.seed <= MAX_SEED:
+            raise UsageError(f"--seed: must be >= 0 and < 2**63 (got {args.seed})")
         spec = dataclasses.replace(spec, seed=args.seed)
+    extra_names: list[str] = []
     if args.view:
         extra = tuple(parse_view(v) for v in args.view)
         names = [v.name for v in spec.views]
@@ -73,15 +114,58 @@ def _spec_from_args(args):
             if v.name in names:
                 raise UsageError(f"--view: view name {v.name!r} already exists (got {v.name!r})")
             names.append(v.name)
+        first = len(spec.views)
         spec = dataclasses.replace(spec, views=spec.views + extra)
+        try:
+            check_scene(spec, "--view", first_view=first)  # inside this scene's room
+        except SpecError as e:
+            i = int(e.key.split("]")[0].split("[")[1]) - first if e.key and e.key.startswith("views[") else 0
+            raise _view_error(e, args.view[max(i, 0)]) from None
+        extra_names = [v.name for v in extra]
     render = spec.render
     if args.engine:
         render = dataclasses.replace(render, engine=args.engine)
     if args.samples is not None:
-        if args.samples < 1:
-            raise UsageError(f"--samples: must be >= 1 (got {args.samples})")
+        if not 1 <= args.samples <= MAX_SAMPLES:
+            raise UsageError(f"--samples: must be >= 1 and <= {MAX_SAMPLES} (got {args.samples})")
         render = dataclasses.replace(render, samples=args.samples)
-    return dataclasses.replace(spec, render=render)
+    return dataclasses.replace(spec, render=render), extra_names
+
+
+def _blame(e, source: str, names, flag: str):
+    """A scene error about a view a flag added (``--view``, the demo's start view) names the flag,
+    not the scene file: ``<flag>: views[<name>]: ...``; any other error is returned unchanged."""
+    msg = str(e)
+    for n in names:
+        prefix = f"{source}: views[{n}]"
+        if msg.startswith(prefix):
+            return UsageError(f"{flag}: {msg[len(source) + 2:]}")
+    return e
+
+
+def _resolve(spec, model, source: str, blame: dict, simulate_blanket: bool = True):
+    """``build_resolved`` with errors about flag-made views blamed on their flag (``blame``: flag -> names)."""
+    from pipeline.scene.spec import SpecError
+    from studio.scene_build import build_resolved
+
+    try:
+        return build_resolved(spec, model, source, simulate_blanket=simulate_blanket)
+    except SpecError as e:
+        for flag, names in blame.items():
+            b = _blame(e, source, names, flag)
+            if b is not e:
+                raise b from None
+        raise
+
+
+def _check_point_in_room(spec, point, flag: str, text: str) -> None:
+    """``point`` (world xyz) must lie inside the scene's room (centred on human.position)."""
+    sx, sy = spec.room.size
+    px, py = spec.human.position
+    x, y, z = (float(c) for c in point)
+    if not (abs(x - px) <= sx / 2 and abs(y - py) <= sy / 2 and 0.0 <= z <= spec.room.wall_height):
+        raise UsageError(f"{flag}: must lie inside the room: x in [{px - sx / 2:g}, {px + sx / 2:g}], y in "
+                         f"[{py - sy / 2:g}, {py + sy / 2:g}], z in [0, {spec.room.wall_height:g}] m (got {text!r})")
 
 
 def _gt_record(resolved, model) -> dict:
@@ -120,41 +204,52 @@ def _gt_record(resolved, model) -> dict:
     }
 
 
+RENDER_TOP_FILES = ("scene.yaml", "gt.json", "human.ply", "robot.json", "lidar.npz", "touch.json", "assist.json")
+
+
 def cmd_render(args) -> int:
-    from pipeline.scene.spec import SpecError, dump_scene, to_dict
+    from pipeline import files
+    from pipeline.scene.spec import SpecError, dump_scene
 
     try:
-        spec = _spec_from_args(args)
+        files.check_output_dir(args.out, "render")  # "", a file, a dangling link, a foreign folder: before any work
+        spec, extra = _spec_from_args(args)
         touch_target = parse_vector(args.touch, "--touch") if args.touch else None
         touch_approach = parse_vector(args.approach, "--approach", unit=True) if args.approach else None
         if touch_approach is not None and touch_target is None:
             raise UsageError(f"--approach: needs --touch (got {args.approach!r})")
         if touch_target is not None and not spec.robot.enabled:
             raise UsageError(f"--touch: the scene has no robot (robot.enabled is false) (got {args.touch!r})")
+        if touch_target is not None:
+            _check_point_in_room(spec, touch_target, "--touch", args.touch)
         from pipeline.body.model import BodyModel
-        from studio.scene_build import build_resolved
 
         model = BodyModel()
-        resolved = build_resolved(spec, model, _scene_source(args.scene))
-    except (SpecError, UsageError) as e:
-        print(f"hmr-studio: error: {e}", file=sys.stderr)
+        resolved = _resolve(spec, model, _scene_source(args.scene), {"--view": extra})
+        scene_text = dump_scene(resolved.spec)
+        # the marker first, the lock for the run's lifetime; another scene's folder is refused
+        claim = files.claim_output_dir(args.out, "render", hashlib.sha256(scene_text.encode()).hexdigest())
+    except (SpecError, UsageError, files.OutputDirError) as e:
+        _error(e)
         return EXIT_BAD_INPUT
 
-    out = pathlib.Path(args.out)
-    scene_text = dump_scene(resolved.spec)
-    if out.exists() and not out.is_dir():
-        print(f"hmr-studio: error: --out: {out} exists and is not a directory (got {str(out)!r})", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    if (out / "scene.yaml").exists() and (out / "scene.yaml").read_text() != scene_text:
-        print(f"hmr-studio: error: --out: {out} holds a different scene (scene.yaml differs); "
-              f"use another directory (got {str(out)!r})", file=sys.stderr)
-        return EXIT_BAD_INPUT
+    with claim:
+        return _render_into(claim, args, resolved, model, scene_text, touch_target, touch_approach)
 
+
+def _render_into(claim, args, resolved, model, scene_text, touch_target, touch_approach) -> int:
     from pipeline import files
+    from pipeline.scene.spec import to_dict
     from studio import dataset_writer as dw
     from studio.world import BlenderWorld
 
-    out.mkdir(parents=True, exist_ok=True)
+    out = claim.path
+    names = {v.name for v in resolved.spec.views}
+    # what a killed run of this folder left: partial view folders and temporary files, nothing else
+    n_partial = claim.remove_partials(out, lambda t: t in RENDER_TOP_FILES)
+    n_partial += claim.remove_partials(out / "views", lambda t: t in names)
+    if n_partial:
+        print(f"removed {n_partial} partial files of a killed run")
     files.atomic_write_bytes(out / "scene.yaml", scene_text.encode())
     files.atomic_write_bytes(out / "gt.json", dw.json_bytes(_gt_record(resolved, model)))
     files.atomic_write_bytes(out / "human.ply", dw.ply_bytes(resolved.human_vertices, model.faces, model.vertex_parts))
@@ -290,58 +385,68 @@ def _write_robot_outputs(out, resolved, world, touch_target, touch_approach, tou
 
 
 def cmd_demo(args) -> int:
-    """The default scenario end to end: start view, estimate, active camera, touches, LiDAR, fusion."""
+    """The default scenario end to end: start view, estimate, active camera, touches, LiDAR, fusion.
+
+    Every flag is checked (and the scene resolved, the start view solved) before ``--out`` is
+    claimed, so a bad flag is its own one line and creates nothing."""
+    from pipeline import files
     from pipeline.loop.episode import EpisodeOptions, episode_spec, set_up_episode
     from pipeline.loop.registry import RegistryError
-    from pipeline.scene.spec import SpecError
+    from pipeline.scene.spec import CAMERA_CLEARANCE_M, SpecError
 
     t_start = time.perf_counter()
     try:
-        spec = _spec_from_args(args)
+        files.check_output_dir(args.out, "demo")
         if not 0 <= args.start < 8:
             raise UsageError(f"--start: must be 0..7 (one of the 8 positions at 45 deg) (got {args.start})")
-        if args.touches < 0:
-            raise UsageError(f"--touches: must be >= 0 (got {args.touches})")
-        if args.num_samples < 2:
-            raise UsageError(f"--num-samples: must be >= 2 (got {args.num_samples})")
+        if not 0 <= args.touches <= MAX_TOUCHES:
+            raise UsageError(f"--touches: must be >= 0 and <= {MAX_TOUCHES} (got {args.touches})")
+        if not 2 <= args.num_samples <= MAX_POSE_SAMPLES:
+            raise UsageError(f"--num-samples: must be >= 2 and <= {MAX_POSE_SAMPLES} (got {args.num_samples})")
+        spec, extra = _spec_from_args(args)
+        ceiling = spec.room.wall_height - CAMERA_CLEARANCE_M
+        if not (math.isfinite(args.start_height) and 0 < args.start_height <= ceiling):
+            raise UsageError(f"--start-height: must be > 0 and <= {ceiling:g} m (under the ceiling) "
+                             f"(got {args.start_height})")
         spec = episode_spec(spec, args.start, args.start_height)
+        start_name = spec.views[0].name
         options = EpisodeOptions(detector=args.detector, num_samples=args.num_samples, touches=args.touches,
                                  touch_base=args.touch_base)
         from pipeline.body.model import BodyModel
-        from studio.scene_build import build_resolved
 
         model = BodyModel()
-        resolved = build_resolved(spec, model, _scene_source(args.scene))
+        resolved = _resolve(spec, model, _scene_source(args.scene), {"--view": extra, "--start-height": [start_name]})
         t0 = time.perf_counter()
 
         def progress(msg: str) -> None:
             print(f"[{time.perf_counter() - t0:6.1f} s] {msg}", flush=True)
 
-        setup = set_up_episode(resolved, model, options, progress=progress)
-    except RegistryError as e:
-        print(f"hmr-studio: error: --detector {args.detector}: {e}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except (SpecError, UsageError) as e:
-        print(f"hmr-studio: error: {e}", file=sys.stderr)
+        try:
+            setup = set_up_episode(resolved, model, options, progress=progress)
+        except RegistryError as e:
+            raise UsageError(f"--detector {args.detector}: {e}") from None
+        claim = files.claim_output_dir(args.out, "demo")  # the marker first; the lock for the run's lifetime
+    except (SpecError, UsageError, RegistryError, files.OutputDirError) as e:
+        _error(e)
         return EXIT_BAD_INPUT
 
     from pipeline.evaluation.report import write_episode_report
     from studio.world import BlenderWorld
 
-    out = pathlib.Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    world = BlenderWorld(resolved, model)
-    try:
-        episode = setup.run(world)
-    finally:
-        if hasattr(setup.detector, "close"):
-            setup.detector.close()  # BlazePose's graph threads would otherwise keep the process alive
-    progress("writing the report")
-    meta = {"scene": resolved.spec.name, "seed": resolved.spec.seed, "detector": args.detector, "start": args.start,
-            "start_height_m": args.start_height, "touches": args.touches, "num_samples": args.num_samples,
-            "touch_base": args.touch_base, "command": "hmr-studio " + " ".join(sys.argv[1:])}
-    metrics = write_episode_report(out, episode, resolved.body.joints[0].double().numpy(), resolved.human_vertices,
-                                   meta, time.perf_counter() - t_start)
+    with claim:
+        out = claim.path
+        world = BlenderWorld(resolved, model)
+        try:
+            episode = setup.run(world)
+        finally:
+            if hasattr(setup.detector, "close"):
+                setup.detector.close()  # BlazePose's graph threads would otherwise keep the process alive
+        progress("writing the report")
+        meta = {"scene": resolved.spec.name, "seed": resolved.spec.seed, "detector": args.detector, "start": args.start,
+                "start_height_m": args.start_height, "touches": args.touches, "num_samples": args.num_samples,
+                "touch_base": args.touch_base, "command": "hmr-studio " + " ".join(sys.argv[1:])}
+        metrics = write_episode_report(out, episode, resolved.body.joints[0].double().numpy(), resolved.human_vertices,
+                                       meta, time.perf_counter() - t_start)
     first, last = metrics["stages"][0], metrics["stages"][-1]
     print(f"all-joint error: {first['errors_mm']['All']:.0f} mm initial -> {last['errors_mm']['All']:.0f} mm final "
           f"(MPJPE {first['mpjpe_mm']:.0f} -> {last['mpjpe_mm']:.0f} mm, PA-MPJPE {first['pa_mpjpe_mm']:.0f} -> "
@@ -350,16 +455,17 @@ def cmd_demo(args) -> int:
 
 
 def cmd_validate(args) -> int:
+    """Everything ``render`` checks before it writes (the scene file, every flag, the robot's camera
+    IK for every view), without writing anything."""
     from pipeline.scene.spec import SpecError
 
     try:
-        spec = _spec_from_args(args)
+        spec, extra = _spec_from_args(args)
         from pipeline.body.model import BodyModel
-        from studio.scene_build import build_resolved
 
-        build_resolved(spec, BodyModel(), _scene_source(args.scene), simulate_blanket=False)
+        _resolve(spec, BodyModel(), _scene_source(args.scene), {"--view": extra}, simulate_blanket=False)
     except (SpecError, UsageError) as e:
-        print(f"hmr-studio: error: {e}", file=sys.stderr)
+        _error(e)
         return EXIT_BAD_INPUT
     print(f"{args.scene}: ok")
     return 0
@@ -390,7 +496,7 @@ def _registry_names(kind: str) -> list[str]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="hmr-studio", description=__doc__.splitlines()[0])
+    p = _Parser(prog="hmr-studio", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
 
     def scene_args(sp):
@@ -441,15 +547,29 @@ def build_parser() -> argparse.ArgumentParser:
     ls = sub.add_parser("list", help="list scene presets and library poses")
     ls.set_defaults(func=cmd_list)
     from studio.generate.cli import add_parser as _add_generate
+    from studio.train_estimator import add_parser as _add_train
 
     _add_generate(sub)
+    _add_train(sub)
     return p
 
 
 def main(argv=None) -> int:
+    """Run one command. Whatever a command does not report itself ends here as one line: a folder
+    it may not write into (exit code 2) or a failed write, e.g. a full disk or a read-only file
+    system (exit code 1, naming the path; the atomic writers have removed their temporary files)."""
+    from pipeline.files import OutputDirError, os_error_line
+
     args = build_parser().parse_args(argv)
     t0 = time.perf_counter()
-    rc = args.func(args)
+    try:
+        rc = args.func(args)
+    except OutputDirError as e:
+        _error(e)
+        return EXIT_BAD_INPUT
+    except OSError as e:
+        _error(f"{args.command}: {os_error_line(e)}")
+        return EXIT_FAILED
     if rc == 0 and args.command in ("render", "demo", "evaluate"):
         print(f"done in {time.perf_counter() - t0:.1f} s")
     return rc

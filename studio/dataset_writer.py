@@ -1,6 +1,8 @@
 """Writing scenes and views to disk, atomically (every file via a temporary name and a rename; each
-view folder is assembled under a hidden name and renamed when complete, so a killed run leaves
-only whole views behind and can be resumed).
+view folder is assembled under a unique hidden name, ``views/.<name>.partial-XXXXXXXX`` from
+``tempfile``, and renamed when complete, so a killed run leaves only whole views behind and can be
+resumed; the next run of the same folder removes the partial ones). The folder itself is claimed by
+the CLI (``pipeline.files.claim_output_dir``) before anything is written here.
 
 Layout::
 
@@ -109,7 +111,9 @@ def view_complete(view_dir: pathlib.Path) -> bool:
 
 
 def write_view(views_dir: pathlib.Path, name: str, obs: Observation, labels: dict) -> pathlib.Path:
-    """Write one view folder atomically (assembled as ``views/.<name>.partial`` then renamed)."""
+    """Write one view folder atomically (assembled under a unique ``views/.<name>.partial-XXXXXXXX``,
+    then renamed; an incomplete folder of the same name, left by an earlier run of this claimed
+    output folder, is replaced)."""
     views_dir.mkdir(parents=True, exist_ok=True)
     files = {
         "rgb.png": png_bytes(obs.rgb),
@@ -119,4 +123,4 @@ def write_view(views_dir: pathlib.Path, name: str, obs: Observation, labels: dic
         "vertex_visibility.npy": npy_bytes(obs.vertex_visibility.astype(bool)),
         "labels.json": json_bytes(labels),
     }
-    return atomic_write_dir(views_dir / name, files, tmp=views_dir / f".{name}.partial")
+    return atomic_write_dir(views_dir / name, files)

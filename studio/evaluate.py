@@ -263,34 +263,61 @@ def case_path(out: pathlib.Path, detector: str, index: int, suite: str) -> pathl
     return out / "cases" / detector / f"{prefix}{index:04d}.json"
 
 
-def check_out_dir(out: pathlib.Path, cfg: RunConfig) -> None:
-    """Refuse a directory that holds a run with other settings (naming the first differing key);
-    ``limit`` may differ (the same cases, more or fewer of them)."""
-    if out.exists() and not out.is_dir():
-        raise RunError(f"--out: {out} exists and is not a directory (got {str(out)!r})")
-    p = out / "run.json"
-    if p.exists():
+RUN_FILE = "run.json"
+
+
+def _run_check(out: pathlib.Path, cfg: RunConfig):
+    """The identity check of ``run.json`` (the folder's marker, ``pipeline.files.claim_output_dir``)."""
+    def check(p: pathlib.Path) -> None:
         try:
-            old = json.loads(p.read_text())
-        except json.JSONDecodeError as e:
-            raise RunError(f"{p}: not valid JSON ({e}); remove it or use another --out") from None
+            with open(p, "rb") as f:
+                raw = f.read(1 << 20)
+            old = json.loads(raw.decode("utf-8"))
+        except (OSError, ValueError) as e:
+            raise RunError(f"{p}: not valid JSON ({type(e).__name__}); remove it or use another --out") from None
+        if not isinstance(old, dict):
+            raise RunError(f"{p}: not a run record; use another --out (got {str(out)!r})")
         new = cfg.to_dict()
-        for k in sorted(set(old) | set(new)):
+        for k in sorted(set(old) | set(new), key=str):
             if k != "limit" and old.get(k) != new.get(k):  # --limit only selects cases: a run may grow
                 raise RunError(f"--out: {out} holds a run with other settings: {k} was {old.get(k)!r}, now "
                                f"{new.get(k)!r}; use another --out (got {str(out)!r})")
+    return check
+
+
+def check_out_dir(out: pathlib.Path, cfg: RunConfig) -> None:
+    """Refuse, touching nothing, an ``--out`` that is not a folder, a non-empty folder that holds no
+    run (no run.json), or one that holds a run with other settings (naming the first differing key);
+    ``limit`` may differ (the same cases, more or fewer of them). Raises RunError or OutputDirError."""
+    from pipeline.files import check_output_dir
+
+    check_output_dir(out, "evaluate", marker=RUN_FILE, check=_run_check(pathlib.Path(out), cfg),
+                     describe="an evaluation run folder")
+
+
+def claim_out_dir(out: pathlib.Path, cfg: RunConfig):
+    """Claim ``out`` for this run (``pipeline.files.claim_output_dir``): the checks of
+    :func:`check_out_dir`, then ``run.json`` written first and the folder's lock held."""
+    from pipeline.files import claim_output_dir
+    from studio import dataset_writer as dw
+
+    return claim_output_dir(out, "evaluate", marker=RUN_FILE, check=_run_check(pathlib.Path(out), cfg),
+                            content=dw.json_bytes(cfg.to_dict()), describe="an evaluation run folder")
 
 
 def run_suite(cfg: RunConfig, out: pathlib.Path, workers: int = 1, progress=print, figures: bool = True,
               renders: bool = True, command: str = "") -> dict:
-    """Run (or resume) every case of ``cfg`` and write the results; returns results.json's content."""
+    """Run (or resume) every case of ``cfg`` and write the results; returns results.json's content.
+    The folder is claimed for the run (:func:`claim_out_dir`): a second run on it refuses."""
+    with claim_out_dir(pathlib.Path(out), cfg) as claim:
+        return _run_suite(cfg, claim.path, workers, progress, figures, renders, command)
+
+
+def _run_suite(cfg: RunConfig, out: pathlib.Path, workers: int, progress, figures: bool, renders: bool,
+               command: str) -> dict:
     from pipeline import files
     from studio import dataset_writer as dw
 
-    out = pathlib.Path(out)
-    check_out_dir(out, cfg)
-    out.mkdir(parents=True, exist_ok=True)
-    files.atomic_write_bytes(out / "run.json", dw.json_bytes(cfg.to_dict()))
     t_start = time.perf_counter()
     todo = [(d, i) for d in cfg.detectors for i in cfg.indices if not case_path(out, d, i, cfg.suite).exists()]
     done0 = len(cfg.detectors) * len(cfg.indices) - len(todo)
@@ -429,6 +456,7 @@ def qualitative_renders(cfg: RunConfig, recs: dict, fig_dir: pathlib.Path, progr
 def main_evaluate(args) -> int:
     """The CLI's ``evaluate`` command (arguments from ``studio.cli``)."""
     from pipeline.evaluation.cases import SUITES
+    from pipeline.files import OutputDirError
 
     if args.suite not in SUITES:
         print(f"hmr-studio: error: evaluate: unknown suite {args.suite!r}; expected one of {', '.join(SUITES)}",
@@ -454,8 +482,8 @@ def main_evaluate(args) -> int:
                                f"(HMR_EXTRAS=blazepose bash scripts/setup.sh): {e}") from None
         cfg = RunConfig(args.suite, args.quick, dets, args.seed, args.num_samples, args.touches, args.all_starts,
                         args.limit)
-        check_out_dir(pathlib.Path(args.out), cfg)
-    except RunError as e:
+        check_out_dir(args.out, cfg)
+    except (RunError, OutputDirError) as e:
         print(f"hmr-studio: error: {e}", file=sys.stderr)
         return 2
     t0 = time.perf_counter()

@@ -1,8 +1,11 @@
 """The ``hmr-studio generate`` subcommand: argument checks, then :func:`studio.generate.run.generate`.
 
 Bad input (--num, --seed, --workers, --shard, --engine, --address, the config file, an --out
-folder holding another dataset) is one line naming the flag or file, the key and the value, exit
-code 2, and nothing is written. Blender starts only in the worker processes, after the checks.
+folder holding another dataset or foreign files, a sample folder of another dataset, an --out in
+use by another run) is one line naming the flag or file, the key and the value, exit code 2, and
+nothing is written. A run in which samples failed exits with code 1, its last line saying how
+many; a failure to write (a full disk) is one line naming the path, exit code 1 (``studio.cli``).
+Blender starts only in the worker processes, after the checks.
 """
 from __future__ import annotations
 
@@ -12,6 +15,7 @@ import re
 import sys
 
 EXIT_BAD_INPUT = 2
+EXIT_FAILED = 1
 
 
 class UsageError(ValueError):
@@ -95,19 +99,25 @@ def options_from_args(args):
 
 
 def cmd_generate(args) -> int:
+    from pipeline.files import OutputDirError
     from pipeline.scene.spec import SpecError
     from studio.generate import layout
 
     try:
         opts = options_from_args(args)
-        layout.check_identity(opts.out, opts.config, opts.seed)
-    except (SpecError, UsageError) as e:
+        claim = layout.claim_dataset(opts.out, opts.config, opts.seed, opts.shard, opts.merge_only)
+    except (SpecError, UsageError, OutputDirError) as e:
         print(f"hmr-studio: error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
 
     from studio.generate.run import generate
 
-    report = generate(opts)
+    with claim:
+        try:
+            report = generate(opts, claim=claim)
+        except SpecError as e:  # a sample folder of another dataset: nothing made or rebuilt
+            print(f"hmr-studio: error: {e}", file=sys.stderr)
+            return EXIT_BAD_INPUT
     s = report.summary
     if not opts.merge_only:
         peak = f", peak worker memory {report.peak_rss_mb:.0f} MB" if report.stats else ""
@@ -115,4 +125,14 @@ def cmd_generate(args) -> int:
               f"{report.engine_seconds:.1f} s ({report.rate:.3f} samples/s{peak})")
     print(f"generate: dataset {opts.out}: {len(s.complete)}/{s.num} samples complete, {len(s.failed)} failed, "
           f"{len(s.missing)} not made; wrote annotations/person_keypoints.json, labels.npz, failures.json, README.md")
+    if s.damaged and opts.merge_only:
+        i = min(s.damaged)
+        print(f"hmr-studio: error: generate --merge: {len(s.damaged)} damaged sample folders left out (first: "
+              f"{layout.sample_dir(opts.out, i)}: {s.damaged[i]}); rerun without --merge to make them again",
+              file=sys.stderr)
+        return EXIT_FAILED
+    if s.failed:
+        print(f"hmr-studio: error: generate: {len(s.failed)} of {s.num} samples failed (reasons in "
+              f"{pathlib.Path(opts.out) / 'failures.json'})", file=sys.stderr)
+        return EXIT_FAILED
     return 0

@@ -15,13 +15,15 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 import pathlib
 from typing import Any
 
 import yaml
 
-from pipeline.parsing import SpecError, fail, field, parse_dataclass, parse_yaml
-from pipeline.scene.spec import LidarSpec, RenderSpec, TouchSpec, preset_names, to_dict
+from pipeline.parsing import SpecError, fail, field, parse_dataclass, parse_yaml, read_text
+from pipeline.scene.spec import (CAMERA_CLEARANCE_M, IMAGE_SIZE_RANGE, ROBOT_BASE_CLEARANCE_M, LidarSpec, RenderSpec,
+                                 TouchSpec, load_scene, preset_names, to_dict)
 from pipeline.body.skeleton import EVAL_JOINT_NAMES
 
 CONFIG_FORMAT = 1
@@ -67,7 +69,7 @@ class CameraConfig:
     azimuth_deg: RANGE = field((-180.0, 180.0), lo=-360.0, hi=360.0)
     look_at: tuple[str, ...] = field(("Spine", "Pelvis", "Thorax", "Neck", "L Knee", "R Knee"), choices=tuple(EVAL_JOINT_NAMES))
     look_at_jitter_m: float = field(0.05, lo=0.0, hi=0.5)
-    image_size: tuple[int, int] = field((640, 480), lo=16, hi=8192)
+    image_size: tuple[int, int] = field((640, 480), lo=IMAGE_SIZE_RANGE[0], hi=IMAGE_SIZE_RANGE[1])
     hfov_rad: float = field(1.047, lo=0.05, hi=3.0)
     view_draws: int = field(12, lo=1, hi=1000)
     min_visible_fraction: float = field(0.02, lo=0.0, hi=1.0, doc="of the image's pixels showing the person")
@@ -156,7 +158,7 @@ class GenerateConfig:
     """A dataset's distributions. ``scenes``: scene preset name -> relative weight (the preset
     gives the support, furniture and room; pose, subject, view, lights and occluders are drawn)."""
 
-    name: str = field("hmr-studio-occlusion")
+    name: str = field("hmr-studio-occlusion", name="label")
     scenes: dict = field(factory=lambda: {"standing": 1.0, "sitting": 1.0, "lying": 1.0})
     subjects: SubjectsConfig = field(factory=SubjectsConfig)
     poses: PosesConfig = field(factory=PosesConfig)
@@ -192,13 +194,27 @@ def _check(cfg: GenerateConfig, source: str) -> GenerateConfig:
             raise fail(source, f"scenes.{name}", f"unknown scene preset; expected one of {', '.join(presets)}", w)
         if isinstance(w, bool) or not isinstance(w, (int, float)) or not 0 <= float(w) < float("inf"):
             raise fail(source, f"scenes.{name}", "weight must be a number >= 0", w)
-    if not sum(float(w) for w in cfg.scenes.values()) > 0:
+    total = sum(float(w) for w in cfg.scenes.values())
+    if not total > 0:
         raise fail(source, "scenes", "at least one weight must be > 0", cfg.scenes)
+    if not math.isfinite(total):
+        raise fail(source, "scenes", "the weights must have a finite sum (they are relative: use small numbers)",
+                   cfg.scenes)
     for section, keys in _RANGE_KEYS.items():
         for k in keys:
             lo, hi = getattr(_get(cfg, section), k)
             if lo > hi:
                 raise fail(source, f"{section}.{k}", "min must be <= max", [lo, hi])
+    # the drawn views stay inside every drawn preset's room, with room for the robot's base, and under its ceiling
+    rooms = [load_scene(name).room for name, w in cfg.scenes.items() if float(w) > 0]
+    far = min(min(r.size) / 2 - ROBOT_BASE_CLEARANCE_M for r in rooms)
+    if cfg.camera.distance_m[1] > far:
+        raise fail(source, "camera.distance_m", f"max must be <= {far:g} (inside the smallest room of the scenes, "
+                                                f"with room for the robot's base)", list(cfg.camera.distance_m))
+    high = min(r.wall_height for r in rooms) - CAMERA_CLEARANCE_M
+    if cfg.camera.height_m[1] > high:
+        raise fail(source, "camera.height_m", f"max must be <= {high:g} (under the lowest ceiling of the scenes)",
+                   list(cfg.camera.height_m))
     return dataclasses.replace(cfg, scenes={k: float(v) for k, v in sorted(cfg.scenes.items())})
 
 
@@ -219,10 +235,7 @@ def load_config(path: str | None) -> GenerateConfig:
     p = pathlib.Path(path)
     if not p.is_file():
         raise SpecError(f"--config: no such file (got {str(path)!r})")
-    try:
-        text = p.read_text()
-    except UnicodeDecodeError:
-        raise SpecError(f"{p}: not a text file (got {str(path)!r})") from None
+    text = read_text(p)  # bounded; not UTF-8: one line
     return parse_config(parse_yaml(text, str(p)), str(p))  # strict: a duplicated key is an error
 
 

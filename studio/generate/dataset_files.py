@@ -1,8 +1,9 @@
 """Rebuild the dataset-level files from the sample folders present (no bpy).
 
 Run at the end of every ``generate`` run and by ``generate --merge``: the COCO file, labels.npz,
-failures.json and the card describe exactly the complete sample folders with index < ``num`` (and
-the failure records of the others), in index order. So they are consistent after a resume,
+failures.json and the card describe exactly the complete sample folders with index < ``num`` (a
+folder is complete when its manifest verifies, :func:`layout.check_sample`; a damaged one is left
+out and reported) and the failure records of the others, in index order. So they are consistent after a resume,
 independent of the order in which samples completed, and the same for a dataset made in shards
 (each shard's run rebuilds over everything present; ``--merge`` once all shards are in). Each
 file is replaced atomically; a kill between two of them leaves each file whole and describing
@@ -27,17 +28,21 @@ FAILURES_FILE = "failures.json"
 CARD_FILE = "README.md"
 SHEET_FILE = "card/contact_sheet.png"
 HIST_FILE = "card/histograms.png"
+DATASET_FILES = (COCO_FILE, LABELS_FILE, FAILURES_FILE, CARD_FILE, SHEET_FILE, HIST_FILE)
 
 
 @dataclasses.dataclass(frozen=True)
 class DatasetSummary:
     """What the rebuilt files describe: complete and failed sample indices (< num), and the
-    indices below num that have neither yet."""
+    indices below num that have neither yet; ``damaged``: sample folders (< num) that did not
+    verify (index -> reason; counted as missing), ``foreign``: those of another dataset (left out)."""
 
     num: int
     complete: tuple[int, ...]
     failed: tuple[int, ...]
     missing: tuple[int, ...]
+    damaged: dict = dataclasses.field(default_factory=dict)
+    foreign: tuple[int, ...] = ()
 
 
 def load_row(root: pathlib.Path, index: int) -> dict:
@@ -49,10 +54,15 @@ def load_row(root: pathlib.Path, index: int) -> dict:
             "coco": frag, "annotation": frag["annotation"], "gt": gt}
 
 
-def rebuild(root: pathlib.Path, cfg: GenerateConfig, seed: int, num: int) -> DatasetSummary:
-    """Write the COCO file, labels.npz, failures.json and the card for samples 0..num-1 present."""
+def rebuild(root: pathlib.Path, cfg: GenerateConfig, seed: int, num: int, verified=frozenset(),
+            scan: "layout.SampleScan | None" = None) -> DatasetSummary:
+    """Write the COCO file, labels.npz, failures.json and the card for samples 0..num-1 present and
+    complete. ``verified``: indices already verified or written by this run (not hashed again);
+    ``scan``: a scan of the sample folders made just before (else one is made here)."""
     root = pathlib.Path(root)
-    done = sorted(i for i in layout.completed(root) if i < num)
+    if scan is None:
+        scan = layout.scan_samples(root, config_digest(cfg, seed), verified, below=num)
+    done = sorted(i for i in scan.complete if i < num)
     done_set = set(done)
     failed = {i: r for i, r in sorted(layout.failures(root).items()) if i < num and i not in done_set}
     missing = tuple(i for i in range(num) if i not in done_set and i not in failed)
@@ -76,4 +86,6 @@ def rebuild(root: pathlib.Path, cfg: GenerateConfig, seed: int, num: int) -> Dat
     atomic_write_bytes(root / HIST_FILE, card.histograms_png(trunc, occ))
     text = card.card_text(cfg, seed, num, rows, [failed[i] for i in sorted(failed)], len(missing), dump_config(cfg))
     atomic_write_bytes(root / CARD_FILE, text.encode())
-    return DatasetSummary(num, tuple(done), tuple(sorted(failed)), missing)
+    damaged = {i: r for i, r in sorted(scan.damaged.items()) if i < num}
+    return DatasetSummary(num, tuple(done), tuple(sorted(failed)), missing, damaged,
+                          tuple(sorted(i for i in scan.foreign if i < num)))

@@ -1,9 +1,11 @@
 """The ``generate`` driver: plan the samples still to make, run them on an engine, write each
 result atomically as it arrives, then rebuild the dataset-level files (no bpy in this process).
 
-Resume: a complete sample folder is never made again; a failure record of kind "error" (the
-sample failed every attempt, deterministically) is kept; one of kind "crash" (its worker died) is
-tried again. Shards: ``shard = (I, M)`` makes the indices ``i`` with ``i % M == I``.
+Resume: a complete sample folder (its manifest verifies) is never made again, a damaged one is made
+again; a sample folder of another dataset stops the run before anything is made (one line); a
+failure record of kind "error" (the sample failed every attempt, deterministically) is kept; one of
+kind "crash" (its worker died) is tried again. Shards: ``shard = (I, M)`` makes the indices ``i``
+with ``i % M == I``. The run holds the output folder's lock (:func:`layout.claim_dataset`).
 """
 from __future__ import annotations
 
@@ -13,7 +15,7 @@ import sys
 import time
 
 from studio.generate import dataset_files, layout
-from studio.generate.config import GenerateConfig
+from studio.generate.config import GenerateConfig, config_digest
 from studio.generate.progress import Progress
 from studio.generate.tasks import SampleResult, SampleTask
 
@@ -74,9 +76,12 @@ def make_engine(opts: GenerateOptions):
     return LocalEngine(opts.workers or 1, opts.max_samples_per_worker, retries)
 
 
-def plan(opts: GenerateOptions) -> tuple[list[int], int]:
-    """The indices this run makes, and how many of its shard's indices are already finished."""
-    done = layout.completed(opts.out)
+def plan(opts: GenerateOptions, scan: "layout.SampleScan | None" = None) -> tuple[list[int], int]:
+    """The indices this run makes, and how many of its shard's indices are already finished
+    (complete samples, whose manifests verify, and "error" failures)."""
+    if scan is None:
+        scan = layout.scan_samples(opts.out, config_digest(opts.config, opts.seed))
+    done = scan.complete
     failed = layout.failures(opts.out)
     todo, skipped = [], 0
     for i in range(opts.num):
@@ -89,22 +94,34 @@ def plan(opts: GenerateOptions) -> tuple[list[int], int]:
     return todo, skipped
 
 
-def generate(opts: GenerateOptions, log=print) -> RunReport:
-    """Run ``opts`` (already validated; ``layout.check_identity`` has passed)."""
+def generate(opts: GenerateOptions, log=print, claim=None) -> RunReport:
+    """Run ``opts`` (already validated). ``claim``: the output folder, claimed by the caller
+    (:func:`layout.claim_dataset`); None: claimed (and released) here. A sample folder of another
+    dataset raises SpecError before anything is made or rebuilt."""
+    if claim is None:
+        with layout.claim_dataset(opts.out, opts.config, opts.seed, opts.shard, opts.merge_only) as own:
+            return generate(opts, log, own)
     t0 = time.perf_counter()
     out = pathlib.Path(opts.out)
-    layout.write_identity(out, opts.config, opts.seed)
+    digest = config_digest(opts.config, opts.seed)
     stats: list[dict] = []
     made = failed = 0
     todo: list[int] = []
     skipped = 0
     engine_s = 0.0
+    scan = layout.scan_samples(out, digest, below=None if not opts.merge_only else opts.num)
+    if scan.foreign:
+        raise layout.foreign_error(out, scan, opts.seed)
+    verified = set(scan.complete)
     if not opts.merge_only:
-        n_partial = layout.clean_partials(out, opts.mine)
-        todo, skipped = plan(opts)
+        n_partial = layout.clean_partials(claim, opts.mine)
+        todo, skipped = plan(opts, scan)
         shard = f" (shard {opts.shard[0]}/{opts.shard[1]})" if opts.shard[1] > 1 else ""
+        damaged = [i for i in todo if i in scan.damaged]
         log(f"generate: {len(todo)} samples to make{shard}, {skipped} already finished"
-            + (f", {n_partial} partial folders of a killed run removed" if n_partial else ""))
+            + (f", {n_partial} partial folders of a killed run removed" if n_partial else "")
+            + (f", {len(damaged)} damaged samples made again (first: {damaged[0]}: {scan.damaged[damaged[0]]})"
+               if damaged else ""))
         if todo:
             engine = make_engine(opts)
             threads = engine.threads_per_worker()
@@ -114,7 +131,8 @@ def generate(opts: GenerateOptions, log=print) -> RunReport:
             def on_result(res: SampleResult) -> None:
                 nonlocal made, failed
                 if res.ok:
-                    layout.write_sample(out, res.index, res.files)
+                    layout.write_sample(out, res.index, res.files, opts.seed, digest)
+                    verified.add(res.index)
                     made += 1
                 else:
                     layout.write_failure(out, res.index, res.failure)
@@ -129,6 +147,7 @@ def generate(opts: GenerateOptions, log=print) -> RunReport:
             finally:
                 bar.close()
                 engine_s = time.perf_counter() - t_engine
-    summary = dataset_files.rebuild(out, opts.config, opts.seed, opts.num)
+        scan = None  # other shards may have written meanwhile: what is not ours is verified again
+    summary = dataset_files.rebuild(out, opts.config, opts.seed, opts.num, frozenset(verified), scan)
     report = RunReport(len(todo), skipped, made, failed, time.perf_counter() - t0, engine_s, stats, summary)
     return report

@@ -280,14 +280,17 @@ def test_ray_engine_on_a_local_cluster_gives_the_same_files(reference, config_fi
     _assert_same(reference, out)
 
 
-def test_failing_samples_are_recorded_and_the_run_goes_on(tmp_path):
+def test_failing_samples_are_recorded_and_the_run_goes_on(tmp_path, capsys):
     cfg = tmp_path / "unreachable.yaml"
     # the HSR head camera cannot rise to 2.3 m: every view of every attempt fails
     cfg.write_text("camera: {height_m: [2.3, 2.4], view_draws: 2, image_size: [64, 48]}\n"
                    "scenes: {standing: 1}\nretries: {attempts: 2}\nsensors: {render: {engine: workbench}}\n")
     out = tmp_path / "fails"
     args = ["generate", "--out", str(out), "--num", "2", "--config", str(cfg), "--no-progress"]
-    assert cli.main(args) == 0
+    # every sample failed: the run goes on, records them, and exits 1 saying how many (a script can tell)
+    assert cli.main(args) == 1
+    last = capsys.readouterr().err.strip().splitlines()[-1]
+    assert last == f"hmr-studio: error: generate: 2 of 2 samples failed (reasons in {out / 'failures.json'})"
     rec = json.loads((out / "failures.json").read_text())
     assert rec["count"] == 2 and [f["index"] for f in rec["failed"]] == [0, 1]
     for f in rec["failed"]:
@@ -299,5 +302,5 @@ def test_failing_samples_are_recorded_and_the_run_goes_on(tmp_path):
     assert COCO(str(out / "annotations" / "person_keypoints.json")).getImgIds() == []
     # a rerun skips the recorded failures (they fail the same way: same seed, same draws)
     before = _tree(out)
-    assert cli.main(args) == 0
+    assert cli.main(args) == 1
     assert _tree(out) == before

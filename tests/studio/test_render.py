@@ -218,15 +218,21 @@ def test_interrupted_run_resumes(tmp_path):
     assert cli.main(args) == 0
     kept = (out / "views" / "front" / "rgb.png").stat().st_mtime_ns
     before = _files(out / "views" / "front_left")
-    # simulate a run killed while writing front_left: a half-assembled hidden folder, no final folder
+    # simulate a run killed while writing front_left: a half-assembled hidden folder (the writer's unique
+    # temporary name) and a half-written temporary file, no final folder
     import shutil
 
     shutil.rmtree(out / "views" / "front_left")
-    (out / "views" / ".front_left.partial").mkdir()
-    (out / "views" / ".front_left.partial" / "rgb.png").write_bytes(b"half")
+    partial = out / "views" / ".front_left.partial-k1lled00"
+    partial.mkdir()
+    (partial / "rgb.png").write_bytes(b"half")
+    (out / ".robot.json.abcd1234.tmp").write_bytes(b"half")
     assert cli.main(args) == 0
     assert (out / "views" / "front" / "rgb.png").stat().st_mtime_ns == kept
     assert _files(out / "views" / "front_left") == before
-    assert not (out / "views" / ".front_left.partial").exists()
+    assert not partial.exists() and not (out / ".robot.json.abcd1234.tmp").exists()
+    assert not [p for p in (out / "views").iterdir() if p.name.startswith(".")]  # no temporary names left
     # another scene into the same directory is refused, nothing overwritten
+    snapshot = _files(out)
     assert cli.main(["render", "--scene", "sitting", "--engine", "workbench", "--out", str(out)]) == 2
+    assert _files(out) == snapshot

@@ -77,3 +77,71 @@ def test_invalid_yaml_scene_file(tmp_path):
     path.write_text("human: [unclosed\n")
     with pytest.raises(SpecError, match=r"scene\.yaml: not valid YAML at line 2"):
         load_scene(str(path))
+
+
+# ---------------------------------------------------------------------------------------------- physical bounds (issue 13)
+
+@pytest.mark.parametrize(
+    "data, needles",
+    [
+        ({"views": [{"distance_m": 1e9}]}, ["views[0].distance_m", "1000000000.0"]),
+        ({"views": [{"distance_m": 2.9}], "robot": {"enabled": True}}, ["views[0].distance_m", "outside", "robot's base"]),
+        ({"views": [{"height_m": 2.6}]}, ["views[0].height_m", "ceiling", "2.6"]),
+        ({"views": [{"azimuth_deg": 1e6}]}, ["views[0].azimuth_deg"]),
+        ({"views": [{"look_at": "Nose"}]}, ["views[0].look_at", "unknown joint", "'Nose'"]),
+        ({"views": [{"look_at": [50.0, 0.0, 1.0]}]}, ["views[0].look_at", "inside the 6 x 6 x 2.6 m room"]),
+        ({"camera": {"image_size": [200000, 150000]}}, ["camera.image_size[0]", "<= 8192", "200000"]),
+        ({"camera": {"image_size": [8, 8]}}, ["camera.image_size[0]", ">= 16"]),
+        ({"room": {"size": [1e9, 6.0]}}, ["room.size[0]", "<= 50"]),
+        ({"human": {"position": [1e9, 0.0]}}, ["human.position[0]"]),
+        ({"seed": 2**64}, ["seed", "<="]),
+        ({"lights": {"sun_strength": 1e30}}, ["lights.sun_strength"]),
+        ({"blanket": {"size": [1e6, 1.0]}}, ["blanket.size[0]"]),
+        ({"lidar": {"range_m": [0.05, 1e9]}}, ["lidar.range_m[1]"]),
+        ({"chair": {"seat_height": "tall"}}, ["chair.seat_height", "'tall'"]),
+        ({"assist": {"enabled": True, "approach": [0, 0, 0]}}, ["assist.approach", "must not be zero"]),
+        ({"assist": {"anchor": "Tail"}}, ["assist.anchor", "'Tail'"]),
+    ],
+)
+def test_every_number_has_physical_bounds(data, needles):
+    with pytest.raises(SpecError) as e:
+        parse_scene(data, "my.yaml")
+    msg = str(e.value)
+    assert msg.startswith("my.yaml: ") and "\n" not in msg and len(msg) < 400
+    for n in needles:
+        assert n in msg, msg
+
+
+@pytest.mark.parametrize(
+    "name, needle",
+    [
+        ("a\x07b", "control characters"),
+        ("a\nb", "control characters"),
+        ("a\u202eb", "control characters"),       # a right-to-left override: invisible in a listing
+        ("x" * 101, "at most 100 bytes"),
+        ("é" * 51, "at most 100 bytes"),           # 102 bytes of UTF-8
+        ("a/b", "no '/'"),
+        ("a\\b", "no '/'"),
+        (".front.partial", "must not start with '.'"),  # the writers' temporary names
+        ("..", "must not start with '.'"),
+        ("", "must not be empty"),
+        (" front", "space"),
+    ],
+)
+def test_view_names_are_checked_as_file_names(name, needle):
+    with pytest.raises(SpecError) as e:
+        parse_scene({"views": [{"name": name}]}, "my.yaml")
+    msg = str(e.value)
+    assert "views[0].name" in msg and needle in msg and "\n" not in msg, msg
+    assert len(msg) < 300
+
+
+def test_bounds_keep_every_preset_and_reasonable_views():
+    for name in preset_names():
+        load_scene(name)
+    spec = parse_scene({"views": [{"name": "fern", "distance_m": 2.5, "height_m": 2.5, "azimuth_deg": -450.0},
+                                  {"name": "naïve view 2", "look_at": [1.0, -2.0, 0.5]}],
+                        "camera": {"image_size": [8192, 16]}})
+    assert [v.name for v in spec.views] == ["fern", "naïve view 2"]
+    with pytest.raises(SpecError, match="robot's base"):
+        parse_scene({"views": [{"distance_m": 2.6}], "robot": {"enabled": True}})
