@@ -13,6 +13,7 @@ checkpoint; the same command continues). No Blender: the data come from
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import pathlib
 import sys
@@ -37,9 +38,9 @@ def _fail(msg: str) -> int:
 
 
 def cmd_train_estimator(args) -> int:
+    from pipeline import files
     from pipeline.estimation.training import Trainer, TrainingConfig
     from pipeline.estimation.training_data import TrainingDataConfig, TrainingDataGenerator
-    from pipeline.files import atomic_write_text
 
     if args.steps < 1:
         return _fail(f"--steps: must be >= 1 (got {args.steps})")
@@ -47,29 +48,28 @@ def cmd_train_estimator(args) -> int:
         return _fail(f"--seed: must be >= 0 (got {args.seed})")
     if args.hours is not None and not args.hours > 0:
         return _fail(f"--hours: must be > 0 (got {args.hours})")
-    out = pathlib.Path(args.out)
-    if out.exists() and not out.is_dir():
-        return _fail(f"--out: {out} exists and is not a directory (got {str(out)!r})")
     cfg = TrainingConfig(seed=args.seed, steps=args.steps)
     data_cfg = TrainingDataConfig()
     settings = {"training": cfg.to_dict(), "data": repr(data_cfg), "detector_model": args.detector_model}
-    cfg_path = out / "config.json"
-    if cfg_path.exists() and json.loads(cfg_path.read_text()) != json.loads(json.dumps(settings)):
-        return _fail(f"--out: {out} holds a training with other settings; use another --out (got {str(out)!r})")
-    if out.exists() and any(out.iterdir()) and not cfg_path.exists():
-        return _fail(f"--out: {out} is not empty and holds no training; use another --out (got {str(out)!r})")
-    out.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(cfg_path, json.dumps(settings, indent=1))
+    text = json.dumps(settings, indent=1, sort_keys=True)
+    try:  # the marker first (a folder holding another training is refused), the lock for the run
+        claim = files.claim_output_dir(args.out, "train-estimator", hashlib.sha256(text.encode()).hexdigest())
+    except files.OutputDirError as e:
+        return _fail(str(e))
+    out = claim.path
+    files.atomic_write_text(out / "config.json", text)
     gen = TrainingDataGenerator(data_cfg)
-    trainer = Trainer(out, cfg, lambda k: gen.generate(_seed(args.seed, k)))
-    res = trainer.run(None if args.hours is None else 3600.0 * args.hours)
-    _write_curves(out, trainer.history)
-    if res["done"]:
-        from pipeline.estimation.training import smoke_metrics
+    with claim:
+        trainer = Trainer(out, cfg, lambda k: gen.generate(_seed(args.seed, k)))
+        res = trainer.run(None if args.hours is None else 3600.0 * args.hours)
+        _write_curves(out, trainer.history)
+        if res["done"]:
+            from pipeline.estimation.training import smoke_metrics
 
-        held = [smoke_metrics(trainer.flow.eval(), trainer.codec, gen.generate(_seed(args.seed, HELDOUT_SEED + i)))
-                for i in range(4)]
-        atomic_write_text(out / "heldout.json", json.dumps(held, indent=1))
+            held = [smoke_metrics(trainer.flow.eval(), trainer.codec, gen.generate(_seed(args.seed, HELDOUT_SEED + i)))
+                    for i in range(4)]
+            files.atomic_write_text(out / "heldout.json", json.dumps(held, indent=1))
+    if res["done"]:
         print(f"trained {res['step']} steps; held-out NLL/dim {sum(h['nll_per_dim'] for h in held) / len(held):.3f}; "
               f"wrote {out / 'weights.pt'}")
     else:
