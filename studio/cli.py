@@ -410,8 +410,15 @@ def cmd_demo(args) -> int:
                              f"(got {args.start_height})")
         spec = episode_spec(spec, args.start, args.start_height)
         start_name = spec.views[0].name
-        options = EpisodeOptions(detector=args.detector, num_samples=args.num_samples, touches=args.touches,
-                                 touch_base=args.touch_base)
+        from pipeline.loop.registry import DETECTORS, ESTIMATORS
+
+        for flag, reg, name in (("--detector", DETECTORS, args.detector), ("--estimator", ESTIMATORS, args.estimator)):
+            try:
+                reg.check(name)  # before anything heavy: a missing extra or missing weights is one line
+            except RegistryError as e:
+                raise UsageError(f"{flag} {name}: {e}") from None
+        options = EpisodeOptions(detector=args.detector, estimator=args.estimator, num_samples=args.num_samples,
+                                 touches=args.touches, touch_base=args.touch_base)
         from pipeline.body.model import BodyModel
 
         model = BodyModel()
@@ -424,7 +431,7 @@ def cmd_demo(args) -> int:
         try:
             setup = set_up_episode(resolved, model, options, progress=progress)
         except RegistryError as e:
-            raise UsageError(f"--detector {args.detector}: {e}") from None
+            raise UsageError(f"--detector {args.detector} / --estimator {args.estimator}: {e}") from None
         claim = files.claim_output_dir(args.out, "demo")  # the marker first; the lock for the run's lifetime
     except (SpecError, UsageError, RegistryError, files.OutputDirError) as e:
         _error(e)
@@ -444,7 +451,8 @@ def cmd_demo(args) -> int:
         progress("writing the report")
         meta = {"scene": resolved.spec.name, "seed": resolved.spec.seed, "detector": args.detector, "start": args.start,
                 "start_height_m": args.start_height, "touches": args.touches, "num_samples": args.num_samples,
-                "touch_base": args.touch_base, "command": "hmr-studio " + " ".join(sys.argv[1:])}
+                "touch_base": args.touch_base, "estimator": args.estimator,
+                "command": "hmr-studio " + " ".join(sys.argv[1:])}
         metrics = write_episode_report(out, episode, resolved.body.joints[0].double().numpy(), resolved.human_vertices,
                                        meta, time.perf_counter() - t_start)
     first, last = metrics["stages"][0], metrics["stages"][-1]
@@ -525,6 +533,8 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--detector", choices=_registry_names("detector"), default="simulated")
     d.add_argument("--start", type=int, default=0, help="start position 0..7 (azimuth 45 deg x K around the person)")
     d.add_argument("--start-height", type=float, default=1.0, help="start camera height [m]")
+    d.add_argument("--estimator", choices=_registry_names("estimator"), default="fit",
+                   help="the pose estimator (fit: the optimisation fit; learned: the trained flow)")
     d.add_argument("--touches", type=int, default=3, help="number of touches")
     d.add_argument("--num-samples", type=int, default=64, help="pose samples S")
     d.add_argument("--touch-base", choices=("fixed", "free"), default="free",
@@ -540,6 +550,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--seed", type=int, default=0, help="the suite's seed (cases, noise, samples)")
     e.add_argument("--num-samples", type=int, default=64, help="pose samples S")
     e.add_argument("--touches", type=int, default=3, help="touches per episode (episode suites)")
+    e.add_argument("--estimator", choices=_registry_names("estimator"), default="fit",
+                   help="the pose estimator (fit: the optimisation fit; learned: the trained flow)")
     e.add_argument("--all-starts", action="store_true", help="robot suite: every pose from all 8 starts")
     e.add_argument("--limit", type=int, default=None, help="only the first N cases")
     e.add_argument("--no-figures", action="store_true", help="numbers only (no plots, no Blender renders)")

@@ -49,6 +49,7 @@ class RunConfig:
     touches: int = 3
     all_starts: bool = False
     limit: int | None = None
+    estimator: str = "fit"
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -181,7 +182,7 @@ def _run_occlusion(case, resolved, world, detector_name: str, cfg: RunConfig) ->
         obs = world.observe_view(view)
     ev = observation_evidence(obs, _detector(detector_name, case.spec.seed))
     det = ev.detection
-    estimator = make_estimator("fit", _model(), resolved.spec.human.support, _CACHE)
+    estimator = make_estimator(cfg.estimator, _model(), resolved.spec.human.support, _CACHE)
     t = time.perf_counter()
     dist = estimator.fit(ev, support_hint=support_hint(resolved.spec), num_samples=cfg.num_samples,
                          seed=case.spec.seed)
@@ -200,7 +201,8 @@ def _run_episode(case, resolved, world, detector_name: str, cfg: RunConfig) -> d
     from pipeline.evaluation.episodes import episode_record
     from pipeline.loop.episode import EpisodeOptions, set_up_episode
 
-    options = EpisodeOptions(detector=detector_name, num_samples=cfg.num_samples, touches=cfg.touches,
+    options = EpisodeOptions(detector=detector_name, estimator=cfg.estimator, num_samples=cfg.num_samples,
+                             touches=cfg.touches,
                              touch_base="free", lidar_only_stage=True)
     setup = set_up_episode(resolved, _model(), options, cache=_CACHE)
     path = setup.touch_path
@@ -266,6 +268,10 @@ def case_path(out: pathlib.Path, detector: str, index: int, suite: str) -> pathl
 RUN_FILE = "run.json"
 
 
+# settings added after runs were committed, and the value those runs had
+_ADDED_LATER = {"estimator": "fit"}
+
+
 def _run_check(out: pathlib.Path, cfg: RunConfig):
     """The identity check of ``run.json`` (the folder's marker, ``pipeline.files.claim_output_dir``)."""
     def check(p: pathlib.Path) -> None:
@@ -279,8 +285,9 @@ def _run_check(out: pathlib.Path, cfg: RunConfig):
             raise RunError(f"{p}: not a run record; use another --out (got {str(out)!r})")
         new = cfg.to_dict()
         for k in sorted(set(old) | set(new), key=str):
-            if k != "limit" and old.get(k) != new.get(k):  # --limit only selects cases: a run may grow
-                raise RunError(f"--out: {out} holds a run with other settings: {k} was {old.get(k)!r}, now "
+            was = old.get(k, _ADDED_LATER.get(k))  # a run made before the key existed had its default
+            if k != "limit" and was != new.get(k):  # --limit only selects cases: a run may grow
+                raise RunError(f"--out: {out} holds a run with other settings: {k} was {was!r}, now "
                                f"{new.get(k)!r}; use another --out (got {str(out)!r})")
     return check
 
@@ -474,14 +481,19 @@ def main_evaluate(args) -> int:
             raise RunError(f"--seed: must be >= 0 (got {args.seed})")
         if args.touches < 0:
             raise RunError(f"--touches: must be >= 0 (got {args.touches})")
-        if "blazepose" in dets:
-            try:
-                import mediapipe  # noqa: F401
-            except ImportError as e:
-                raise RunError(f"--detector {args.detector}: BlazePose needs the optional extra "
-                               f"(HMR_EXTRAS=blazepose bash scripts/setup.sh): {e}") from None
+        from pipeline.loop.registry import DETECTORS as REGISTERED, ESTIMATORS, RegistryError
+
+        try:
+            for d in dets:
+                REGISTERED.check(d)
+        except RegistryError as e:
+            raise RunError(f"--detector {args.detector}: {e}") from None
+        try:
+            ESTIMATORS.check(args.estimator)
+        except RegistryError as e:
+            raise RunError(f"--estimator {args.estimator}: {e}") from None
         cfg = RunConfig(args.suite, args.quick, dets, args.seed, args.num_samples, args.touches, args.all_starts,
-                        args.limit)
+                        args.limit, args.estimator)
         check_out_dir(args.out, cfg)
     except (RunError, OutputDirError) as e:
         print(f"hmr-studio: error: {e}", file=sys.stderr)

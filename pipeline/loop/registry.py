@@ -46,6 +46,7 @@ class Entry:
     factory: Callable[..., object]
     shared: bool = False
     description: str = ""
+    unavailable: Callable[[], str | None] = lambda: None  # why it cannot be made here (None: it can)
 
 
 class Registry:
@@ -57,10 +58,17 @@ class Registry:
         self._entries: dict[str, Entry] = {}
         self._plugins_loaded = False
 
-    def register(self, name: str, factory: Callable[..., object], shared: bool = False, description: str = "") -> None:
+    def register(self, name: str, factory: Callable[..., object], shared: bool = False, description: str = "",
+                 unavailable: Callable[[], str | None] | None = None) -> None:
         if name in self._entries:
             raise RegistryError(f"{self.kind} {name!r} is registered twice")
-        self._entries[name] = Entry(name, factory, shared, description)
+        self._entries[name] = Entry(name, factory, shared, description, unavailable or (lambda: None))
+
+    def check(self, name: str) -> None:
+        """Raise one line when ``name`` is unknown or cannot be made here (missing extra, weights)."""
+        why = self.entry(name).unavailable()
+        if why:
+            raise RegistryError(f"{self.kind} {name!r}: {why}")
 
     def _load_plugins(self) -> None:
         if self._plugins_loaded:
@@ -140,11 +148,29 @@ def _learned_estimator(model, support: str):
 DETECTORS = Registry("detector", "hmr_studio.detectors")
 DETECTORS.register("simulated", _simulated_detector,
                    description="reads the ground-truth keypoint flags; pixel noise, drop-outs, false positives")
+def _blazepose_unavailable() -> str | None:
+    import importlib.util
+
+    if importlib.util.find_spec("mediapipe") is None:
+        return "needs the optional extra (HMR_EXTRAS=blazepose bash scripts/setup.sh)"
+    return None
+
+
+def _learned_unavailable() -> str | None:
+    from pipeline.estimation.learned import DEFAULT_WEIGHTS
+
+    if not DEFAULT_WEIGHTS.is_file():
+        return (f"no trained weights at {DEFAULT_WEIGHTS}; train them with `hmr-studio train-estimator --out DIR` "
+                f"and copy DIR/weights.pt there")
+    return None
+
+
 DETECTORS.register("blazepose", _blazepose_detector, shared=True,
-                   description="mediapipe's pretrained BlazePose (optional extra)")
+                   description="mediapipe's pretrained BlazePose (optional extra)", unavailable=_blazepose_unavailable)
 
 ESTIMATORS = Registry("estimator", "hmr_studio.estimators")
 ESTIMATORS.register("fit", _fit_estimator, shared=True,
                     description="Anny fitted to keypoints and silhouette, Laplace posterior")
 ESTIMATORS.register("learned", _learned_estimator, shared=True,
-                    description="conditional normalising flow trained on the studio's data (needs its weights)")
+                    description="conditional normalising flow trained on the studio's data (needs its weights)",
+                    unavailable=_learned_unavailable)
