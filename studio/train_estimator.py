@@ -40,7 +40,7 @@ def _fail(msg: str) -> int:
 def cmd_train_estimator(args) -> int:
     from pipeline import files
     from pipeline.estimation.training import Trainer, TrainingConfig
-    from pipeline.estimation.training_data import TrainingDataConfig, TrainingDataGenerator
+    from pipeline.estimation.training_data import TrainingDataGenerator
 
     if args.steps < 1:
         return _fail(f"--steps: must be >= 1 (got {args.steps})")
@@ -49,7 +49,7 @@ def cmd_train_estimator(args) -> int:
     if args.hours is not None and not args.hours > 0:
         return _fail(f"--hours: must be > 0 (got {args.hours})")
     cfg = TrainingConfig(seed=args.seed, steps=args.steps)
-    data_cfg = TrainingDataConfig()
+    data_cfg = default_data_config()
     settings = {"training": cfg.to_dict(), "data": repr(data_cfg), "detector_model": args.detector_model}
     text = json.dumps(settings, indent=1, sort_keys=True)
     try:  # the marker first (a folder holding another training is refused), the lock for the run
@@ -75,6 +75,16 @@ def cmd_train_estimator(args) -> int:
     else:
         print(f"stopped at step {res['step']}/{cfg.steps} (checkpointed); run the same command to continue")
     return 0
+
+
+def default_data_config():
+    """The training data: every pose source but the held-out test poses
+    (``blend_assets/pose_split.yaml``), a quarter of the upper-body joints redrawn within their
+    limits (the training library is small: 7 poses), the suites' views and occluders."""
+    from pipeline.body.pose_library import held_out_poses
+    from pipeline.estimation.training_data import PoseSource, TrainingDataConfig
+
+    return TrainingDataConfig(poses=PoseSource(exclude=held_out_poses(), uniform_probability=0.25))
 
 
 def _seed(seed: int, step: int) -> int:

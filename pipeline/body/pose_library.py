@@ -28,7 +28,7 @@ import torch
 from pipeline.body import skeleton
 from pipeline.parsing import as_number, load_yaml
 from pipeline.body.joint_limits import JointLimits, load_joint_limits
-from pipeline.paths import POSES_DIR
+from pipeline.paths import POSE_SPLIT_PATH, POSES_DIR
 
 GROUPS: tuple[str, ...] = ("standing", "sitting", "lying")
 SUPPORTS: tuple[str, ...] = ("floor", "seat", "mattress")
@@ -187,3 +187,24 @@ def get_pose(name: str, library: dict[str, PoseEntry] | None = None) -> PoseEntr
         hint = f"; close names: {', '.join(close)}" if close else ""
         raise PoseNotFoundError(f"unknown pose {name!r}{hint} (library has {len(lib)} poses: {', '.join(lib)})")
     return dataclasses.replace(entry, angles=entry.angles.clone())
+
+
+@functools.lru_cache(maxsize=1)
+def held_out_poses() -> tuple[str, ...]:
+    """The library poses held out for testing (``blend_assets/pose_split.yaml``): no estimator or
+    prior is trained on them."""
+    data = load_yaml(POSE_SPLIT_PATH)
+    keys = data.get("test") if isinstance(data, dict) else None
+    if not isinstance(keys, list) or not all(isinstance(k, str) for k in keys):
+        raise ValueError(f"{POSE_SPLIT_PATH}: test: expected a list of library pose keys (got {keys!r})")
+    lib = _default_library()
+    unknown = [k for k in keys if k not in lib]
+    if unknown:
+        raise ValueError(f"{POSE_SPLIT_PATH}: test: unknown library pose(s) {unknown}")
+    return tuple(keys)
+
+
+def training_poses() -> tuple[str, ...]:
+    """Every library pose that is not held out (``held_out_poses``)."""
+    held = set(held_out_poses())
+    return tuple(k for k in _default_library() if k not in held)
