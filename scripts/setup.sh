@@ -10,7 +10,8 @@ if [ ! -x .venv/bin/python ]; then
 fi
 .venv/bin/python -m pip install -q --upgrade pip
 .venv/bin/python -m pip install -q ${TORCH_PIP_ARGS:-} "torch==2.13.0"
-# HMR_EXTRAS=blazepose adds the optional BlazePose detector (about 500 MB: mediapipe, jax).
+# HMR_EXTRAS=blazepose adds the optional BlazePose detector (about 500 MB: mediapipe, jax); the test
+# set-up (README's "Set up and run the tests", .ci/run) adds it, so that BlazePose's tests run.
 .venv/bin/python -m pip install -q -e ".[test${HMR_EXTRAS:+,$HMR_EXTRAS}]"
 # Build Anny's cache once (about 50 s the first time, then about 1 s); it lives in ANNY_CACHE_DIR or ~/.cache/anny.
 .venv/bin/python -c "from pipeline.body.model import BodyModel; BodyModel()" >/dev/null 2>&1 || \

@@ -317,7 +317,19 @@ def run_suite(cfg: RunConfig, out: pathlib.Path, workers: int = 1, progress=prin
     """Run (or resume) every case of ``cfg`` and write the results; returns results.json's content.
     The folder is claimed for the run (:func:`claim_out_dir`): a second run on it refuses."""
     with claim_out_dir(pathlib.Path(out), cfg) as claim:
-        return _run_suite(cfg, claim.path, workers, progress, figures, renders, command)
+        try:
+            return _run_suite(cfg, claim.path, workers, progress, figures, renders, command)
+        finally:
+            close_cached_detectors()
+
+
+def close_cached_detectors() -> None:
+    """Close the detectors this process cached (BlazePose's graph threads would otherwise hang the
+    interpreter's exit, as ``cmd_demo`` already knows)."""
+    for key in [k for k in _CACHE if isinstance(k, tuple) and k[0] == "detector"]:
+        det = _CACHE.pop(key)
+        if hasattr(det, "close"):
+            det.close()
 
 
 def _run_suite(cfg: RunConfig, out: pathlib.Path, workers: int, progress, figures: bool, renders: bool,

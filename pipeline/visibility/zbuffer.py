@@ -203,11 +203,15 @@ def vertex_visibility_from_raster(r: Raster, tolerance_m: float = DEFAULT_TOLERA
     iu = np.clip(np.rint(U), 0, w - 1).astype(np.int64)
     iv = np.clip(np.rint(V), 0, h - 1).astype(np.int64)
     code = r.codes.reshape(-1)[vi * (w * h) + iv * w + iu]
-    win = code & ((1 << _ID_BITS) - 1)
-    izw = r.plane[win, 0] * U + r.plane[win, 1] * V + r.plane[win, 2]
+    drawn = code != _EMPTY  # a vertex whose pixel no triangle covers is not hidden
+    win = code[drawn] & ((1 << _ID_BITS) - 1)
+    Ud, Vd = U[drawn], V[drawn]
+    izw = r.plane[win, 0] * Ud + r.plane[win, 1] * Vd + r.plane[win, 2]
     # z <= 1/izw + tol  <=>  z * izw <= 1 + tol * izw   (izw > 0)
+    seen = np.ones(len(code), bool)
+    seen[drawn] = z[drawn] * izw <= 1.0 + tolerance_m * izw
     out = np.zeros(r.in_frame.shape, bool)
-    out[vi, ii] = (code == _EMPTY) | (z * izw <= 1.0 + tolerance_m * izw)
+    out[vi, ii] = seen
     return out
 
 

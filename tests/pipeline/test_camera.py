@@ -42,3 +42,54 @@ def test_in_frame_edges():
     uv = np.array([[-0.5, 0], [-0.51, 0], [639.49, 479.49], [639.5, 0]])
     assert cam.in_frame(uv, np.ones(4)).tolist() == [True, False, True, False]
     assert not cam.in_frame(np.zeros((1, 2)), -np.ones(1)).any()
+
+
+def _skewed_camera():
+    """Non-square pixels, an off-centre principal point, W != H, and a camera turned 90 deg about
+    the world z axis and moved: every factor of the projection is told apart."""
+    K = Intrinsics(fx=500.0, fy=400.0, cx=300.25, cy=200.75, width=64, height=48)
+    T = np.eye(4)
+    T[:3, :3] = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]  # camera x = world y, camera y = -world x
+    T[:3, 3] = [1.0, 2.0, 3.0]
+    return Camera(K, T)
+
+
+def test_projection_by_hand():
+    cam = _skewed_camera()
+    # world point = eye + 2 m along the optical axis (world z) + 0.1 m along camera x (world y)
+    # + 0.05 m along camera y (world -x)
+    p = np.array([[1.0 - 0.05, 2.0 + 0.1, 3.0 + 2.0]])
+    uv, z = cam.project(p)
+    assert z[0] == pytest.approx(2.0)
+    assert uv[0, 0] == pytest.approx(500.0 * 0.1 / 2.0 + 300.25)  # 325.25
+    assert uv[0, 1] == pytest.approx(400.0 * 0.05 / 2.0 + 200.75)  # 210.75
+    assert cam.intrinsics.K.tolist() == [[500.0, 0.0, 300.25], [0.0, 400.0, 200.75], [0.0, 0.0, 1.0]]
+    assert np.allclose(cam.camera_from_world @ np.r_[p[0], 1.0], [0.1, 0.05, 2.0, 1.0])
+    assert np.allclose(cam.position, [1.0, 2.0, 3.0])
+
+
+def test_pixel_rays_with_non_square_pixels_hit_their_pixels():
+    cam = _skewed_camera()
+    o, d = cam.pixel_rays()
+    uv, z = cam.project(o + 1.7 * d)
+    vv, uu = np.meshgrid(np.arange(48), np.arange(64), indexing="ij")
+    assert np.allclose(uv[:, 0], uu.ravel()) and np.allclose(uv[:, 1], vv.ravel()) and np.allclose(z, 1.7)
+
+
+def test_in_frame_on_every_edge():
+    """Pixel centres at integers: the image spans [-0.5, W - 0.5) x [-0.5, H - 0.5), W = 64, H = 48;
+    the four edges, the corners, rows between H and W (a width/height mix-up), behind the camera."""
+    cam = Camera(Intrinsics(50.0, 40.0, 31.5, 23.5, 64, 48), np.eye(4))
+    e = 1e-6
+    cases = [
+        ((-0.5, 10.0), True), ((-0.5 - e, 10.0), False),  # left
+        ((63.5 - e, 10.0), True), ((63.5, 10.0), False),  # right
+        ((10.0, -0.5), True), ((10.0, -0.5 - e), False),  # top
+        ((10.0, 47.5 - e), True), ((10.0, 47.5), False),  # bottom
+        ((-0.5, -0.5), True), ((63.5 - e, 47.5 - e), True), ((63.5, 47.5), False),  # corners
+        ((10.0, 50.0), False), ((50.0, 40.0), True), ((60.0, 63.0), False),
+    ]
+    uv = np.array([c[0] for c in cases])
+    assert cam.in_frame(uv, np.ones(len(cases))).tolist() == [c[1] for c in cases]
+    assert not cam.in_frame(uv, -np.ones(len(cases))).any()  # behind the camera
+    assert not cam.in_frame(uv, np.zeros(len(cases))).any()

@@ -21,10 +21,8 @@ def _datablocks() -> dict[str, int]:
 
 
 @pytest.fixture(scope="module")
-def scene():
-    from pipeline.body.model import BodyModel
-
-    resolved = resolve_scene(load_scene("lying"), BodyModel())
+def scene(body_model):
+    resolved = resolve_scene(load_scene("lying"), body_model)
     human = resolved.meshes[resolved.human_index]
     joints = skeleton.joints_by_name(resolved.body.joints[0])
     colliders = [(m.name, m.vertices, m.faces) for m in resolved.meshes if m.kind == "furniture" or m.name == "floor"]

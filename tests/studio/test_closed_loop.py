@@ -1,11 +1,11 @@
 """The closed loop against the simulated world (exact ray casts, no RGB: the simulated detector
-reads the ground truth), end to end: every stage runs, measurements come from real casts."""
+reads the ground truth), end to end: every stage runs, measurements come from real casts, the
+errors of every stage are pinned and the chosen view is checked against eq. 6 recomputed exactly."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from pipeline.body.model import BodyModel
 from pipeline.evaluation.episodes import stage_metrics
 from pipeline.loop.closed_loop import ClosedLoop, LoopConfig
 from pipeline.sensing.detections import Detection2D
@@ -30,10 +30,10 @@ class NobodyDetector:
 
 
 @pytest.fixture(scope="module")
-def setup():
+def setup(body_model):
     from pipeline.body import skeleton
 
-    model = BodyModel()
+    model = body_model
     resolved = build_resolved(load_scene("standing"), model)
     world = SimWorld(resolved, model)
     joints = skeleton.joints_by_name(resolved.body.joints[0])
@@ -52,38 +52,98 @@ def _run(setup, detector, **cfg):
     return ClosedLoop(model, estimator, config).run(world, detector, start)
 
 
-def test_episode_runs_every_stage_with_real_measurements(setup):
+# seed 0, S = 16, 2 touches, one torch thread (tests/conftest.py): all-joint error [mm] per stage
+STAGES = ["initial", "camera", "touch", "lidar", "final"]
+SIMULATED_ALL = (25.9, 13.85, 13.85, 13.77, 13.77)
+NOBODY_ALL = (1301.8, 1301.8, 1301.8, 318.5, 318.5)
+BAND = {"rel": 0.03, "abs": 1.0}  # float differences between machines, not a change of method
+
+
+@pytest.fixture(scope="module")
+def simulated_episode(setup):
+    return _run(setup, SimulatedDetector(seed=0))
+
+
+def _all_joint_errors(setup, ep) -> list[float]:
+    gt = setup[1].body.joints[0].double().numpy()
+    return [rec["errors_mm"]["All"] for rec in stage_metrics(ep, gt)["stages"]]
+
+
+def test_episode_runs_every_stage_with_real_measurements(setup, simulated_episode):
     model, resolved, world, start, _ = setup
-    ep = _run(setup, SimulatedDetector(seed=0))
-    assert [s.name for s in ep.stages] == ["initial", "camera", "touch", "lidar", "final"]
+    ep = simulated_episode
+    assert [s.name for s in ep.stages] == STAGES
     gt = resolved.body.joints[0].double().numpy()
     m = stage_metrics(ep, gt)
     for rec in m["stages"]:
         assert set(rec["errors_mm"]) == {"Head", "Pelvis", "R Wrist", "L Wrist", "R Ankle", "L Ankle", "All"}
         assert np.isfinite(rec["mpjpe_mm"]) and np.isfinite(rec["pa_mpjpe_mm"])
-    # the chosen view was reachable and scored best among the reachable ones
     assert ep.view_reachable[ep.view_chosen]
-    assert ep.view_scores[ep.view_chosen] == pytest.approx(np.max(ep.view_scores[ep.view_reachable]))
-    # touches were real casts on the person; measured points are within the touch noise of the skin
-    felt = [c["contact"] for c in ep.contacts if c["contact"].success]
-    assert felt and all(c.hit_instance == INSTANCE_IDS["human"] for c in felt)
-    # the LiDAR leg points are body points (ground truth of the cast)
+    # touches were real casts; the measured points are what was fused: the contacts on the person
+    # away from the map, and the LiDAR's leg points, which are body points (ground truth of the cast)
+    for c in ep.contacts:
+        if c["contact"].success:
+            assert c["contact"].hit_instance == INSTANCE_IDS["human"]
+    fused = [c for c in ep.contacts if c["contact"].success and not c["on_map"]]
     assert ep.legs is not None and ep.legs.leg_mask.sum() > 0
     assert np.all(ep.scan.hit_instance[ep.legs.leg_mask] == INSTANCE_IDS["human"])
-    # measurements fused: the final pose's surface lies closer to them than the camera stage's
     pts = ep.measurements.points
-    assert len(pts) == len(felt) + int(ep.legs.leg_mask.sum())
+    assert len(pts) == len(fused) + int(ep.legs.leg_mask.sum())
+    np.testing.assert_array_equal(pts[len(fused):], ep.scan.points_world[ep.legs.leg_mask])
 
     def mean_dist(stage):
         v = stage.vertices
         return np.mean([np.min(np.linalg.norm(v - p, axis=1)) for p in pts])
 
+    # measurements fused: the final pose's surface lies closer to them than the camera stage's
     assert mean_dist(ep.stage("final")) < mean_dist(ep.stage("camera"))
 
 
+def test_episode_numbers(setup, simulated_episode):
+    """The standing episode's errors, pinned; the active camera halves the start view's error
+    (README: "the active camera lowers the error")."""
+    errs = _all_joint_errors(setup, simulated_episode)
+    assert errs == pytest.approx(list(SIMULATED_ALL), **BAND)
+    assert errs[1] < 0.6 * errs[0]
+    assert errs[-1] <= errs[1] + 0.5  # the touches and the LiDAR do not undo it
+
+
+def test_the_chosen_view_maximises_the_exact_view_score(setup, simulated_episode):
+    """Eq. 6 recomputed without the loop's code: exact Embree visibility of the initial ML mesh from
+    each candidate's free look-at camera, weighted by the initial sigma_mesh. The loop's z-buffer
+    scores agree with it (the z-buffer counts a few more silhouette vertices), the chosen view is
+    (within 5 %) the exact best among the reachable ones, and it sees far more uncertainty than
+    the start view."""
+    from pipeline.visibility.ground_truth import vertex_visibility
+    from pipeline.visibility.raycast import RayCaster
+
+    model, resolved, world, start, _ = setup
+    ep = simulated_episode
+    init = ep.stage("initial")
+    V, F = init.vertices, np.asarray(model.faces)
+    caster = RayCaster([(V, F)])
+    intr = ep.observations["initial"].camera.intrinsics
+    exact = np.array([vertex_visibility(c.camera(intr), caster, V).astype(float) @ init.sigma
+                      for c in ep.view_candidates])
+    ratio = ep.view_scores / exact
+    assert np.all((ratio > 0.95) & (ratio < 1.25)), ratio.round(3)
+    reach = ep.view_reachable
+    assert exact[ep.view_chosen] >= 0.95 * exact[reach].max()
+    start_score = vertex_visibility(ep.observations["initial"].camera, caster, V).astype(float) @ init.sigma
+    assert exact[ep.view_chosen] > 2.0 * start_score
+    # the robot took the chosen view: its second image is from (close to) that candidate's eye
+    cam2 = ep.observations["camera"].camera
+    assert np.linalg.norm(cam2.position - ep.view_candidates[ep.view_chosen].eye) < 0.01
+
+
 def test_a_detector_that_finds_nobody_does_not_crash_the_loop(setup):
+    """Prior only (no keypoints, no silhouette): the estimate is 1.3 m off; the LiDAR's leg points
+    alone bring it to ~0.3 m."""
     ep = _run(setup, NobodyDetector(), num_touches=1)
     assert not ep.detections["initial"].person_found
     assert ep.stages[0].info["person_found"] is False
     assert len(ep.stages) == 5
     assert all(np.all(np.isfinite(s.joints)) for s in ep.stages)
+    errs = _all_joint_errors(setup, ep)
+    assert errs == pytest.approx(list(NOBODY_ALL), **BAND)
+    assert errs[3] < 0.3 * errs[0]

@@ -1,5 +1,16 @@
-"""``hmr-studio evaluate``: quick suites end to end (real ray casts, real Anny fits, real fusion),
-resumed after a kill to the same numbers, with 1 or 2 workers; bad input refused."""
+"""``hmr-studio evaluate``: the quick suites end to end (real ray casts, real Anny fits, real fusion,
+real BlazePose on Cycles renders), their numbers pinned; the robot suite resumed after a kill to
+the same numbers, with 1 or 2 workers; bad input refused.
+
+The pinned numbers are seed 0, one torch thread (tests/conftest.py), measured on this machine; the
+bands (``BAND``: 3 % or 1 mm) leave room for float differences between machines, not for a change
+of method. A change that moves them on purpose moves them here in the same commit, with the reason.
+The occlusion suite runs at S = 16 samples (the CLI's default is 64): the camera-only error does not
+depend on S, the fused rows do, and the suite takes ~60 s instead of ~90 s.
+
+Everything runs in this process through ``studio.cli.main`` except the killed run, which must be a
+process of its own to be killed.
+"""
 from __future__ import annotations
 
 import json
@@ -11,35 +22,62 @@ import time
 
 import pytest
 
-ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
+from pipeline.evaluation import tables
+from studio import cli
+
+BAND = {"rel": 0.03, "abs": 1.0}  # float differences between machines: 3 % or 1 mm
+FUSED_BAND = {"rel": 0.04, "abs": 1.0}  # rows after AM choices and fusion
+OCC_SAMPLES = "16"
+# occlusion --quick, S = 16: per case MPJPE [mm] of camera only and AM+SF n = 30
+OCC_CASES = {0: (121.0, 87.0), 1: (278.6, 259.4), 2: (116.5, 81.6)}
+# ... and the suite's means (Table I rows at n = 30)
+OCC_SUITE = {("camera", 0): 172.0, ("AM+SF", 30): 142.7, ("RM+SF", 30): 159.2, ("AM+CS", 30): 170.0}
+ROWS = ["camera_start", "active_camera", "touch", "lidar", "touch_lidar"]
+# episode suites, S = 64, 3 touches: all-joint error [mm] per row
+ROBOT = {"standing": (115.7, 12.9, 12.7, 12.6, 11.6), "sitting": (382.4, 382.4, 386.9, 382.4, 386.9)}
+STANDING_AID = (314.2, 314.2, 314.2, 299.3, 299.3)
+BLANKET = (796.7, 32.3, 32.4, 32.3, 32.4)
+# occlusion --quick --detector blazepose --limit 1, S = 16: occ0000 (BlazePose finds nobody at 0.6 m)
+BLAZEPOSE_OCC0 = {("camera", 0): 251.3, ("AM+SF", 30): 212.1, ("RM+SF", 30): 319.3, ("AM+CS", 30): 272.8}
 
 
-def _cmd(*args):
-    return [sys.executable, "-m", "studio.cli", "evaluate", *args]
+def _evaluate(*args) -> int:
+    return cli.main(["evaluate", *map(str, args)])
 
 
-def _run(*args, timeout=900):
-    return subprocess.run(_cmd(*args), capture_output=True, text=True, env=ENV, timeout=timeout)
+def _table1(res: dict, detector: str = "simulated") -> dict:
+    return {(r["method"], r["n"]): r["mpjpe_mm"]["mean"] for r in res["tables"][detector]["table1"]}
+
+
+def _mpjpe(rec: dict, method: str, n: int | None = None) -> float:
+    row = rec["rows"][method] if n is None else rec["rows"][method][str(n)]
+    return row["mpjpe_mm"]
+
+
+def _without_times(rec: dict) -> dict:
+    return {k: v for k, v in rec.items() if k not in ("seconds", "timings")}
 
 
 @pytest.fixture(scope="module")
 def occlusion_quick(tmp_path_factory):
     out = tmp_path_factory.mktemp("occ") / "run"
-    p = _run("occlusion", "--quick", "--out", str(out))
-    assert p.returncode == 0, p.stderr[-3000:]
-    return out, p
+    assert _evaluate("occlusion", "--quick", "--num-samples", OCC_SAMPLES, "--out", out) == 0
+    return out
+
+
+def _case(out, index: int) -> dict:
+    return json.loads((out / "cases" / "simulated" / f"occ{index:04d}.json").read_text())
 
 
 def test_quick_occlusion_end_to_end(occlusion_quick):
-    out, p = occlusion_quick
+    out = occlusion_quick
     res = json.loads((out / "results.json").read_text())
-    assert res["counts"]["simulated"]["ok"] + res["counts"]["simulated"]["skipped"] == 3
+    assert res["counts"]["simulated"]["ok"] == 3
     t1 = {(r["method"], r["n"]): r for r in res["tables"]["simulated"]["table1"]}
     assert set(t1) == {("camera", 0)} | {(m, n) for m in ("RM+CS", "RM+SF", "AM+CS", "AM+SF") for n in (3, 5, 10, 30)}
     cam = t1[("camera", 0)]["mpjpe_mm"]
-    assert cam["n"] >= 2 and 5.0 < cam["mean"] < 1000.0 and cam["lo"] <= cam["mean"] <= cam["hi"]
+    assert cam["n"] == 3 and cam["lo"] <= cam["mean"] <= cam["hi"]
     assert res["versions"]["torch"] and res["versions"]["bpy"] and res["settings"]["seed"] == 0
-    assert res["timing"]["simulated"]["sensor_fusion_ms"]["n"] >= 8
     md = (out / "results.md").read_text()
     assert "Table I analogue" in md and "paper MPJPE" in md and "67.2" in md
     assert "The paper's findings" in md
@@ -49,51 +87,132 @@ def test_quick_occlusion_end_to_end(occlusion_quick):
     for f in figs:
         assert (out / f).stat().st_size > 10_000
     # every case record names its case and the view actually used
-    rec = json.loads((out / "cases" / "simulated" / "occ0000.json").read_text())
+    rec = _case(out, 0)
     assert rec["status"] == "ok" and rec["case"]["view"]["distance_m"] >= 0.4
     assert 0.0 <= rec["image"]["truncation"] <= 1.0
 
 
-def test_rerun_skips_finished_cases_and_gives_identical_numbers(occlusion_quick):
-    out, _ = occlusion_quick
+def test_quick_occlusion_numbers(occlusion_quick):
+    """Table I on the quick cases: the camera-only error where it was, and the measurements
+    lowering it (results/README.md: "measurements lower the error: yes for MPJPE")."""
+    out = occlusion_quick
+    for i, (camera, am_sf) in OCC_CASES.items():
+        rec = _case(out, i)
+        assert _mpjpe(rec, "camera") == pytest.approx(camera, **BAND), i
+        assert _mpjpe(rec, "AM+SF", 30) == pytest.approx(am_sf, **FUSED_BAND), i
+    res = json.loads((out / "results.json").read_text())
+    t1 = _table1(res)
+    for key, value in OCC_SUITE.items():
+        assert t1[key] == pytest.approx(value, **(BAND if key[0] == "camera" else FUSED_BAND)), key
+    # 30 measured vertices lower the camera-only error, AM by far more than RM
+    assert t1[("AM+SF", 30)] < t1[("camera", 0)] - 20.0
+    assert t1[("RM+SF", 30)] < t1[("camera", 0)]
+    assert t1[("AM+SF", 30)] < t1[("RM+SF", 30)]
+    for i in (0, 2):  # the two cases where the camera fit is close: AM+SF takes off a quarter or more
+        rec = _case(out, i)
+        assert _mpjpe(rec, "AM+SF", 30) < 0.8 * _mpjpe(rec, "camera"), i
+    f = {x["claim"]: x["holds"] for x in tables.findings("occlusion", res["tables"])}
+    assert f["measurements lower the error (AM+SF n=30 below camera only)"]
+    # the work done: AM+SF one placement at a time to n = 10, then rounds of 5 (14 fusions), RM+SF 4
+    # fusions; 8 closest-sample calls; sigma_mesh once, then after every AM+SF fusion but the last
+    timing = res["timing"]["simulated"]
+    assert timing["sensor_fusion_ms"]["n"] == 3 * (14 + 4)
+    assert timing["closest_sample_ms"]["n"] == 3 * 8
+    assert timing["sigma_mesh_ms"]["n"] == 3 * 14
+    assert timing["active_measurement_ms"]["n"] == 3 * 15
+
+
+def test_rerun_skips_finished_cases_and_gives_identical_numbers(occlusion_quick, capsys):
+    out = occlusion_quick
     before = json.loads((out / "results.json").read_text())
-    p = _run("occlusion", "--quick", "--out", str(out), "--no-figures")
-    assert p.returncode == 0, p.stderr[-2000:]
-    assert "3 cases already done, 0 to run" in p.stdout
+    capsys.readouterr()
+    assert _evaluate("occlusion", "--quick", "--num-samples", OCC_SAMPLES, "--out", out, "--no-figures") == 0
+    assert "3 cases already done, 0 to run" in capsys.readouterr().out
     after = json.loads((out / "results.json").read_text())
     assert after["tables"] == before["tables"] and after["cases"] == before["cases"]
 
 
-def test_killed_run_with_two_workers_resumes_to_the_same_result(occlusion_quick, tmp_path):
-    ref, _ = occlusion_quick
+def _rows(res: dict, group: str, detector: str = "simulated") -> dict:
+    return {r["row"]: r for r in res["tables"][detector][group]}
+
+
+def _all(rows: dict) -> list[float]:
+    return [rows[r]["errors_mm"]["All"] for r in ROWS]
+
+
+@pytest.fixture(scope="module")
+def robot_quick(tmp_path_factory):
+    out = tmp_path_factory.mktemp("robot") / "run"
+    assert _evaluate("robot", "--quick", "--out", out, "--no-figures") == 0
+    return out
+
+
+def _robot_case(out, index: int) -> dict:
+    return json.loads((out / "cases" / "simulated" / f"rob{index:04d}.json").read_text())
+
+
+def test_robot_suite_quick(robot_quick):
+    """Tables II/III on one standing and one sitting episode: the active camera does the work when
+    the person stands (README, results/README.md: it lowers the error), the touches and the LiDAR
+    change little; on the sitting episode nothing helps (a pinned, measured fact)."""
+    out = robot_quick
+    res = json.loads((out / "results.json").read_text())
+    for group, expected in ROBOT.items():
+        rows = _rows(res, group)
+        assert list(rows) == ROWS
+        assert _all(rows) == pytest.approx(list(expected), **FUSED_BAND), group
+        assert rows["camera_start"]["errors_mm"]["All"] == pytest.approx(expected[0], **BAND)
+    standing = _all(_rows(res, "standing"))
+    assert standing[1] < 0.2 * standing[0]  # the active camera: 116 -> 13 mm
+    assert max(standing[2:]) <= standing[1] + 0.5  # touches and LiDAR do not undo it
+    assert _rows(res, "standing")["camera_start"]["paper_mm"]["All"] == 418.1
+    assert "(418.1)" in (out / "results.md").read_text()
+    f = {(x["claim"], x.get("group")): x["holds"] for x in tables.findings("robot", res["tables"])}
+    assert f[("the active camera lowers the error", "standing")]
+    rec = _robot_case(out, 0)
+    assert rec["loop"]["views_reachable"] >= 1 and rec["loop"]["legs"]
+
+
+def test_killed_run_with_two_workers_resumes_to_the_same_result(robot_quick, tmp_path):
+    """The robot suite's two episodes in two worker processes, killed (SIGKILL, the whole process
+    group) once one episode is written; the rerun (one worker, in this process) computes only the
+    missing one, and every record and table equals the uninterrupted single-worker run's."""
+    ref = robot_quick
     out = tmp_path / "killed"
-    proc = subprocess.Popen(_cmd("occlusion", "--quick", "--out", str(out), "--workers", "2", "--no-figures"),
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=ENV, start_new_session=True)
+    args = ["robot", "--quick", "--out", str(out), "--no-figures"]
+    proc = subprocess.Popen([sys.executable, "-m", "studio.cli", "evaluate", *args, "--workers", "2"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"}, start_new_session=True)
     cases_dir = out / "cases" / "simulated"
-    t0 = time.time()
-    while time.time() - t0 < 600 and not (cases_dir.exists() and any(cases_dir.glob("occ*.json"))):
-        time.sleep(0.2)
-    os.killpg(proc.pid, signal.SIGKILL)
-    proc.wait()
-    done = sorted(p.name for p in cases_dir.glob("occ*.json"))
-    assert 1 <= len(done) <= 3
+    t0 = time.monotonic()
+    try:
+        while time.monotonic() - t0 < 600 and proc.poll() is None and not (
+                cases_dir.exists() and any(cases_dir.glob("rob*.json"))):
+            time.sleep(0.2)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    done = sorted(p.name for p in cases_dir.glob("rob*.json"))
+    assert 1 <= len(done) <= 2, done
     for f in done:  # whatever is there is whole
-        assert json.loads((cases_dir / f).read_text())["status"] in ("ok", "skipped")
-    assert not (out / "results.json").exists() or len(done) == 3
-    p = _run("occlusion", "--quick", "--out", str(out), "--no-figures")
-    assert p.returncode == 0, p.stderr[-2000:]
+        assert json.loads((cases_dir / f).read_text())["status"] == "ok"
+    assert not (out / "results.json").exists() or len(done) == 2
+    assert _evaluate(*args) == 0
+    for i in (0, 85):
+        assert _without_times(_robot_case(out, i)) == _without_times(_robot_case(ref, i)), i
     a = json.loads((ref / "results.json").read_text())
     b = json.loads((out / "results.json").read_text())
     assert b["tables"] == a["tables"] and b["cases"] == a["cases"]
 
 
-def test_episode_suites_quick(tmp_path):
+def test_standing_aid_suite_quick(tmp_path):
     out = tmp_path / "aid"
-    p = _run("standing-aid", "--quick", "--out", str(out), "--no-figures")
-    assert p.returncode == 0, p.stderr[-3000:]
+    assert _evaluate("standing-aid", "--quick", "--out", out, "--no-figures") == 0
     res = json.loads((out / "results.json").read_text())
-    rows = {r["row"]: r for r in res["tables"]["simulated"]["sitting"]}
-    assert list(rows) == ["camera_start", "active_camera", "touch", "lidar", "touch_lidar"]
+    rows = _rows(res, "sitting")
+    assert list(rows) == ROWS
+    assert _all(rows) == pytest.approx(list(STANDING_AID), **FUSED_BAND)
+    assert _all(rows)[3] < _all(rows)[0] - 5.0  # the LiDAR's leg points lower it (314 -> 299 mm)
     sc = res["tables"]["simulated"]["scenario"]
     assert sc["episodes"] == 1 and 1 <= sc["contacts_tried"] <= 3
     rec = json.loads((out / "cases" / "simulated" / "aid0000.json").read_text())
@@ -101,27 +220,41 @@ def test_episode_suites_quick(tmp_path):
     md = (out / "results.md").read_text()
     assert "standing-aid: sitting poses" in md and "Scenario facts" in md
 
-    out = tmp_path / "robot"
-    p = _run("robot", "--quick", "--limit", "1", "--out", str(out), "--no-figures")
-    assert p.returncode == 0, p.stderr[-3000:]
-    res = json.loads((out / "results.json").read_text())
-    rows = res["tables"]["simulated"]["standing"]
-    assert [r["row"] for r in rows] == ["camera_start", "active_camera", "touch", "lidar", "touch_lidar"]
-    assert rows[0]["paper_mm"]["All"] == 418.1
-    assert all(0.0 < r["errors_mm"]["All"] < 2000.0 for r in rows)
-    assert "(418.1)" in (out / "results.md").read_text()
-
 
 def test_blanket_suite_quick(tmp_path):
+    """Under the blanket the active camera does the work (results/README.md: 608 -> 133 mm over the
+    suite; here 797 -> 32 mm) and the leg detector rejects the blanket."""
     out = tmp_path / "blanket"
-    p = _run("blanket", "--quick", "--out", str(out), "--no-figures")
-    assert p.returncode == 0, p.stderr[-3000:]
+    assert _evaluate("blanket", "--quick", "--out", out, "--no-figures") == 0
     res = json.loads((out / "results.json").read_text())
     sc = res["tables"]["simulated"]["scenario"]
     assert sc["episodes"] == 1
     assert sc["blanket_clusters_accepted"] == 0  # the leg detector rejects the blanket
+    rows = _rows(res, "lying")
+    assert _all(rows) == pytest.approx(list(BLANKET), **FUSED_BAND)
+    assert _all(rows)[1] < 0.1 * _all(rows)[0]
     rec = json.loads((out / "cases" / "simulated" / "bla0000.json").read_text())
     assert rec["blanket"]["max_penetration_mm"] < 5.0
+
+
+def test_blazepose_quick_suite(tmp_path, mediapipe):
+    """The real detector on the case's Cycles render (BlenderWorld): at 0.6 m BlazePose finds no
+    person, the estimate is the silhouette's; the measurements lower its error all the same."""
+    out = tmp_path / "bp"
+    assert _evaluate("occlusion", "--quick", "--detector", "blazepose", "--limit", 1, "--num-samples", OCC_SAMPLES,
+                     "--out", out, "--no-figures") == 0
+    res = json.loads((out / "results.json").read_text())
+    assert res["counts"]["blazepose"]["ok"] == 1 and res["versions"]["mediapipe"]
+    rec = json.loads((out / "cases" / "blazepose" / "occ0000.json").read_text())
+    assert rec["detection"]["name"] == "blazepose" and not rec["detection"]["person_found"]
+    t1 = _table1(res, "blazepose")
+    for key, value in BLAZEPOSE_OCC0.items():
+        assert t1[key] == pytest.approx(value, **(BAND if key[0] == "camera" else FUSED_BAND)), key
+    assert t1[("AM+SF", 30)] < t1[("camera", 0)] - 20.0
+    # the runner closed its BlazePose (an open graph hangs the interpreter's exit)
+    from studio import evaluate
+
+    assert not [k for k in evaluate._CACHE if isinstance(k, tuple) and k[0] == "detector"]
 
 
 @pytest.mark.parametrize("args, needle", [
@@ -129,16 +262,35 @@ def test_blanket_suite_quick(tmp_path):
     (("occlusion", "--out", "X", "--workers", "0"), "--workers: must be >= 1 (got 0)"),
     (("occlusion", "--out", "X", "--limit", "0"), "--limit: must be >= 1 (got 0)"),
 ])
-def test_bad_arguments(args, needle, tmp_path):
+def test_bad_arguments(args, needle, tmp_path, capsys):
     args = tuple(str(tmp_path / a) if a == "X" else a for a in args)
-    p = _run(*args)
-    assert p.returncode == 2 and needle in p.stderr
-    assert len(p.stderr.strip().splitlines()) == 1
+    assert _evaluate(*args) == 2
+    err = capsys.readouterr().err
+    assert needle in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "X").exists()
 
 
-def test_directory_of_another_run_is_refused(occlusion_quick):
-    out, _ = occlusion_quick
-    p = _run("occlusion", "--quick", "--out", str(out), "--seed", "3")
-    assert p.returncode == 2
-    assert "seed was 0, now 3" in p.stderr
+def test_directory_of_another_run_is_refused(occlusion_quick, capsys):
+    assert _evaluate("occlusion", "--quick", "--num-samples", OCC_SAMPLES, "--out", occlusion_quick, "--seed", "3") == 2
+    assert "seed was 0, now 3" in capsys.readouterr().err
+
+
+def test_image_stats_by_hand():
+    """Truncation = joints out of the frame / all; occlusion = occluded among those in the frame."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from studio.evaluate import image_stats
+
+    in_frame = np.array([True] * 10 + [False] * 7)
+    occluded = np.array([True] * 4 + [False] * 6 + [True] * 3 + [False] * 4)  # 3 out-of-frame ones too
+    inst = np.zeros((4, 5), np.uint8)
+    inst[0, :3] = 1
+    inst[1, :2] = 2
+    obs = SimpleNamespace(joints=SimpleNamespace(in_frame=in_frame, occluded=occluded, visible=in_frame & ~occluded),
+                          gt=SimpleNamespace(instance=inst), vertex_visibility=np.array([True, False, False, False]))
+    s = image_stats(obs)
+    assert s["truncation"] == pytest.approx(7 / 17) and s["occlusion"] == pytest.approx(4 / 10)
+    assert (s["joints_in_frame"], s["joints_visible"], s["num_joints"]) == (10, 6, 17)
+    assert s["visible_vertex_fraction"] == 0.25 and s["person_pixels"] == 3 and s["robot_pixels"] == 2

@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 from mathutils import Vector
 
-from pipeline.body.model import BodyModel
 from pipeline.visibility.ground_truth import INSTANCE_IDS
 from pipeline.scene.spec import SpecError, load_scene
 from studio import cli
@@ -21,8 +20,8 @@ ROBOT = INSTANCE_IDS["robot"]
 
 
 @pytest.fixture(scope="module")
-def model():
-    return BodyModel()
+def model(body_model):
+    return body_model
 
 
 @pytest.fixture(scope="module")

@@ -1,7 +1,10 @@
 """Sensor fusion (pipeline/estimation/fusion.py) and the coarse surface distance (pipeline/body/surface.py).
 
 The pose distribution is built by hand (no estimator): mean = a known pose with offsets on the leg
-joints, precision = diag(1 / sigma^2) with sigma 0.15 rad on the legs.
+joints, precision = diag(1 / sigma^2) with sigma 0.15 rad on the legs; the objective's tests use a
+full (non-diagonal) precision with the same marginals, as a fit's Laplace posterior has, and check
+the objective against an independent computation (numpy quadratic forms, Anny's own forward,
+trimesh's closest points).
 """
 import numpy as np
 import pytest
@@ -210,7 +213,11 @@ def test_posterior_after_replaces_samples_and_keeps_density(body_model, truth):
     assert torch.equal(post.diagnostics["fusion_state"]["anchor"], params_to_vector(dist.samples).double())
     res2 = fuse(body_model, post, _leg_measurements(body_model, truth, K=8), FusionConfig(iters=5))
     assert res2.samples.batch_size == 8
-    assert surface_forward(body_model) is surface_forward(body_model)
+    # it starts from the fused samples and brings them nearer all eight points
+    assert res2.diagnostics["mean_distance_after_m"] < res2.diagnostics["mean_distance_before_m"]
+    d_post = point_to_surface(surface_forward(body_model)(post.samples).double(),
+                              torch.as_tensor(_leg_measurements(body_model, truth, K=8).points))[0].mean()
+    assert res2.diagnostics["mean_distance_before_m"] == pytest.approx(float(d_post), rel=1e-3)
 
 
 def test_fusion_config_defaults_and_validation():
@@ -225,3 +232,127 @@ def test_fusion_config_defaults_and_validation():
     for field in ("method", "data_term", "prior", "offset", "offset_from"):
         with pytest.raises(ValueError, match=f"FusionConfig.{field}: unknown value 'bogus'"):
             FusionConfig(**{field: "bogus"})
+
+
+# ----------------------------------------------------------------------------------------------
+# the objective with a full precision, against an independent computation
+
+def _full_precision(seed: int = 7) -> torch.Tensor:
+    """A full (non-diagonal) 69 x 69 precision like a fit's Laplace posterior gives: the marginal
+    standard deviations of ``_distribution`` (0.15 rad on the legs, 0.05 elsewhere) with strong
+    correlations between parameters (|rho| up to ~0.8)."""
+    g = torch.Generator().manual_seed(seed)
+    A = torch.randn(PARAM_DIM, 8, generator=g, dtype=torch.float64)
+    C = A @ A.T + 2.0 * torch.eye(PARAM_DIM, dtype=torch.float64)
+    d = torch.sqrt(torch.diag(C))
+    corr = C / d[:, None] / d[None, :]
+    sd = torch.full((PARAM_DIM,), 0.05, dtype=torch.float64)
+    for n in LEGS:
+        j = J.index(n)
+        sd[3 * j: 3 * j + 3] = 0.15
+    cov = corr * sd[:, None] * sd[None, :]
+    return torch.linalg.inv(cov)
+
+
+def _full_distribution(S: int, seed: int = 1) -> PoseDistribution:
+    base = _distribution(S, seed)
+    prec = _full_precision()
+    samples = sample_gaussian(base.mean, torch.linalg.cholesky(prec), S, seed=seed)
+    return PoseDistribution(samples, base.ml, base.mean, prec, "hand-made")
+
+
+def _coarse_distances(body_model, params: BodyParams, points: np.ndarray) -> np.ndarray:
+    """(S, K) distances from the points to each body's coarse surface: Anny's own forward and
+    trimesh's exact closest point (neither the fast forward nor point_to_surface of fusion)."""
+    s = downsampled_surface()
+    with torch.no_grad():
+        v = body_model(params.to(torch.float64)).vertices[:, s.vertex_index].numpy()
+    return np.stack([trimesh.proximity.closest_point(trimesh.Trimesh(vi, s.faces, process=False), points)[1] for vi in v])
+
+
+def _mahalanobis_np(x: np.ndarray, mean: np.ndarray, P: np.ndarray) -> np.ndarray:
+    r = x - mean
+    return 0.5 * np.einsum("ri,ij,rj->r", r, P, r)
+
+
+def test_objective_helpers_with_a_full_precision():
+    from pipeline.estimation import fusion as fu
+
+    P = _full_precision()
+    assert float((P - torch.diag(torch.diag(P))).abs().max()) > 0.3 * float(torch.diag(P).min())  # not diagonal
+    g = torch.Generator().manual_seed(2)
+    mean = torch.randn(PARAM_DIM, generator=g, dtype=torch.float64)
+    x = mean + 0.1 * torch.randn(5, PARAM_DIM, generator=g, dtype=torch.float64)
+    chol = torch.linalg.cholesky(P)
+    np.testing.assert_allclose(fu._mahalanobis(x, mean, chol).numpy(), _mahalanobis_np(x.numpy(), mean.numpy(), P.numpy()),
+                               rtol=1e-10)
+    # whitened coordinates: x = x0 + z L^-1 over the first 63 numbers, so the density term is |z|^2 / 2
+    for nopt in (63, PARAM_DIM):
+        minv_t = fu._whitening(P, nopt)
+        z = torch.randn(5, nopt, generator=g, dtype=torch.float64)
+        xo = fu._from_whitened(z, x, minv_t)
+        dx = (xo - x)[:, :nopt].numpy()
+        np.testing.assert_allclose(0.5 * np.einsum("ri,ij,rj->r", dx, P[:nopt, :nopt].numpy(), dx),
+                                   0.5 * (z ** 2).sum(1).numpy(), rtol=1e-9)
+        assert torch.equal(xo[:, nopt:], x[:, nopt:])
+    # the data terms
+    d = torch.tensor([[0.01, 0.02, 0.0], [0.03, 0.0, 0.05]], dtype=torch.float32)
+    sig = torch.tensor([0.01, 0.02, 0.005], dtype=torch.float64)
+    np.testing.assert_allclose(fu._data_cost(d, sig, "gaussian", 0.01).numpy(),
+                               [0.5 * (1.0 + 1.0 + 0.0), 0.5 * (9.0 + 0.0 + 100.0)], rtol=1e-6)
+    np.testing.assert_allclose(fu._data_cost(d, sig, "paper", 0.01).numpy(), [0.01 * 0.03 / 3, 0.01 * 0.08 / 3], rtol=1e-6)
+
+
+def test_candidate_costs_with_a_full_precision(body_model, truth):
+    """Eq. 14 of every candidate, with the sample prior: row 0 (the image ML) pays -log p(x + o | I),
+    the sample rows 1/2 (x + o - anchor)^T P (x + o - anchor); all pay sum d^2 / (2 sigma^2) with
+    their own measurement rows; o is the accumulated offset in the translation slot."""
+    from pipeline.estimation import fusion as fu
+
+    dist = _full_distribution(4)
+    meas = _leg_measurements(body_model, truth, K=6)
+    P = dist.precision
+    chol = torch.linalg.cholesky(P)
+    surface = downsampled_surface()
+    fwd = surface_forward(body_model, surface)
+    X0 = torch.cat([params_to_vector(dist.ml).double(), params_to_vector(dist.samples).double()])
+    g = torch.Generator().manual_seed(4)
+    x = X0 + 0.02 * torch.randn(X0.shape, generator=g, dtype=torch.float64)
+    x[:, SLICES["phenotype"]] = X0[:, SLICES["phenotype"]]
+    anchor = params_to_vector(dist.samples).double() + 0.03 * torch.randn(4, PARAM_DIM, generator=g, dtype=torch.float64)
+    o = torch.zeros(PARAM_DIM, dtype=torch.float64)
+    o[SLICES["transl"]] = torch.tensor([0.02, -0.05, 0.01], dtype=torch.float64)
+    sig = torch.tensor([0.01, 0.02, 0.01, 0.03, 0.01, 0.02], dtype=torch.float64)
+    obj = fu._Objective(fwd, surface, sig, dist.mean, chol, anchor, o, 1, "gaussian", 0.01)
+    pts = torch.as_tensor(meas.points, dtype=torch.float32)
+    rows = pts[None].repeat(5, 1, 1) + 0.01 * torch.randn(5, 6, 3, generator=g)
+    state = fwd.rest_state(x[:, SLICES["phenotype"]])
+    cost, d = fu._candidate_costs(obj, x, rows, state, "sample")
+    d_ref = np.stack([_coarse_distances(body_model, vector_to_params(x[r:r + 1]).to(torch.float32), rows[r].double().numpy())[0]
+                      for r in range(5)])
+    np.testing.assert_allclose(d.double().numpy(), d_ref, atol=2e-5)
+    data = (0.5 * d_ref ** 2 / sig.numpy()[None] ** 2).sum(1)
+    xn, on, Pn = x.numpy(), o.numpy(), P.numpy()
+    prior = np.r_[_mahalanobis_np(xn[:1] + on, dist.mean.numpy(), Pn), _mahalanobis_np(xn[1:] + on - anchor.numpy(), 0.0, Pn)]
+    np.testing.assert_allclose(cost.numpy(), prior + data, rtol=1e-4)
+    dens, _ = fu._candidate_costs(obj, x, rows, state, "density")
+    np.testing.assert_allclose(dens.numpy(), _mahalanobis_np(xn + on, dist.mean.numpy(), Pn) + data, rtol=1e-4)
+
+
+def test_fused_loss_is_the_posterior_objective_with_a_full_precision(body_model, truth):
+    """fuse's reported loss of every optimised sample (and of ml) is -log p(x | I) with the full
+    precision plus the Gaussian data term of the measured points, recomputed here from the returned
+    parameters alone; and the optimisation lowered it from where the samples started."""
+    dist = _full_distribution(8)
+    meas = _leg_measurements(body_model, truth, K=8)
+    res = fuse(body_model, dist, meas, FusionConfig(iters=8))
+    P, mean = dist.precision.numpy(), dist.mean.numpy()
+    sig = 0.01  # the measurements' sigma (above the 5 mm floor)
+    for params, loss in ((res.samples, res.loss.numpy()), (res.ml, np.array([res.ml_loss]))):
+        x = params_to_vector(params).double().numpy()
+        d = _coarse_distances(body_model, params, meas.points)
+        expected = _mahalanobis_np(x, mean, P) + (0.5 * d ** 2 / sig ** 2).sum(1)
+        np.testing.assert_allclose(loss, expected, rtol=2e-3)
+    x0 = params_to_vector(dist.samples).double().numpy()
+    before = _mahalanobis_np(x0, mean, P) + (0.5 * _coarse_distances(body_model, dist.samples, meas.points) ** 2 / sig ** 2).sum(1)
+    assert res.ml_loss < before.min() and np.median(res.loss.numpy()) < np.median(before)

@@ -109,56 +109,75 @@ def test_view_score_prefers_a_view_of_the_uncertain_feet(scene):
     assert am.choose_view(V, F, sigma, [front_high, low_far]).index == 1
 
 
-class _FakeIK:
-    """Suc from a fixed feasibility mask; records every vertex asked about."""
+@pytest.fixture(scope="module")
+def robot_front(body_model):
+    """The HSR at the standing preset's front view (its camera IK), arm only: the real touch IK."""
+    from pipeline.robot import Robot
+    from pipeline.scene.robot_views import attach_robot
 
-    def __init__(self, V, feasible):
-        self.V, self.feasible, self.asked = V, feasible, []
-
-    def __call__(self, points, approaches):
-        assert np.allclose(np.linalg.norm(approaches, axis=1), 1.0)
-        idx = np.array([int(np.argmin(np.linalg.norm(self.V - p, axis=1))) for p in points])
-        self.asked.extend(idx.tolist())
-        ok = self.feasible[idx]
-        return ok, [f"state{i}" if o else None for i, o in zip(idx, ok)]
+    r = resolve_scene(load_scene("standing"), body_model)
+    robot = Robot.load("hsr")
+    attach_robot(r, "standing", robot=robot)
+    start = r.robot_states[r.spec.views[0].name]
+    return robot, start
 
 
-def test_touch_target_is_the_best_feasible_and_never_infeasible(scene):
-    V, F = scene["V"], scene["F"]
+def _back_first_sigma(V, cand, root, n_back=40):
+    """sigma: the n_back candidates furthest behind the person (+Y: they face -Y) first, unreachable
+    from the front with the arm alone; then the other vertices in a random order."""
+    sigma = np.random.default_rng(3).random(len(V)) ** 4
+    back = cand[np.argsort(-(V[cand, 1] - root[1]))[:n_back]]
+    sigma[back] += 1.0
+    return sigma, back
+
+
+def test_touch_target_is_the_best_reachable_with_the_real_touch_ik(scene, robot_front):
+    """Eq. 8-9 with the robot's own batched touch IK: the choice is feasible (the single-target IK
+    reaches it), and every candidate of higher sigma is not (checked one by one): it is the argmax
+    of sigma_i Suc_i. Only a few batches are asked (lazy)."""
+    from pipeline.robot import touch_ik
+
+    V, F, root = scene["V"], scene["F"], scene["root"]
+    robot, start = robot_front
     normals = vertex_normals(V, F)
-    rng = np.random.default_rng(3)
-    sigma = rng.random(len(V)) ** 4
-    order = np.argsort(-sigma)
-    feasible = rng.random(len(V)) < 0.05
-    feasible[order[:150]] = False  # the top-sigma vertex and the next 149 are out of reach
-    ik = _FakeIK(V, feasible)
-    ch = am.choose_touch_target(sigma, V, normals, ik, batch_size=64)
-    assert ch.success and feasible[ch.vertex]
-    best = np.flatnonzero(feasible)[np.argmax(sigma[feasible])]
-    assert ch.vertex == best and ch.score == sigma[best] and ch.state == f"state{best}"
-    assert np.allclose(ch.point, V[best]) and np.allclose(ch.approach, -normals[best])
-    assert ch.evaluated == len(ik.asked) and ch.evaluated <= 150 + 2 * 64  # lazy: a few batches
-    assert all(not feasible[i] for i in ik.asked[: 150])
-    # excluding the chosen vertex, or its neighbourhood as already measured, moves the choice
-    ch2 = am.choose_touch_target(sigma, V, normals, _FakeIK(V, feasible), exclude=[best])
-    assert ch2.vertex != best and feasible[ch2.vertex]
-    ch3 = am.choose_touch_target(sigma, V, normals, _FakeIK(V, feasible), measured_points=V[best][None], exclude_radius_m=0.05)
-    assert feasible[ch3.vertex] and np.linalg.norm(V[ch3.vertex] - V[best]) > 0.05
-    # a plain bool reachable_fn works too; restricted candidates are respected
-    cand = am.touch_candidates(V, 0.02)
-    assert 1000 < len(cand) < len(V)
-    ch4 = am.choose_touch_target(sigma, V, normals, lambda p, a: _FakeIK(V, feasible)(p, a)[0], candidates=cand)
-    assert ch4.vertex in set(cand.tolist()) and feasible[ch4.vertex] and ch4.state is None
+    cand = am.touch_candidates(V, 0.04)
+    sigma, back = _back_first_sigma(V, cand, root)
+    fn = am.touch_reachable_fn(robot, start)
+    ch = am.choose_touch_target(sigma, V, normals, fn, candidates=cand, batch_size=32)
+    assert ch.success and ch.vertex in set(cand.tolist()) and ch.vertex not in set(back.tolist())
+    assert np.allclose(ch.point, V[ch.vertex]) and np.allclose(ch.approach, -normals[ch.vertex], atol=1e-9)
+    assert ch.score == sigma[ch.vertex] and ch.state is not None
+    arm = am.ARM_JOINTS
+    res = touch_ik(robot, V[ch.vertex], ch.approach, start=start, free_joints=arm)
+    assert res.success, res.reason
+    # the solution only moved the arm, and its palm approaches within the IK's cone
+    for j, q in ch.state.joints.items():
+        if j not in arm:
+            assert q == pytest.approx(start.joints[j]), j
+    assert np.dot(robot.palm_approach(ch.state), ch.approach) > np.cos(am.math.radians(35.0))
+    higher = cand[sigma[cand] > sigma[ch.vertex]]
+    assert len(back) <= len(higher) < ch.evaluated + 1
+    for i in higher:
+        assert not touch_ik(robot, V[i], -normals[i], start=start, free_joints=arm).success, i
+    assert ch.evaluated <= len(higher) + 32  # the batch that held the choice, and those before it
+    # the neighbourhood of a measured point is left out: the next choice lies beyond 5 cm
+    ch2 = am.choose_touch_target(sigma, V, normals, fn, candidates=cand, measured_points=V[ch.vertex][None])
+    assert ch2.success and np.linalg.norm(V[ch2.vertex] - V[ch.vertex]) > am.TOUCH_EXCLUDE_RADIUS_M
+    assert sigma[ch2.vertex] <= sigma[ch.vertex]
 
 
-def test_touch_target_gives_up_when_nothing_is_reachable(scene):
-    V, F = scene["V"], scene["F"]
+def test_touch_target_gives_up_when_nothing_is_reachable(scene, robot_front):
+    V, F, root = scene["V"], scene["F"], scene["root"]
+    robot, start = robot_front
     normals = vertex_normals(V, F)
-    sigma = np.linspace(0, 1, len(V))
-    ik = _FakeIK(V, np.zeros(len(V), bool))
-    ch = am.choose_touch_target(sigma, V, normals, ik, max_evaluations=300, batch_size=64)
-    assert not ch.success and ch.vertex == -1 and ch.evaluated == 300 and "none of the top 300" in ch.reason
-    assert np.isnan(ch.point).all()
+    cand = am.touch_candidates(V, 0.04)
+    sigma, back = _back_first_sigma(V, cand, root)
+    fn = am.touch_reachable_fn(robot, start)
+    ch = am.choose_touch_target(sigma, V, normals, fn, candidates=back, batch_size=16)
+    assert not ch.success and ch.vertex == -1 and ch.evaluated == len(back)
+    assert f"none of the top {len(back)} of {len(back)}" in ch.reason and np.isnan(ch.point).all()
+    ch = am.choose_touch_target(sigma, V, normals, fn, candidates=cand, max_evaluations=24, batch_size=16)
+    assert not ch.success and ch.evaluated == 24 and "none of the top 24" in ch.reason
 
 
 def _lidar_pose(xy, yaw):

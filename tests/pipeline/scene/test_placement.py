@@ -9,14 +9,14 @@ import torch
 
 from pipeline.scene import placement as plc
 from pipeline.body import pose_library
-from pipeline.body.model import BodyModel, BodyParams
+from pipeline.body.model import BodyParams
 
 PHENOTYPES = {"neutral": [0.5] * 6, "tall_heavy": [0.2, 0.6, 0.7, 0.8, 0.9, 0.5], "short_light": [0.9, 0.6, 0.3, 0.2, 0.15, 0.5]}
 
 
 @pytest.fixture(scope="module")
-def bodies():
-    model = BodyModel()
+def bodies(body_model):
+    model = body_model
     lib = pose_library.load_pose_library()
     names = sorted(lib)
     out = {}

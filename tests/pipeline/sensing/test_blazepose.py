@@ -1,7 +1,7 @@
 """BlazePose behind the Detector interface (pipeline/sensing/blazepose.py).
 
-The tests that run the model need the optional ``blazepose`` extra (mediapipe) and are skipped
-without it. Their images are Workbench renders of tests/data/blazepose/scene.yaml (the standing
+The tests that run the model need the optional ``blazepose`` extra (mediapipe), which the test
+set-up installs (scripts/setup.sh); they are skipped without it, except in CI, where they fail. Their images are Workbench renders of tests/data/blazepose/scene.yaml (the standing
 preset in a 10 m room), made with
 
     hmr-studio render --scene tests/data/blazepose/scene.yaml --out /tmp/bp
@@ -70,8 +70,7 @@ def test_without_mediapipe_the_detector_names_the_extra(monkeypatch):
 
 
 @pytest.fixture(scope="module")
-def detector():
-    pytest.importorskip("mediapipe")
+def detector(mediapipe):
     with BlazePoseDetector() as d:
         yield d
 
@@ -107,11 +106,10 @@ def test_finds_no_person_in_the_truncated_view_at_0_7m(detector):
     assert np.all(det.confidence == 0)
 
 
-def test_a_low_detection_threshold_at_0_7m_hallucinates_a_head_on_the_chest():
+def test_a_low_detection_threshold_at_0_7m_hallucinates_a_head_on_the_chest(mediapipe):
     """Observed behaviour, kept as a test so a change of model or threshold shows: with
     min_detection_confidence=0.1 BlazePose accepts the truncated torso and puts a face (nose, eyes,
     ears at visibility ~1) on the chest, about 300 px below the true (out-of-frame) head."""
-    pytest.importorskip("mediapipe")
     obs, labels = load_view("front")
     with BlazePoseDetector(min_detection_confidence=0.1) as d:
         det = d.detect(obs)
@@ -145,9 +143,9 @@ def test_rejects_bad_settings():
         BlazePoseDetector(model_complexity=3)
 
 
-def test_refuses_a_landmark_model_the_wheel_does_not_ship():
+def test_refuses_a_landmark_model_the_wheel_does_not_ship(mediapipe):
     """model_complexity 0 and 2 would make mediapipe download a model at run time."""
-    mp = pytest.importorskip("mediapipe")
+    mp = mediapipe
     lite = pathlib.Path(mp.__file__).parent / "modules" / "pose_landmark" / "pose_landmark_lite.tflite"
     if lite.exists():
         pytest.skip("this mediapipe install already has the lite model")

@@ -233,3 +233,59 @@ def test_real_sitting_person_shins_found_chair_legs_alone_rejected(sitting_scans
         furniture_only = [c for c in det.clusters if np.all(scan.hit_instance[c.indices] == 4)]
         assert furniture_only and not any(c.accepted for c in furniture_only)
         assert not any(c.accepted for c in det.clusters if np.all(scan.hit_instance[c.indices] == 0))
+
+
+def _near(det, centre, radius):
+    return [c for c in det.clusters if np.linalg.norm(c.center_xy - centre) < radius]
+
+
+def test_a_leg_half_hidden_behind_the_other_leg():
+    """Two 12 cm legs in line with the sensor, the far one shifted sideways so that about half of it
+    shows beside the near one. The near leg is found where it is; the far one's cluster has only one
+    end occluded (a foreground object, not background through a gap) and is accepted in most noisy
+    scans, its centre within a leg radius (its fit sees only one side)."""
+    near, far = np.array([0.8, 0.0]), np.array([1.05, 0.08])
+    shapes = [circle_poly(near, 0.06), circle_poly(far, 0.06), BACK_WALL]
+    found = 0
+    for seed in range(20):
+        det = detect_legs(make_scan(shapes, seed))
+        (front,) = [c for c in det.legs if np.linalg.norm(c.center_xy - near) < 0.03]
+        assert front.scores["foreground"] == 1.0
+        back = _near(det, far, 0.07)
+        assert len(back) <= 1 and all(c.scores["foreground"] == 1.0 for c in back)
+        found += any(c.accepted for c in back)
+        assert len(det.legs) <= 2
+    assert found >= 14, found
+
+
+def test_a_leg_partly_behind_a_chair_leg():
+    """A 4 cm chair leg 30 cm in front of a 12 cm leg, covering its side: the leg is still found
+    within 5 cm of its centre in most noisy scans, and the chair leg never is."""
+    leg = np.array([1.0, 0.0])
+    for off in (0.03, 0.05):
+        x, y = 0.7, off
+        box = np.array([[x - 0.02, y - 0.02], [x - 0.02, y + 0.02], [x + 0.02, y + 0.02], [x + 0.02, y - 0.02],
+                        [x - 0.02, y - 0.02]])
+        found = 0
+        for seed in range(20):
+            det = detect_legs(make_scan([circle_poly(leg, 0.06), box, BACK_WALL], seed))
+            found += any(np.linalg.norm(c.center_xy - leg) < 0.05 for c in det.legs)
+            assert not any(np.linalg.norm(c.center_xy - [x, y]) < 0.05 for c in det.legs)
+        assert found >= 16, (off, found)
+
+
+def test_jump_limit_uses_the_nearer_return_and_min_points_is_inclusive():
+    """A cluster splits where neighbouring returns lie more than jump_distance_m + jump_per_range x
+    (the nearer range) apart: 13.2 cm behind a return at 1 m splits (limit 13 cm; with the farther
+    range it would be 13.4 cm). A cluster of exactly min_points returns is scored."""
+    a = np.linspace(-0.1, 0.1, 40)
+    r = np.where(np.arange(40) < 20, 1.0, 1.132)
+    scan = LidarScan.from_ranges(a, r, np.eye(4), range_limits=(0.05, 20.0))
+    assert [len(s) for s in segment_scan(scan)] == [20, 20]
+    assert len(segment_scan(scan, LegDetectorParams(jump_distance_m=0.104))) == 1
+    shapes, _ = legs_at(1.0, 0.12)
+    scan = make_scan(shapes, sigma=0.0)
+    leg = detect_legs(scan).legs[0]
+    n = leg.num_points
+    assert any(c.num_points == n for c in detect_legs(scan, LegDetectorParams(min_points=n)).legs)
+    assert not any(c.num_points == n for c in detect_legs(scan, LegDetectorParams(min_points=n + 1)).legs)

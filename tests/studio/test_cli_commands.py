@@ -1,0 +1,82 @@
+"""Smoke tests of ``hmr-studio demo``, ``validate`` and ``list``, in this process (``studio.cli.main``):
+what each writes and prints, and the demo's errors pinned (seed 0, one torch thread, Workbench RGB,
+S = 16, one touch: the small settings of a test; the README's table is the default run).
+
+``demo --detector blazepose`` runs the real BlazePose on the Workbench renders of the robot's camera.
+"""
+from __future__ import annotations
+
+import json
+import re
+
+import pytest
+
+from studio import cli
+
+BAND = {"rel": 0.03, "abs": 1.0}
+STAGES = ["initial", "camera", "touch", "lidar", "final"]
+# all-joint error [mm] per stage of demo --engine workbench --num-samples 16 --touches 1
+DEMO_SIMULATED = (25.9, 13.85, 13.85, 11.7, 11.7)
+DEMO_BLAZEPOSE = (1301.8, 40.1, 40.1, 52.4, 52.4)
+FIGURES = {"errors.png", "lidar.png", "sigma.png", "skeletons.png", "view_scores.png", "views.png"}
+SMALL = ["--engine", "workbench", "--num-samples", "16", "--touches", "1"]
+
+
+def _demo(out, *extra) -> dict:
+    assert cli.main(["demo", "--out", str(out), *SMALL, *extra]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert [s["name"] for s in metrics["stages"]] == STAGES
+    assert {p.name for p in (out / "figures").iterdir()} == FIGURES
+    for p in (out / "figures").iterdir():
+        assert p.stat().st_size > 5_000, p
+    report = (out / "report.md").read_text()
+    assert "initial" in report and "final" in report
+    return metrics
+
+
+def _all(metrics: dict) -> list[float]:
+    return [s["errors_mm"]["All"] for s in metrics["stages"]]
+
+
+def test_demo_simulated(tmp_path, capsys):
+    m = _demo(tmp_path / "demo")
+    out = capsys.readouterr().out
+    assert re.search(r"all-joint error: \d+ mm initial -> \d+ mm final \(MPJPE \d+ -> \d+ mm", out), out[-500:]
+    assert m["meta"]["detector"] == "simulated" and m["meta"]["num_samples"] == 16
+    errs = _all(m)
+    assert errs == pytest.approx(list(DEMO_SIMULATED), **BAND)
+    assert errs[1] < 0.6 * errs[0] and errs[-1] <= errs[1] + 0.5  # the active camera halves it
+    assert m["view_chosen"] is not None
+
+
+def test_demo_blazepose(tmp_path, mediapipe):
+    """The README's BlazePose row: at 0.7 m it finds no person (silhouette only, 1.3 m off); the
+    active camera's view brings the estimate to ~4 cm."""
+    m = _demo(tmp_path / "demo_bp", "--detector", "blazepose")
+    assert m["meta"]["detector"] == "blazepose"
+    errs = _all(m)
+    assert errs == pytest.approx(list(DEMO_BLAZEPOSE), **BAND)
+    assert errs[1] < 0.05 * errs[0]
+
+
+def test_validate_presets_and_a_bad_file(tmp_path, capsys):
+    for preset in ("standing", "blanket"):
+        assert cli.main(["validate", "--scene", preset]) == 0
+        assert capsys.readouterr().out.strip() == f"{preset}: ok"
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("human: {pose: standing/moonwalk}\n")
+    assert cli.main(["validate", "--scene", str(bad)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "human.pose" in err[0] and "standing/moonwalk" in err[0]
+
+
+def test_list_names_the_presets_and_the_poses(capsys):
+    from pipeline.body.pose_library import load_pose_library
+
+    assert cli.main(["list"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    presets = lines[0].removeprefix("scene presets:").split(", ")
+    assert {p.strip() for p in presets} >= {"standing", "sitting", "lying", "blanket", "standing-aid"}
+    listed = [ln.split()[0] for ln in lines[1:] if ln.strip()]
+    assert listed == list(load_pose_library())
+    assert "standing/neutral" in listed and "sitting/upright" in listed and "lying/supine" in listed
