@@ -316,15 +316,7 @@ def load_yaml(path: pathlib.Path) -> Any:
     ``<path>: cannot read the file (...)``, ``<path>: duplicate key 'k' (line N)`` or
     ``<path>: invalid YAML at line N: <PyYAML's report>`` (all one line; ``<path>: refused: ...``
     beyond the loader's bounds, ``<path>: not UTF-8 text ...``)."""
-    text = read_text(path)  # SpecError is a ValueError
-    try:
-        return _strict_load(text)
-    except DuplicateKeyError as e:
-        raise ValueError(f"{path}: {e.problem}") from None
-    except YAMLLimitError as e:
-        raise ValueError(f"{path}: {e.problem}") from None
-    except yaml.YAMLError as e:
-        raise ValueError(f"{path}: invalid YAML {_yaml_problem(e)}") from None
+    return _load_or_fail(read_text(path), path, ValueError, "invalid YAML")  # SpecError is a ValueError
 
 
 def parse_yaml(text: str, source: str) -> Any:
@@ -332,14 +324,17 @@ def parse_yaml(text: str, source: str) -> Any:
     :class:`SpecError`: ``<source>: duplicate key 'k' (line N)`` or
     ``<source>: not valid YAML at line N: <problem>``; beyond the loader's bounds
     ``<source>: refused: ...``."""
+    return _load_or_fail(text, source, SpecError, "not valid YAML")
+
+
+def _load_or_fail(text: str, source, error: type[Exception], invalid: str) -> Any:
+    """``_strict_load(text)``, every failure one ``error`` naming ``source``."""
     try:
         return _strict_load(text)
-    except DuplicateKeyError as e:
-        raise SpecError(f"{source}: {e.problem}") from None
-    except YAMLLimitError as e:
-        raise SpecError(f"{source}: {e.problem}") from None
+    except (DuplicateKeyError, YAMLLimitError) as e:
+        raise error(f"{source}: {e.problem}") from None
     except yaml.YAMLError as e:
-        raise SpecError(f"{source}: not valid YAML {_yaml_problem(e)}") from None
+        raise error(f"{source}: {invalid} {_yaml_problem(e)}") from None
 
 
 # ----------------------------------------------------------------------------------------------
