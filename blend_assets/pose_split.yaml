@@ -4,8 +4,7 @@
 #       (pipeline/evaluation/cases.py checks that its lists lie in here); no training draws from them.
 # Every other library pose is a training pose (pipeline.body.pose_library.training_poses()).
 #
-# Known leak until the suites are re-run on this split: the occlusion suite still draws its random
-# poses around every library pose of a group, training poses included (see the issue notes).
+# The occlusion suite draws its random poses around the test poses only (human.pose: random-test).
 test:
   - standing/neutral
   - standing/arms_raised

@@ -60,7 +60,8 @@ class LearnedEstimator:
 
     name = "learned"
 
-    def __init__(self, model: BodyModel, weights: str | pathlib.Path = DEFAULT_WEIGHTS, refine_views=None):
+    def __init__(self, model: BodyModel, weights: str | pathlib.Path = DEFAULT_WEIGHTS, refine_views=None,
+                 refine_single_view: bool = True):
         from pipeline.estimation.training import load_weights
 
         path = pathlib.Path(weights)
@@ -72,6 +73,7 @@ class LearnedEstimator:
         self.codec = TargetCodec()
         self.limits = default_joint_limits()
         self.refine_views = refine_views  # a CameraEstimator (or None: the flow's samples only)
+        self.refine_single_view = bool(refine_single_view)  # refine one view's mode too (where a person was found)
 
     @torch.no_grad()
     def _flow_params(self, ev: Evidence, num_samples: int, seed: int) -> tuple[BodyParams, BodyParams]:
@@ -90,16 +92,39 @@ class LearnedEstimator:
             support_hint: str | None = None, num_samples: int = 64, seed: int = 0) -> PoseDistribution:
         evs = [evidence] if isinstance(evidence, Evidence) else list(evidence)
         samples, ml = self._flow_params(evs[0], num_samples, seed)
+        det = evs[0].detection
         if self.refine_views is not None and len(evs) > 1:
             dist = self.refine_views.fit(evs, init=ml if init is None else init, support_hint=support_hint,
                                          num_samples=num_samples, seed=seed)
             dist.diagnostics["estimator"] = "learned+refined"
             return dist
+        diag = {"estimator": "learned", "person_found": bool(det.person_found)}
+        if self.refine_views is not None and self.refine_single_view and det.person_found:
+            samples, ml, rdiag = self._refine_single_view(evs[0], samples, ml, init, support_hint, num_samples, seed)
+            diag.update(estimator="learned+refined", refinement=rdiag)
+        return self._moment_matched(samples, ml, det.detector, diag)
+
+    def _refine_single_view(self, ev: Evidence, samples: BodyParams, ml: BodyParams, init, support_hint,
+                            num_samples: int, seed: int) -> tuple[BodyParams, BodyParams, dict]:
+        """The flow's mode refined by the camera estimator's fit against this view's keypoints and
+        mask (and the support: the floor under a standing person's feet). The samples keep the
+        flow's spread: each is moved by the refinement's change of the root translation (in the
+        world), so their centre follows the refined depth. Returns (samples, mode, diagnostics)."""
+        start = ml if init is None else init
+        fitted = self.refine_views.fit(ev, init=start, support_hint=support_hint, num_samples=num_samples, seed=seed)
+        shift = (fitted.ml.transl.float() - ml.transl.float())  # (1, 3) [m], world frame
+        moved = BodyParams(samples.pose, samples.global_orient, samples.transl.float() + shift, samples.phenotype)
+        rdiag = {"transl_shift_m": [float(v) for v in shift[0]],
+                 "loss": fitted.diagnostics.get("loss"),
+                 "fit_s": fitted.diagnostics.get("timings", {}).get("total")}
+        return moved, fitted.ml, rdiag
+
+    @staticmethod
+    def _moment_matched(samples: BodyParams, ml: BodyParams, detector: str, diag: dict) -> PoseDistribution:
+        """A Gaussian density with the samples' moments around ``ml`` (floored, see COVARIANCE_FLOOR)."""
         x = params_to_vector(samples).double()
         mean = params_to_vector(ml).double()[0]
         d = x - mean
         cov = d.T @ d / max(1, len(x) - 1) + COVARIANCE_FLOOR * torch.eye(PARAM_DIM, dtype=torch.float64)
-        det = evs[0].detection
         return PoseDistribution(samples=samples, ml=ml, mean=mean, precision=torch.linalg.inv(cov),
-                                detector=det.detector,
-                                diagnostics={"estimator": "learned", "person_found": bool(det.person_found)})
+                                detector=detector, diagnostics=diag)

@@ -146,7 +146,7 @@ def occlusion_case(index: int, seed: int = 0, attempt: int = 0) -> Case:
     group = {"standing": "standing", "sitting": "sitting", "lying": "lying", "blanket": "lying"}[preset]
     d["name"] = f"occlusion-{index:04d}"
     d["seed"] = _scene_seed(seed, index, attempt)
-    d["human"]["pose"] = "random"
+    d["human"]["pose"] = "random-test"  # held-out poses only: no estimator or prior trains on them
     d["human"]["phenotype"] = "paper"
     d["human"]["yaw_deg"] = float(rng.uniform(-180.0, 180.0)) if group != "lying" else 0.0
     if group == "lying":  # from the bed's sides
@@ -165,7 +165,7 @@ def occlusion_case(index: int, seed: int = 0, attempt: int = 0) -> Case:
                    "look_at": look}]
     d["robot"]["enabled"] = True
     spec = parse_scene(d, source=f"occlusion case {index}")
-    return Case("occlusion", index, f"occ{index:04d}", spec, group, "random", occluder, None, None, attempt)
+    return Case("occlusion", index, f"occ{index:04d}", spec, group, "random-test", occluder, None, None, attempt)
 
 
 def _episode_spec(preset: str, name: str, seed: int, pose: str, phenotype: dict, view: ViewSpec, src: str) -> SceneSpec:

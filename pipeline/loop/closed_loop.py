@@ -41,7 +41,7 @@ from pipeline.loop import active_measurement as am
 from pipeline.robot import BASE_DOFS
 from pipeline.robot.collision import Obstacles
 from pipeline.robot.ik import touch_reachability
-from pipeline.sensing.leg_detector import detect_legs
+from pipeline.sensing.leg_detector import detect_legs, map_ranges
 from pipeline.sensing.measurements import SurfacePoints
 from pipeline.sensing.simulated_detector import observation_evidence
 from pipeline.sensing.world import World
@@ -175,6 +175,12 @@ class _EpisodeState:
     timings: dict = dataclasses.field(default_factory=lambda: {
         "active_camera_ms": [], "active_touch_ms": [], "fusion_ms": [], "fit_s": []})
 
+
+
+def static_map(world) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The robot's map of static surroundings for the leg detector: ``world.map_meshes()`` without
+    any blanket (cloth moves with the person; a map does not hold it). (vertices, faces) pairs."""
+    return [(v, f) for name, v, f in world.map_meshes() if "blanket" not in str(name).lower()]
 
 class ClosedLoop:
     """Runs episodes against a world: ``run(world, detector, start_state)``."""
@@ -316,7 +322,7 @@ class ClosedLoop:
         t0 = time.perf_counter()
         if cfg.use_lidar:
             ep.scan = ep.world.scan(ep.rng, state=ep.camera_state)
-            ep.legs = detect_legs(ep.scan)
+            ep.legs = detect_legs(ep.scan, map_ranges=map_ranges(ep.scan, static_map(ep.world)))
             pts = ep.scan.points_world[ep.legs.leg_mask]
             self.progress(f"lidar: {len(ep.legs.clusters)} clusters, {sum(c.accepted for c in ep.legs.clusters)} legs, "
                           f"{len(pts)} points")

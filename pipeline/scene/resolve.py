@@ -77,6 +77,8 @@ class ResolvedScene:
         return self.meshes[self.human_index].vertices
 
 
+RANDOM_POSES = ("random", "random-test")  # around every library pose of the group / its held-out test poses
+
 def _resolve_pose(spec: SceneSpec, rng: np.random.Generator, src: str) -> tuple[str, torch.Tensor]:
     from pipeline.body import pose_library
 
@@ -84,10 +86,15 @@ def _resolve_pose(spec: SceneSpec, rng: np.random.Generator, src: str) -> tuple[
     group = SUPPORT_GROUP[human.support]
     if isinstance(human.pose, dict):
         return "custom", _custom_pose(human.pose, src)
-    if human.pose == "random":
+    if human.pose in RANDOM_POSES:
         from pipeline.body import samplers
 
-        return "random", torch.as_tensor(samplers.sample_pose(rng, group, 1)[0], dtype=torch.float32)
+        library = None
+        if human.pose == "random-test":  # around the held-out test poses only (blend_assets/pose_split.yaml)
+            full = pose_library.load_pose_library()
+            library = {k: full[k] for k in pose_library.held_out_poses()}
+        pose = samplers.sample_pose(rng, group, 1, library=library)[0]
+        return human.pose, torch.as_tensor(pose, dtype=torch.float32)
     try:
         entry = pose_library.get_pose(human.pose)
     except KeyError as e:
@@ -261,7 +268,7 @@ def resolve_scene(spec: SceneSpec, body_model: BodyModel | None = None, source: 
 
     resolved_human = dataclasses.replace(
         h,
-        pose=pose_name if pose_name not in ("random", "custom") else _angles_to_spec(angles),
+        pose=pose_name if pose_name not in (*RANDOM_POSES, "custom") else _angles_to_spec(angles),
         phenotype={n: round(float(phenotype[0, i]), 6) for i, n in enumerate(PHENOTYPE_NAMES)},
     )
     resolved_chair = spec.chair

@@ -48,7 +48,8 @@ class AppearanceSpec:
 @dataclasses.dataclass(frozen=True)
 class HumanSpec:
     """The person. ``pose``: a library name "group/name", "random" (sampled around the support's
-    pose group with the scene seed) or a mapping joint -> [x, y, z] degrees. ``phenotype``:
+    pose group with the scene seed), "random-test" (the same around the group's held-out test poses
+    only, ``blend_assets/pose_split.yaml``) or a mapping joint -> [x, y, z] degrees. ``phenotype``:
     "paper" (sampled adult, 163-187 cm, 60-110 kg), "neutral" (all 0.5) or a mapping name -> value."""
 
     pose: Union[str, dict] = field("standing/neutral")

@@ -1,4 +1,4 @@
-"""What a robot senses: the world boundary, measurements, detections, detectors, the leg detector.
+"""What a robot senses: the world boundary, measurements, detections, detectors, segmenters, the leg detector.
 
 Its public names, by module, are the table below (imported on first use).
 """
@@ -9,6 +9,7 @@ __getattr__, __dir__, __all__ = lazy_exports(__name__, exports_of({
     "measurements": "LidarScan TouchContact SurfacePoints surface_points",
     "detections": "Detection2D Detector Evidence NUM_KEYPOINTS",
     "simulated_detector": "SimulatedDetector simulated_silhouette simulated_occluders observation_evidence",
+    "segmentation": "SimulatedSegmenter SelfieSegmenter known_occluders",
     "blazepose": "BlazePoseDetector mediapipe_available",
-    "leg_detector": "LegDetectorParams LegCluster LegDetection detect_legs",
+    "leg_detector": "LegDetectorParams LegCluster LegDetection detect_legs map_ranges",
 }))

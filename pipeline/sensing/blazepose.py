@@ -105,6 +105,7 @@ class BlazePoseDetector:
         self.model_complexity = int(model_complexity)
         self.min_presence_confidence = float(min_presence_confidence)
         self._pose = None
+        self._segmenter = None
         self._mp = _import_mediapipe()  # fail early, with the install hint, if the extra is missing
         self._check_model_file()
 
@@ -129,10 +130,23 @@ class BlazePoseDetector:
             )
         return self._pose
 
+    @property
+    def segmenter(self):
+        """The person segmenter that goes with BlazePose: mediapipe's selfie segmentation on the same
+        RGB image (:class:`pipeline.sensing.segmentation.SelfieSegmenter`): no ground-truth mask."""
+        if self._segmenter is None:
+            from pipeline.sensing.segmentation import SelfieSegmenter
+
+            self._segmenter = SelfieSegmenter()
+        return self._segmenter
+
     def close(self) -> None:
         if self._pose is not None:
             self._pose.close()
             self._pose = None
+        if self._segmenter is not None:
+            self._segmenter.close()
+            self._segmenter = None
 
     def __enter__(self) -> "BlazePoseDetector":
         return self

@@ -25,6 +25,11 @@ Method (docs/conventions.md, "Sensors"):
 
 3. ``confidence`` = product of smooth logistic scores in [0, 1], each 0.5 at its limit; a cluster
    is a leg when the confidence is at least ``confidence_threshold``.
+4. The robot's map (optional, ``map_ranges``): the range at which each beam would hit the mapped
+   static surroundings (furniture, walls; :func:`map_ranges` casts the beams against the map's
+   meshes). A cluster most of whose returns lie on the mapped surface (no nearer than
+   ``map_tolerance_m``) is a known obstacle (a chair leg, a bed leg), scored ``map_score``; a leg in
+   front of a chair leg returns nearer than the map and is kept.
 """
 from __future__ import annotations
 
@@ -62,6 +67,9 @@ class LegDetectorParams:
     # right beside both ends: a strip of background seen through a gap, not an object in front)
     confidence_threshold: float = 0.5
     gauss_newton_steps: int = 8
+    map_tolerance_m: float = 0.04  # a return no nearer than the mapped surface minus this is the map's
+    map_fraction: float = 0.5  # a cluster with at least this fraction of map returns is a known obstacle
+    map_score: float = 0.0
 
 
 @dataclasses.dataclass
@@ -213,7 +221,30 @@ def _end_occluded(scan: LidarScan, idx: np.ndarray, end: int, params: LegDetecto
     return False
 
 
-def _cluster_features(scan: LidarScan, idx: np.ndarray, params: LegDetectorParams) -> LegCluster:
+def map_ranges(scan: LidarScan, meshes) -> np.ndarray:
+    """(N,) range [m] at which each beam of ``scan`` first hits ``meshes`` (a list of (vertices (Vi, 3),
+    faces (Fi, 3)): the robot's map), inf where it hits none."""
+    from pipeline.visibility.raycast import RayCaster
+
+    meshes = list(meshes)
+    if not meshes:
+        return np.full(scan.num_beams, np.inf)
+    T = np.asarray(scan.world_from_sensor, dtype=np.float64)
+    a = np.asarray(scan.angles, dtype=np.float64)
+    d = np.stack([np.cos(a), np.sin(a), np.zeros_like(a)], 1) @ T[:3, :3].T
+    return RayCaster(meshes).cast(T[:3, 3], d).t
+
+
+def _on_map(scan: LidarScan, idx: np.ndarray, ranges_map: np.ndarray | None, params: LegDetectorParams) -> bool:
+    if ranges_map is None:
+        return False
+    r = np.asarray(scan.ranges)[idx]
+    explained = r >= np.asarray(ranges_map)[idx] - params.map_tolerance_m
+    return bool(explained.mean() >= params.map_fraction)
+
+
+def _cluster_features(scan: LidarScan, idx: np.ndarray, params: LegDetectorParams,
+                      ranges_map: np.ndarray | None = None) -> LegCluster:
     xy = scan.points_sensor_xy[idx]
     centroid = xy.mean(0)
     bearing = centroid / max(np.linalg.norm(centroid), 1e-12)
@@ -252,6 +283,8 @@ def _cluster_features(scan: LidarScan, idx: np.ndarray, params: LegDetectorParam
         "arc": _sig((arc_depth - p.min_arc_depth_m) / p.arc_depth_softness_m),
         "foreground": p.occluded_score if (_end_occluded(scan, idx, 0, p) and _end_occluded(scan, idx, 1, p)) else 1.0,
     }
+    if ranges_map is not None:
+        scores["map"] = p.map_score if _on_map(scan, idx, ranges_map, p) else 1.0
     conf = float(np.prod(list(scores.values())))
     if len(idx) < p.min_points:
         conf = 0.0
@@ -263,14 +296,22 @@ def _cluster_features(scan: LidarScan, idx: np.ndarray, params: LegDetectorParam
     )
 
 
-def detect_legs(scan: LidarScan, params: LegDetectorParams = LegDetectorParams()) -> LegDetection:
-    """Every cluster of the scan with its features and confidence; accepted ones are legs."""
+def detect_legs(scan: LidarScan, params: LegDetectorParams = LegDetectorParams(),
+                map_ranges: np.ndarray | None = None) -> LegDetection:
+    """Every cluster of the scan with its features and confidence; accepted ones are legs.
+
+    map_ranges: optional (N,) ranges of the robot's map along the scan's beams (:func:`map_ranges`):
+    clusters on the mapped surroundings are known obstacles, not legs."""
+    if map_ranges is not None:
+        map_ranges = np.asarray(map_ranges, dtype=np.float64).reshape(-1)
+        if map_ranges.shape[0] != scan.num_beams:
+            raise ValueError(f"detect_legs: map_ranges has {map_ranges.shape[0]} values for {scan.num_beams} beams")
     clusters = []
     mask = np.zeros(scan.num_beams, dtype=bool)
     for idx in segment_scan(scan, params):
         if len(idx) < 3:
             continue  # too few for any feature; never a leg (min_points >= 3 in practice)
-        c = _cluster_features(scan, idx, params)
+        c = _cluster_features(scan, idx, params, map_ranges)
         clusters.append(c)
         if c.accepted:
             mask[idx] = True

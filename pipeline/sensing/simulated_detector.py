@@ -3,11 +3,14 @@
 ``SimulatedDetector`` stands in for a real detector (e.g. a ViTPose/OpenPose model) where none is
 available: it reports the COCO keypoints that are in the frame and not occluded
 (``observation.keypoints.visible``), with Gaussian pixel noise, random drop-outs and occasional
-false positives (a random in-frame location with low confidence). ``simulated_silhouette`` stands in
-for a person segmenter: the ground-truth instance pass's human pixels.
+false positives (a random in-frame location with low confidence). Its ``segmenter`` is a
+:class:`pipeline.sensing.segmentation.SimulatedSegmenter` (a degraded mask, never the exact ground
+truth). ``simulated_silhouette`` / ``simulated_occluders`` are the exact ground-truth masks, for
+evaluation and tests only: no estimator input is made from them.
 
-``observation_evidence`` turns an observation into the estimator's :class:`Evidence` (detections,
-camera, and the simulated segmenter's masks where the observation has ground truth).
+``observation_evidence`` turns an observation into the estimator's :class:`Evidence`: the detector's
+keypoints, the camera, and the masks of the detector's segmenter (``detector.segmenter``, where it
+has one).
 """
 from __future__ import annotations
 
@@ -44,6 +47,16 @@ class SimulatedDetector:
 
     def __post_init__(self):
         self._calls = 0
+        self._segmenter = None
+
+    @property
+    def segmenter(self):
+        """The person segmenter that goes with this detector: a ``SimulatedSegmenter`` with its seed."""
+        if self._segmenter is None:
+            from pipeline.sensing.segmentation import SimulatedSegmenter
+
+            self._segmenter = SimulatedSegmenter(seed=self.seed)
+        return self._segmenter
 
     def detect(self, observation, rng: np.random.Generator | None = None) -> Detection2D:
         if rng is None:
@@ -79,25 +92,30 @@ class SimulatedDetector:
 
 
 def simulated_silhouette(observation) -> np.ndarray:
-    """A simulated person segmenter: (H, W) bool, the ground-truth instance pass's human pixels."""
+    """(H, W) bool, the ground-truth instance pass's human pixels (evaluation and tests only)."""
     if observation.gt is None:
         raise ValueError("simulated_silhouette needs the observation's ground-truth passes")
     return observation.gt.instance == INSTANCE_IDS["human"]
 
 
 def simulated_occluders(observation) -> np.ndarray:
-    """(H, W) bool: pixels where the robot, a blanket or furniture is seen (ground truth)."""
+    """(H, W) bool: ground-truth pixels of the robot, a blanket or furniture (evaluation and tests only)."""
     if observation.gt is None:
         raise ValueError("simulated_occluders needs the observation's ground-truth passes")
     inst = observation.gt.instance
     return np.isin(inst, [INSTANCE_IDS["robot"], INSTANCE_IDS["blanket"], INSTANCE_IDS["furniture"]])
 
 
-def observation_evidence(observation, detector, silhouette: bool = True) -> Evidence:
+def observation_evidence(observation, detector, silhouette: bool = True, segmenter=None) -> Evidence:
     """What the estimator fits to from one observation: ``detector``'s keypoints, the camera, and
-    (``silhouette``, where the observation has ground-truth passes) the simulated segmenter's person
-    silhouette and occluder mask. The detection is ``Evidence.detection``."""
+    (``silhouette``) the person mask and occluder mask of ``segmenter`` (default: the detector's own
+    ``segmenter`` attribute; none: no masks). The detection is ``Evidence.detection``."""
     det = detector.detect(observation)
-    masks = silhouette and observation.gt is not None
-    return Evidence(det, observation.camera, simulated_silhouette(observation) if masks else None,
-                    simulated_occluders(observation) if masks else None)
+    seg = segmenter if segmenter is not None else getattr(detector, "segmenter", None)
+    if not silhouette or seg is None:
+        return Evidence(det, observation.camera)
+    person = seg.segment(observation)
+    occluders = seg.occluders(observation)
+    if person is None or not person.any():
+        person = None
+    return Evidence(det, observation.camera, person, occluders)

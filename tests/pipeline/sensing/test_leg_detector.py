@@ -289,3 +289,59 @@ def test_jump_limit_uses_the_nearer_return_and_min_points_is_inclusive():
     n = leg.num_points
     assert any(c.num_points == n for c in detect_legs(scan, LegDetectorParams(min_points=n)).legs)
     assert not any(c.num_points == n for c in detect_legs(scan, LegDetectorParams(min_points=n + 1)).legs)
+
+
+def _prism(c, r, z0=0.0, z1=1.0, n=32):
+    """A vertical n-gon prism (vertices, faces) around centre c (2,), radius r: a mapped post."""
+    a = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    ring = np.c_[c[0] + r * np.cos(a), c[1] + r * np.sin(a)]
+    v = np.concatenate([np.c_[ring, np.full(n, z0)], np.c_[ring, np.full(n, z1)]])
+    f = []
+    for i in range(n):
+        j = (i + 1) % n
+        f += [[i, j, n + j], [i, n + j, n + i]]
+    return v, np.array(f)
+
+
+def test_a_leg_sized_mapped_post_is_not_a_leg_but_a_leg_in_front_of_it_is():
+    """A leg-sized post in the robot's map (a bed leg, 7 cm) and a person's leg 25 cm in front of a
+    second mapped post: without the map both look like legs; with the map the post alone is rejected
+    and the leg in front of the other post is kept."""
+    from pipeline.sensing.leg_detector import map_ranges
+
+    post_a, post_b, leg = np.array([1.0, 0.35]), np.array([1.3, -0.2]), np.array([1.05, -0.2])
+    shapes = [circle_poly(post_a, 0.035), circle_poly(post_b, 0.035), circle_poly(leg, 0.06), BACK_WALL]
+    mapped = [_prism(post_a, 0.035, -0.5, 0.5, 720), _prism(post_b, 0.035, -0.5, 0.5, 720)]
+    wall = np.array([[3.0, -6.0, -1.0], [3.0, 6.0, -1.0], [3.0, 6.0, 1.0], [3.0, -6.0, 1.0]])
+    mapped.append((wall, np.array([[0, 1, 2], [0, 2, 3]])))
+    rejected_without = 0
+    for seed in range(10):
+        scan = make_scan(shapes, seed)
+        plain = detect_legs(scan)
+        rejected_without += not any(np.linalg.norm(c.center_xy - post_a) < 0.05 for c in plain.legs)
+        m = map_ranges(scan, mapped)
+        assert np.isfinite(m[scan.valid]).mean() > 0.9  # the wall closes the map in front
+        det = detect_legs(scan, map_ranges=m)
+        assert not any(np.linalg.norm(c.center_xy - post_a) < 0.06 for c in det.legs)
+        assert any(np.linalg.norm(c.center_xy - leg) < 0.05 for c in det.legs), [c.summary() for c in det.clusters]
+        on_map = [c for c in det.clusters if np.linalg.norm(c.center_xy - post_a) < 0.06]
+        assert on_map and all(c.scores["map"] == 0.0 for c in on_map)
+    assert rejected_without <= 3  # the map, not the shape, rejects the post
+    with pytest.raises(ValueError, match="map_ranges"):
+        detect_legs(make_scan(shapes, 0), map_ranges=np.zeros(3))
+
+
+def test_real_sitting_scene_with_the_map_keeps_both_shins(sitting_scans):
+    from pipeline.scene.resolve import resolve_scene
+    from pipeline.scene.spec import load_scene
+    from pipeline.sensing.leg_detector import map_ranges
+
+    res = resolve_scene(load_scene("sitting"))
+    meshes = [(m.vertices, m.faces) for i, m in enumerate(res.meshes) if i != res.human_index]
+    scans, shins = sitting_scans
+    for scan in scans:
+        det = detect_legs(scan, map_ranges=map_ranges(scan, meshes))
+        assert len(det.legs) == 2, [c.summary() for c in det.clusters]
+        for leg in det.legs:
+            assert (scan.hit_instance[leg.indices] == 1).mean() > 0.5
+        assert not any(c.accepted for c in det.clusters if (scan.hit_instance[c.indices] != 1).mean() > 0.5)
