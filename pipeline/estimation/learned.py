@@ -6,12 +6,13 @@ a confidence; undetected keypoints are inputs too: "not seen") and the camera's 
 robot's kinematics (height, pitch, roll); never a mask of the ground truth. It draws S samples and
 the mode (z = 0) in the camera frame and puts them in the world with the known camera pose.
 
-Several views (the start view and the chosen view): the flow reads one view; the views are then
-used together by refining the flow's mode with the camera estimator's fit over all views
-(``refine_views``), whose Laplace posterior is returned, its samples the flow's where one view is
-given. The returned :class:`PoseDistribution` keeps the flow's samples and mode; its Gaussian
-density (the one fusion reads today) is the samples' moments in parameter space (a moment match,
-not the flow's density: a stated approximation until fusion optimises in the flow's latent space).
+Refinement (``refine_views``, a ``CameraEstimator``; on by default in the registry): the flow's mode
+starts the camera estimator's fit against the view's keypoints, the segmenter's mask and the support
+(one start instead of the fit's two fixed yaw guesses), and the fit's Laplace posterior at the
+refined mode is returned. Several views (the start view and the chosen view) are refined together
+from the flow's mode of the first view. Without refinement (or when no person was found) the
+returned :class:`PoseDistribution` holds the flow's samples and mode, with a Gaussian density of the
+samples' moments (a moment match, not the flow's density).
 """
 from __future__ import annotations
 
@@ -100,24 +101,26 @@ class LearnedEstimator:
             return dist
         diag = {"estimator": "learned", "person_found": bool(det.person_found)}
         if self.refine_views is not None and self.refine_single_view and det.person_found:
-            samples, ml, rdiag = self._refine_single_view(evs[0], samples, ml, init, support_hint, num_samples, seed)
-            diag.update(estimator="learned+refined", refinement=rdiag)
+            return self._refine_single_view(evs[0], ml, init, support_hint, num_samples, seed)
         return self._moment_matched(samples, ml, det.detector, diag)
 
-    def _refine_single_view(self, ev: Evidence, samples: BodyParams, ml: BodyParams, init, support_hint,
-                            num_samples: int, seed: int) -> tuple[BodyParams, BodyParams, dict]:
+    def _refine_single_view(self, ev: Evidence, ml: BodyParams, init, support_hint, num_samples: int,
+                            seed: int) -> PoseDistribution:
         """The flow's mode refined by the camera estimator's fit against this view's keypoints and
-        mask (and the support: the floor under a standing person's feet). The samples keep the
-        flow's spread: each is moved by the refinement's change of the root translation (in the
-        world), so their centre follows the refined depth. Returns (samples, mode, diagnostics)."""
+        mask (and the support: the floor under a standing person's feet), one start instead of the
+        fit's fixed yaw guesses; returns the fit's Laplace posterior at the refined mode.
+
+        Why not the flow's own samples: the committed flow's samples are far too narrow (about 1 cm
+        of root spread where its root error is tens of cm; its training's keypoint losses on the
+        samples collapse their spread, docs/estimator.md); the Laplace posterior at the refined
+        mode is the better calibrated of the two (measured: benchmarks/calibration.py)."""
         start = ml if init is None else init
-        fitted = self.refine_views.fit(ev, init=start, support_hint=support_hint, num_samples=num_samples, seed=seed)
-        shift = (fitted.ml.transl.float() - ml.transl.float())  # (1, 3) [m], world frame
-        moved = BodyParams(samples.pose, samples.global_orient, samples.transl.float() + shift, samples.phenotype)
-        rdiag = {"transl_shift_m": [float(v) for v in shift[0]],
-                 "loss": fitted.diagnostics.get("loss"),
-                 "fit_s": fitted.diagnostics.get("timings", {}).get("total")}
-        return moved, fitted.ml, rdiag
+        dist = self.refine_views.fit(ev, init=start, support_hint=support_hint, num_samples=num_samples, seed=seed)
+        flow_t = ml.transl.float()[0]
+        dist.diagnostics.update(estimator="learned+refined", person_found=True,
+                                flow_mode_transl=[float(v) for v in flow_t],
+                                transl_shift_m=[float(v) for v in (dist.ml.transl.float()[0] - flow_t)])
+        return dist
 
     @staticmethod
     def _moment_matched(samples: BodyParams, ml: BodyParams, detector: str, diag: dict) -> PoseDistribution:
