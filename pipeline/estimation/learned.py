@@ -100,6 +100,13 @@ class LearnedEstimator:
             dist.diagnostics["estimator"] = "learned+refined"
             return dist
         diag = {"estimator": "learned", "person_found": bool(det.person_found)}
+        if not det.person_found and init is not None and self.refine_views is not None:
+            # nobody seen, but the caller knows where the person is (e.g. the LiDAR's legs): the
+            # priors around that place, as the camera estimator gives them
+            dist = self.refine_views.fit(evs[0], init=init, support_hint=support_hint,
+                                         num_samples=num_samples, seed=seed)
+            dist.diagnostics.update(estimator="learned+placed", person_found=False)
+            return dist
         if self.refine_views is not None and self.refine_single_view and det.person_found:
             return self._refine_single_view(evs[0], ml, init, support_hint, num_samples, seed)
         return self._moment_matched(samples, ml, det.detector, diag)

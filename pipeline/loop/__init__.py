@@ -8,5 +8,6 @@ __getattr__, __dir__, __all__ = lazy_exports(__name__, exports_of({
     "closed_loop": "ClosedLoop LoopConfig Episode Stage",
     "active_measurement": "ViewCandidate TouchChoice candidate_views score_views choose_view choose_touch_target",
     "episode": "EpisodeOptions EpisodeSetup set_up_episode episode_spec start_view support_hint make_detector make_estimator",
+    "localise": "Localisation localise_person placed_body static_map",
     "registry": "DETECTORS ESTIMATORS Registry RegistryError",
 }))

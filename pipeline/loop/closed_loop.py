@@ -41,6 +41,7 @@ from pipeline.loop import active_measurement as am
 from pipeline.robot import BASE_DOFS
 from pipeline.robot.collision import Obstacles
 from pipeline.robot.ik import touch_reachability
+from pipeline.loop.localise import localise_person, placed_body, static_map
 from pipeline.sensing.leg_detector import detect_legs, map_ranges
 from pipeline.sensing.measurements import SurfacePoints
 from pipeline.sensing.simulated_detector import observation_evidence
@@ -71,6 +72,7 @@ class LoopConfig:
     support_hint: str | None = None    # "floor" for a standing person
     lidar_only_stage: bool = False     # also fuse the LiDAR points alone (the tables' "+ LiDAR" row)
     touch_path_clearance: bool = False # only targets whose palm path past them stays clear of the map
+    localise: bool = True              # nobody in the start view: localise the person by LiDAR legs / the map first
     seed: int = 0
 
 
@@ -177,11 +179,6 @@ class _EpisodeState:
 
 
 
-def static_map(world) -> list[tuple[np.ndarray, np.ndarray]]:
-    """The robot's map of static surroundings for the leg detector: ``world.map_meshes()`` without
-    any blanket (cloth moves with the person; a map does not hold it). (vertices, faces) pairs."""
-    return [(v, f) for name, v, f in world.map_meshes() if "blanket" not in str(name).lower()]
-
 class ClosedLoop:
     """Runs episodes against a world: ``run(world, detector, start_state)``."""
 
@@ -231,9 +228,16 @@ class ClosedLoop:
         ep.detections["initial"] = det
         self.progress(f"initial view: {det.detector} found {int((det.confidence > 0).sum())} keypoints"
                       + ("" if det.person_found else f" ({det.message})") + "; fitting")
-        ep.dist = self._timed_fit(ep, ev, seed_offset=1)
-        ep.stages.append(_stage("initial", self.model, ep.dist, {"person_found": det.person_found,
-                                                                   "message": det.message}, t0))
+        init, info = None, {"person_found": det.person_found, "message": det.message}
+        if not det.person_found and self.config.localise:
+            loc = localise_person(ep.world, start_state, np.random.default_rng([self.config.seed, 23]))
+            if loc is not None:
+                init = placed_body(loc, obs.camera.world_from_camera[:2, 3])
+                info["localised"] = {"source": loc.source, "xy": loc.xy.round(3).tolist(), **loc.detail}
+                self.progress(f"initial view: nobody found; the person localised by {loc.source} at "
+                              f"({loc.xy[0]:.2f}, {loc.xy[1]:.2f}) m")
+        ep.dist = self._timed_fit(ep, ev, init=init, seed_offset=1)
+        ep.stages.append(_stage("initial", self.model, ep.dist, info, t0))
         ep.camera_state = start_state
 
     def _active_camera(self, ep: _EpisodeState) -> None:

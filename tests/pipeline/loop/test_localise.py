@@ -1,0 +1,74 @@
+"""When the camera finds nobody, the loop localises the person with the LiDAR's legs (and the map)
+before it fits: the initial estimate lands near the person instead of at a default depth in front of
+the camera."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from pipeline.body import skeleton
+from pipeline.loop.episode import EpisodeOptions, episode_spec, set_up_episode
+from pipeline.loop.localise import Localisation, localise_person, placed_body
+from pipeline.scene.resolve import resolve_scene
+from pipeline.scene.robot_views import attach_robot
+from pipeline.scene.sim_world import SimWorld
+from pipeline.scene.spec import load_scene
+from pipeline.sensing.detections import Detection2D
+
+
+class NobodyDetector:
+    """A detector that never finds anyone (BlazePose at 0.7 m, most of the time)."""
+
+    name = "nobody"
+
+    def detect(self, observation):
+        w, h = observation.camera.intrinsics.width, observation.camera.intrinsics.height
+        return Detection2D.empty(self.name, (w, h), "no person found")
+
+
+@pytest.fixture(scope="module")
+def scene(body_model):
+    return attach_robot(resolve_scene(episode_spec(load_scene("standing"), start=0), body_model))
+
+
+def _pelvis(joints):
+    return joints[skeleton.EVAL_JOINT_NAMES.index("Pelvis")]
+
+
+def test_legs_localise_a_standing_person(scene, body_model):
+    world = SimWorld(scene, body_model)
+    loc = localise_person(world, scene.robot_states[scene.spec.views[0].name], np.random.default_rng(0))
+    assert loc is not None and loc.source == "legs"
+    gt = _pelvis(scene.body.joints[0].double().numpy())
+    assert np.linalg.norm(loc.xy - gt[:2]) < 0.12, (loc.xy, gt)
+
+
+def test_the_placed_body_faces_the_robot(body_model):
+    import torch
+
+    p = placed_body(Localisation(np.array([1.0, 2.0]), "legs", {}), robot_xy=np.array([1.0, 1.0]))
+    out = body_model(p.to(body_model.dtype))
+    j = out.joints[0].double().numpy()
+    names = skeleton.EVAL_JOINT_NAMES
+    lr = j[names.index("L Hip")] - j[names.index("R Hip")]
+    front = np.cross(lr, [0, 0, 1.0])  # a person facing -Y has the left hip at +X: front = (left - right) x up
+    assert front[1] < -0.9 * np.linalg.norm(front)  # the robot is at -Y of the person
+    assert np.allclose(_pelvis(j)[:2], [1.0, 2.0], atol=1e-4) and isinstance(p.transl, torch.Tensor)
+
+
+@pytest.mark.parametrize("localise", [True, False])
+def test_an_episode_that_sees_nobody_starts_near_the_person_when_it_localises(scene, body_model, localise):
+    setup = set_up_episode(scene, body_model, EpisodeOptions(num_samples=8, touches=0))
+    setup = dataclasses.replace(setup, detector=NobodyDetector())
+    setup.loop.config = dataclasses.replace(setup.loop.config, localise=localise, active_camera=False, use_lidar=False)
+    ep = setup.run(SimWorld(scene, body_model))
+    gt = _pelvis(scene.body.joints[0].double().numpy())
+    err = float(np.linalg.norm(_pelvis(ep.stage("initial").joints)[:2] - gt[:2]))
+    if localise:
+        assert ep.stage("initial").info["localised"]["source"] == "legs"
+        assert err < 0.15, err
+    else:
+        assert "localised" not in ep.stage("initial").info
+        assert err > 0.3, err
