@@ -194,7 +194,8 @@ def _run_occlusion(case, resolved, world, detector_name: str, cfg: RunConfig) ->
     return {"rows": out["rows"], "timings": out["timings"], "chosen": out["chosen"], "image": image_stats(obs),
             "arm": arm, "detection": {"name": det.detector, "person_found": bool(det.person_found),
                                      "keypoints": int((np.asarray(det.confidence) > 0).sum()), "message": det.message},
-            "camera_ml": params_record(dist.ml), "final_ml": params_record(res.final_ml)}
+            "camera_ml": params_record(dist.ml), "final_ml": params_record(res.final_ml),
+            "calibration": out["calibration"]}
 
 
 def _run_episode(case, resolved, world, detector_name: str, cfg: RunConfig) -> dict:

@@ -19,7 +19,8 @@ estimate and of the ground truth are the same body point. Rows:
   against 81 mm at n = 30 one at a time.
 
 Errors are root-aligned MPJPE and PA-MPJPE (the paper's Table I columns) plus the absolute
-per-joint errors, all in mm.
+per-joint errors, all in mm, each also on the paper's 14 LSP joints (``metrics.mpjpe_paper``).
+The camera-only estimate's calibration (``calibration.calibration_record``) rides along.
 """
 from __future__ import annotations
 
@@ -31,6 +32,7 @@ import torch
 
 from pipeline.body.model import BodyModel, BodyParams
 from pipeline.sensing.measurements import SurfacePoints
+from pipeline.evaluation.calibration import calibration_record
 from pipeline.evaluation.metrics import error_table
 
 MEASURED_NS: tuple[int, ...] = (3, 5, 10, 30)
@@ -45,18 +47,22 @@ METHODS: tuple[str, ...] = ("RM+CS", "RM+SF", "AM+CS", "AM+SF")
 class OcclusionResult:
     """rows: {"camera": record, "RM+CS": {n: record}, ...}, each record ``metrics.error_table`` of
     the ML joints; timings: lists of ms (``active_ms`` per AM choice, ``fusion_ms`` per SF call,
-    ``cs_ms`` per CS call); chosen: vertex indices per method (in measurement order)."""
+    ``cs_ms`` per CS call, ``calibration_ms``); chosen: vertex indices per method (in measurement
+    order); calibration: the camera-only estimate's calibration record (its S samples against the
+    truth, from the forward that sigma_mesh needs anyway)."""
 
     rows: dict
     timings: dict
     chosen: dict
     final_ml: BodyParams | None = None  # AM+SF at the largest n
+    calibration: dict | None = None  # of the camera-only estimate (``calibration.calibration_record``)
 
     def to_dict(self) -> dict:
         rows = {"camera": self.rows["camera"]}
         for m in METHODS:
             rows[m] = {str(n): r for n, r in self.rows[m].items()}
-        return {"rows": rows, "timings": self.timings, "chosen": {k: [int(i) for i in v] for k, v in self.chosen.items()}}
+        return {"rows": rows, "timings": self.timings, "chosen": {k: [int(i) for i in v] for k, v in self.chosen.items()},
+                "calibration": self.calibration}
 
 
 def ml_joints(model: BodyModel, params: BodyParams) -> np.ndarray:
@@ -105,7 +111,7 @@ def evaluate_case(model: BodyModel, dist, gt_vertices: np.ndarray, gt_joints: np
     gt_vertices: (V, 3) ground-truth mesh [m]; gt_joints: (17, 3) [m]; ``seed`` fixes the RM draw
     and every measurement's noise (the same noise per vertex index in every method)."""
     from pipeline.estimation import fusion
-    from pipeline.estimation.uncertainty import vertex_sigma
+    from pipeline.estimation.uncertainty import forward_samples, positional_variance, vertex_sigma
 
     ns = tuple(sorted(ns))
     n_max = ns[-1]
@@ -143,9 +149,15 @@ def evaluate_case(model: BodyModel, dist, gt_vertices: np.ndarray, gt_joints: np
 
     # AM on the image posterior (CS does not change sigma)
     t = time.perf_counter()
-    sigma0 = np.asarray(vertex_sigma(model, dist))
+    sample_out = forward_samples(model, dist.samples)  # the one forward of the S samples: sigma_mesh ...
+    sigma0 = np.asarray(positional_variance(sample_out.vertices))
     timings["sigma_ms"].append(1000 * (time.perf_counter() - t))
     v_ml = _ml_vertices(model, dist.ml)
+    t = time.perf_counter()  # ... and the camera-only estimate's calibration
+    calib = calibration_record(sample_out.joints, ml_joints(model, dist.ml), gt_joints, sample_out.vertices, v_ml,
+                               gt_vertices, model.faces)
+    timings["calibration_ms"] = [1000 * (time.perf_counter() - t)]
+    del sample_out
     t = time.perf_counter()
     am_cs = greedy_uncertain(sigma0, v_ml, n_max)
     timings["active_ms"].append(1000 * (time.perf_counter() - t))
@@ -175,4 +187,4 @@ def evaluate_case(model: BodyModel, dist, gt_vertices: np.ndarray, gt_joints: np
             timings["sigma_ms"].append(1000 * (time.perf_counter() - t))
             verts = _ml_vertices(model, cur.ml)
     chosen["AM+SF"] = picked
-    return OcclusionResult(rows, timings, chosen, cur.ml)
+    return OcclusionResult(rows, timings, chosen, cur.ml, calib)

@@ -59,3 +59,55 @@ def test_pa_alignment_is_least_squares_and_invariant():
 def test_bad_shapes_raise():
     with pytest.raises(ValueError, match="expected"):
         metrics.joint_errors(np.zeros((J, 2)), np.zeros((J, 2)))
+
+
+def test_lsp14_is_the_papers_joint_set():
+    # ProHMR's KEYPOINT_LIST [25..37, 43]: SPIN's R/L ankle, knee, hip, wrist, elbow, shoulder, Neck (LSP), Head (H36M)
+    assert len(metrics.LSP14_JOINTS) == 14 and len(set(metrics.LSP14_JOINTS)) == 14
+    assert set(skeleton.EVAL_JOINT_NAMES) - set(metrics.LSP14_JOINTS) == {"Pelvis", "Spine", "Thorax"}
+    assert [skeleton.EVAL_JOINT_NAMES[i] for i in metrics.LSP14_INDEX] == list(metrics.LSP14_JOINTS)
+
+
+def test_paper_metric_on_a_hand_made_skeleton():
+    names = skeleton.EVAL_JOINT_NAMES
+    gt = _gt(4)
+    # the spine and thorax are not among the 14: moving them changes ours only
+    pred = gt.copy()
+    pred[names.index("Spine")] += [0.1, 0.0, 0.0]
+    pred[names.index("Thorax")] += [0.0, 0.1, 0.0]
+    assert metrics.mpjpe_paper(pred, gt) == pytest.approx(0.0, abs=1e-12)
+    assert metrics.mpjpe(pred, gt) == pytest.approx(0.2 / J)
+    # one of the 14 moved by 14 cm: 1 cm on average over the 14, 14/17 cm over ours
+    pred = gt.copy()
+    pred[names.index("L Wrist")] += [0.0, 0.0, 0.14]
+    assert metrics.mpjpe_paper(pred, gt) == pytest.approx(0.01)
+    assert metrics.mpjpe(pred, gt) == pytest.approx(0.14 / J)
+    assert metrics.abs_error_paper(pred, gt) == pytest.approx(0.01)
+    # the pelvis alone moved by d: after root alignment the 14 are all d off, ours 16 of 17
+    pred = gt.copy()
+    pred[names.index("Pelvis")] += [0.03, 0.04, 0.0]
+    assert metrics.mpjpe_paper(pred, gt) == pytest.approx(0.05)
+    assert metrics.mpjpe(pred, gt) == pytest.approx(0.05 * (J - 1) / J)
+    assert metrics.abs_error_paper(pred, gt) == pytest.approx(0.0, abs=1e-12)  # unaligned: the pelvis is not counted
+    # a translation: root-aligned 0, absolute its length; a similarity of the 14: PA 0
+    assert metrics.mpjpe_paper(gt + [0.3, 0.0, 0.4], gt) == pytest.approx(0.0, abs=1e-12)
+    assert metrics.abs_error_paper(gt + [0.3, 0.0, 0.4], gt) == pytest.approx(0.5)
+    R = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    sim = 1.2 * gt @ R.T + 0.1
+    sim[names.index("Spine")] += 1.0  # outside the 14: does not enter the fit
+    assert metrics.pa_mpjpe_paper(sim, gt) == pytest.approx(0.0, abs=1e-9)
+    assert metrics.pa_mpjpe(sim, gt) > 0.01
+
+
+def test_error_table_has_the_paper_columns_and_old_records_recompute():
+    gt = _gt(5)
+    pred = gt + np.random.default_rng(6).normal(0.0, 0.05, gt.shape)
+    t = metrics.error_table(pred, gt)
+    assert t["mpjpe_paper_mm"] == pytest.approx(1000 * metrics.mpjpe_paper(pred, gt))
+    assert t["pa_mpjpe_paper_mm"] == pytest.approx(1000 * metrics.pa_mpjpe_paper(pred, gt))
+    assert t["all_paper_mm"] == pytest.approx(1000 * metrics.abs_error_paper(pred, gt))
+    old = {k: v for k, v in t.items() if not k.endswith("_paper_mm")}
+    assert metrics.abs_error_paper_from_record(old) == pytest.approx(t["all_paper_mm"])
+    assert metrics.abs_error_paper_from_record({"errors_mm": {}}) is None
+    with pytest.raises(ValueError, match="17 evaluation joints"):
+        metrics.mpjpe_paper(np.zeros((14, 3)), np.zeros((14, 3)))
