@@ -208,7 +208,7 @@ def _run_episode(case, resolved, world, detector_name: str, cfg: RunConfig) -> d
     setup = set_up_episode(resolved, _model(), options, cache=_CACHE)
     path = setup.touch_path
     ep = setup.run(world)
-    rec = episode_record(ep, resolved.body.joints[0].double().numpy())
+    rec = episode_record(ep, resolved.body.joints[0].double().numpy(), resolved.human_vertices, _model().faces)
     rec["image"] = image_stats(ep.observations["initial"])
     if "camera" in ep.observations:
         rec["image_chosen"] = image_stats(ep.observations["camera"])
@@ -419,7 +419,8 @@ def finish(cfg: RunConfig, out: pathlib.Path, run_s: float, progress=print, figu
     summary = tables.summarise(cfg.suite, recs)
     results = {
         "suite": cfg.suite, "command": command, "settings": cfg.to_dict(), "versions": versions(),
-        "tables": summary["tables"], "timing": summary["timing"], "counts": summary["counts"],
+        "tables": summary["tables"], "calibration": summary["calibration"], "timing": summary["timing"],
+        "counts": summary["counts"],
         "cases": summary["cases"], "time": {"this_run_s": run_s,
                                             "cases_total_s": float(sum(r.get("seconds", 0.0) for rs in recs.values() for r in rs))},
     }

@@ -88,11 +88,18 @@ def coverage(u, levels: tuple[float, ...] = LEVELS) -> dict[str, float]:
     return {f"{p:g}": (float((a <= p).mean()) if len(a) else float("nan")) for p in levels}
 
 
+def rankdata(a) -> np.ndarray:
+    """(n,) ranks 1..n of ``a`` (n,), ties given their average rank (scipy's "average" method,
+    without importing scipy.stats: a second per process)."""
+    a = _np(a).reshape(-1)
+    _, inv, counts = np.unique(a, return_inverse=True, return_counts=True)
+    ends = np.cumsum(counts)
+    return ((ends - counts + 1 + ends) / 2.0)[inv]
+
+
 def spearman(x, y) -> float:
     """Spearman's rank correlation of two (n,) sequences (average ranks for ties); NaN for fewer
     than 3 finite pairs or a constant sequence."""
-    from scipy.stats import rankdata
-
     a, b = _np(x).reshape(-1), _np(y).reshape(-1)
     if a.shape != b.shape:
         raise ValueError(f"spearman: x {a.shape} and y {b.shape} differ")
@@ -205,15 +212,27 @@ def calibration_record(sample_joints, mode_joints, gt_joints, sample_vertices=No
                 out[key] = _normal_stats(vs, vg, var3, n)
         rec[variant] = out
     rec["min_of_s"] = _min_of_s(sj, gj, mj)
-    return rec
+    return _json(rec)
 
 
 # ---------------------------------------------------------------------------------------------- suites
 
 def _nanmean(x) -> float:
-    a = np.asarray(x, dtype=np.float64)
+    a = np.asarray(x, dtype=object).reshape(-1)
+    a = np.array([np.nan if v is None else v for v in a], dtype=np.float64)
     a = a[np.isfinite(a)]
     return float(a.mean()) if len(a) else float("nan")
+
+
+def _json(x):
+    """``x`` with every non-finite float as None (JSON null: equal to itself after a reload)."""
+    if isinstance(x, dict):
+        return {k: _json(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json(v) for v in x]
+    if isinstance(x, (float, np.floating)):
+        return float(x) if np.isfinite(x) else None
+    return x
 
 
 def summarise_calibration(records: list[dict | None]) -> dict | None:
@@ -231,7 +250,7 @@ def summarise_calibration(records: list[dict | None]) -> dict | None:
     for variant in VARIANTS:
         vs = [r[variant] for r in recs]
         names = vs[0]["joints"]
-        cat = {k: np.array([v[k] for v in vs], dtype=np.float64) for k in ("sigma_mm", "error_mm", "z2", "z2_axis",
+        cat = {k: np.array([[np.nan if x is None else x for x in v[k]] for v in vs], dtype=np.float64) for k in ("sigma_mm", "error_mm", "z2", "z2_axis",
                                                                           "z2_mode", "u")}
         per_joint = {n: spearman(cat["sigma_mm"][:, j], cat["error_mm"][:, j]) for j, n in enumerate(names)}
         o = {"joints": {
@@ -257,13 +276,14 @@ def summarise_calibration(records: list[dict | None]) -> dict | None:
             o["vertices"] = {k: float(np.sqrt(np.nanmean([x[k] ** 2 for x in vv]))) for k in ("sigma_rms_mm", "error_rms_mm")}
         out[variant] = o
     out["min_of_s"] = {k: _nanmean([r["min_of_s"][k] for r in recs]) for k in recs[0]["min_of_s"]}
-    return out
+    return _json(out)
 
 
 def calibration_lines(cal: dict | None, title: str) -> list[str]:
     """Markdown: the calibration table of ``summarise_calibration``'s result ("—" when None)."""
     def f(x, d=2):
         return "—" if x is None or not np.isfinite(x) else f"{x:.{d}f}"
+
 
     lines = ["", f"### Calibration — {title}", ""]
     if not cal:

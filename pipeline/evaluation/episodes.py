@@ -20,6 +20,7 @@ import torch
 
 from pipeline.body.model import BodyParams
 from pipeline.visibility.ground_truth import INSTANCE_IDS
+from pipeline.evaluation.calibration import calibration_record
 from pipeline.evaluation.metrics import error_table
 
 ROWS: tuple[tuple[str, str], ...] = (
@@ -70,15 +71,34 @@ def leg_report(scan, legs) -> dict:
 
 def stage_metrics(episode, gt_joints: np.ndarray) -> dict:
     """``metrics.json``'s stages: per stage of ``episode``, the absolute errors (mm) per table joint,
-    MPJPE and PA-MPJPE against ``gt_joints`` (17, 3), and the stage's seconds."""
-    return {"stages": [{"name": s.name, **error_table(s.joints, gt_joints), "seconds": s.seconds}
+    MPJPE and PA-MPJPE (ours and the paper's 14 joints) against ``gt_joints`` (17, 3), the stage's
+    seconds, and the calibration of its samples' joints (``stage_calibration``; None without samples)."""
+    return {"stages": [{"name": s.name, **error_table(s.joints, gt_joints), "seconds": s.seconds,
+                        "calibration": stage_calibration(s, gt_joints)}
                        for s in episode.stages]}
 
 
-def episode_record(episode, gt_joints: np.ndarray) -> dict:
-    """rows (per ``ROWS``: ``metrics.error_table``), what the loop did, its timings, the final ML."""
+def stage_calibration(stage, gt_joints: np.ndarray, gt_vertices: np.ndarray | None = None, faces=None) -> dict | None:
+    """``calibration.calibration_record`` of a loop stage's samples against the truth (joints
+    (17, 3), optional vertices (V, 3) and the model's faces for the normals); None when the stage
+    kept no samples."""
+    sj = getattr(stage, "sample_joints", None)
+    if sj is None:
+        return None
+    with_v = gt_vertices is not None and faces is not None and getattr(stage, "sample_vertices", None) is not None
+    return calibration_record(sj, stage.joints, gt_joints, stage.sample_vertices if with_v else None,
+                              stage.vertices if with_v else None, gt_vertices if with_v else None,
+                              faces if with_v else None)
+
+
+def episode_record(episode, gt_joints: np.ndarray, gt_vertices: np.ndarray | None = None, faces=None) -> dict:
+    """rows (per ``ROWS``: ``metrics.error_table``), what the loop did, its timings, the final ML,
+    and ``calibration`` per row whose stage kept its samples (along the normals too when the true
+    mesh ``gt_vertices`` (V, 3) and ``faces`` are given)."""
     stages = {s.name: s for s in episode.stages}
     rows = {row: error_table(stages[stage].joints, gt_joints) for row, stage in ROWS if stage in stages}
+    calib = {row: c for row, stage in ROWS if stage in stages
+             and (c := stage_calibration(stages[stage], gt_joints, gt_vertices, faces)) is not None}
     cam = stages["camera"].info
     contacts = [{"vertex": c["vertex"], "success": bool(c["contact"].success) and not c.get("on_map", False),
                  "on_map": bool(c.get("on_map", False)), "reason": c["contact"].reason,
@@ -95,4 +115,5 @@ def episode_record(episode, gt_joints: np.ndarray) -> dict:
                  "legs": leg_report(episode.scan, episode.legs), "detections": det},
         "timings": {k: [float(x) for x in v] for k, v in episode.timings.items()},
         "final_ml": params_record(stages["final"].ml),
+        "calibration": calib,
     }

@@ -180,11 +180,22 @@ def stage_errors(path, stage_records: list[dict]) -> None:
 
 
 def stage_table_md(stage_records: list[dict]) -> str:
+    """The stage table: ours (17 joints) and, marked (14), the paper's metric on the 14 LSP joints;
+    then the root-relative calibration of each stage's samples (e²/σ², 50/80/95 % coverage)."""
     cols = list(TABLE_JOINTS) + ["All"]
-    lines = ["| stage | " + " | ".join(cols) + " | MPJPE | PA-MPJPE |", "|---" * (len(cols) + 3) + "|"]
+
+    def f(x, d=0):
+        return "—" if x is None else f"{x:.{d}f}"
+
+    lines = ["| stage | " + " | ".join(cols) + " | MPJPE | PA-MPJPE | All (14) | MPJPE (14) | PA-MPJPE (14) | "
+             "e²/σ² | coverage 50/80/95 % |", "|---" * (len(cols) + 8) + "|"]
     for r in stage_records:
         vals = " | ".join(f"{r['errors_mm'][c]:.0f}" for c in cols)
-        lines.append(f"| {r['name']} | {vals} | {r['mpjpe_mm']:.0f} | {r['pa_mpjpe_mm']:.0f} |")
+        c = (r.get("calibration") or {}).get("relative")
+        cal = "— | —" if not c else (f"{f(c['z2_mean'], 2)} | " + "/".join(f(c["coverage"].get(p), 2)
+                                                                           for p in ("0.5", "0.8", "0.95")))
+        lines.append(f"| {r['name']} | {vals} | {r['mpjpe_mm']:.0f} | {r['pa_mpjpe_mm']:.0f} | "
+                     f"{f(r.get('all_paper_mm'))} | {f(r.get('mpjpe_paper_mm'))} | {f(r.get('pa_mpjpe_paper_mm'))} | {cal} |")
     return "\n".join(lines)
 
 
@@ -248,7 +259,9 @@ def write_episode_report(out, episode, gt_joints: np.ndarray, gt_vertices: np.nd
     lines = [f"# Closed-loop demo: {meta.get('scene')} (detector: {meta.get('detector')}, start {meta.get('start')})", "",
              f"Command: `{meta.get('command', '')}`  ", f"Wall time: {wall_s:.0f} s", "",
              "Absolute world-frame joint errors in mm (no alignment, as in the paper's robot tables), "
-             "root-aligned MPJPE and PA-MPJPE:", "", stage_table_md(metrics["stages"]), ""]
+             "root-aligned MPJPE and PA-MPJPE; (14): the paper's metric on the 14 LSP joints (pelvis excluded); "
+             "e²/σ² and coverage: the calibration of the stage's samples, pelvis-relative joints "
+             "(pipeline/evaluation/calibration.py; nominal 1 and 0.5/0.8/0.95):", "", stage_table_md(metrics["stages"]), ""]
     if episode.view_candidates and episode.view_chosen is not None:
         lines.append(f"Chosen viewpoint: **{metrics['view_chosen']}** "
                      f"({int(np.sum(episode.view_reachable))}/{len(episode.view_candidates)} candidates reachable).")

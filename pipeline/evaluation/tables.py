@@ -3,15 +3,21 @@ check of each of the paper's findings against ours.
 
 Numbers are mm. Table I analogue: MPJPE / PA-MPJPE means with 95 % bootstrap intervals over the
 cases. Tables II/III analogue: mean absolute (no alignment) Euclidean error per joint column.
+Beside ours, the paper's metric (``metrics.mpjpe_paper``: the 14 LSP joints, pelvis excluded):
+``*_paper_*`` keys and "(14)" columns. Records written before those keys existed tabulate with
+"—" there, except the absolute 14-joint mean, which is recomputed from ``per_joint_mm``.
+The calibration of the estimates (``calibration.summarise_calibration``) is summarised per
+detector (occlusion: the camera-only estimate; episodes: per row whose stage kept its samples).
 """
 from __future__ import annotations
 
 import numpy as np
 
+from pipeline.evaluation.calibration import calibration_lines, summarise_calibration
 from pipeline.evaluation.episodes import ROW_LABELS, ROW_SENSORS, ROWS
 from pipeline.evaluation.occlusion import MEASURED_NS, METHODS
 from pipeline.evaluation.stats import bootstrap_ci, mean_std
-from pipeline.evaluation.metrics import TABLE_JOINTS
+from pipeline.evaluation.metrics import TABLE_JOINTS, abs_error_paper_from_record
 
 COLUMNS: tuple[str, ...] = TABLE_JOINTS + ("All",)
 
@@ -40,6 +46,17 @@ PAPER_ROBOT = {  # columns Head, Pelvis, R Wrist, L Wrist, R Ankle, L Ankle, All
     },
 }
 PAPER_TIMING_MS = {"active_measurement": (6.4, 2.0), "sensor_fusion": (2417.7, 814.4)}
+
+
+def _get(rec: dict, key: str) -> float:
+    """``rec[key]`` as a float, NaN where an older record lacks it (bootstrap_ci drops NaNs)."""
+    v = rec.get(key)
+    return float("nan") if v is None else float(v)
+
+
+def _all_paper(rec: dict) -> float:
+    v = abs_error_paper_from_record(rec)
+    return float("nan") if v is None else v
 
 
 def _ok(recs: list[dict]) -> list[dict]:
@@ -74,10 +91,13 @@ def occlusion_table(recs: list[dict], seed: int = 0) -> list[dict]:
     def row(method, n, records):
         mp = bootstrap_ci([x["mpjpe_mm"] for x in records], seed=seed)
         pa = bootstrap_ci([x["pa_mpjpe_mm"] for x in records], seed=seed + 1)
+        mp14 = bootstrap_ci([_get(x, "mpjpe_paper_mm") for x in records], seed=seed)
+        pa14 = bootstrap_ci([_get(x, "pa_mpjpe_paper_mm") for x in records], seed=seed + 1)
         paper = PAPER_TABLE1.get((method, n))
         rows.append({"method": method, "n": n, "mpjpe_mm": mp.to_dict(), "pa_mpjpe_mm": pa.to_dict(),
                      "paper_mpjpe_mm": None if paper is None else paper[0],
-                     "paper_pa_mpjpe_mm": None if paper is None else paper[1]})
+                     "paper_pa_mpjpe_mm": None if paper is None else paper[1],
+                     "mpjpe_paper_metric_mm": mp14.to_dict(), "pa_mpjpe_paper_metric_mm": pa14.to_dict()})
 
     row("camera", 0, [r["rows"]["camera"] for r in ok])
     for m in METHODS:
@@ -118,7 +138,11 @@ def episode_table(recs: list[dict], group: str | None = None, seed: int = 0) -> 
                     "errors_mm": cols, "all_ci": bootstrap_ci([x["errors_mm"]["All"] for x in rs], seed=seed).to_dict(),
                     "mpjpe_mm": float(np.mean([x["mpjpe_mm"] for x in rs])),
                     "pa_mpjpe_mm": float(np.mean([x["pa_mpjpe_mm"] for x in rs])),
-                    "paper_mm": None if paper is None else dict(zip(COLUMNS, paper))})
+                    "paper_mm": None if paper is None else dict(zip(COLUMNS, paper)),
+                    # the paper's metric: the 14 LSP joints (absolute "All", root-aligned, Procrustes)
+                    "all_paper_metric_ci": bootstrap_ci([_all_paper(x) for x in rs], seed=seed).to_dict(),
+                    "mpjpe_paper_metric_mm": bootstrap_ci([_get(x, "mpjpe_paper_mm") for x in rs]).mean,
+                    "pa_mpjpe_paper_metric_mm": bootstrap_ci([_get(x, "pa_mpjpe_paper_mm") for x in rs]).mean})
     return out
 
 
@@ -139,22 +163,32 @@ def _legs_summary(recs: list[dict]) -> dict:
 # ---------------------------------------------------------------------------------------------- summary
 
 def summarise(suite: str, recs_by_detector: dict[str, list[dict]]) -> dict:
-    tables, timing, counts, cases = {}, {}, {}, {}
+    """tables, timing, counts, per-case rows and calibration (per detector: {row: the suite's
+    ``summarise_calibration`` or None}; occlusion's one row is "camera", the camera-only estimate)."""
+    tables, timing, counts, cases, calib = {}, {}, {}, {}, {}
     for det, recs in recs_by_detector.items():
         counts[det] = _counts(recs)
         ok = _ok(recs)
         if suite == "occlusion":
             tables[det] = {"table1": occlusion_table(recs), "by_kind": occlusion_breakdown(recs)}
+            calib[det] = {"camera": summarise_calibration([r.get("calibration") for r in ok])}
             timing[det] = _timing(ok, {"active_measurement_ms": ("active_ms",), "sensor_fusion_ms": ("fusion_ms",),
                                        "closest_sample_ms": ("cs_ms",), "sigma_mesh_ms": ("sigma_ms",)})
             cases[det] = [{"index": r["index"], "group": r["case"]["group"], "occluder": r["case"]["occluder"],
                            "truncation": r["image"]["truncation"], "person_found": r["detection"]["person_found"],
                            "camera": [r["rows"]["camera"]["mpjpe_mm"], r["rows"]["camera"]["pa_mpjpe_mm"]],
-                           **{m: {n: [x["mpjpe_mm"], x["pa_mpjpe_mm"]] for n, x in r["rows"][m].items()} for m in METHODS}}
+                           **{m: {n: [x["mpjpe_mm"], x["pa_mpjpe_mm"]] for n, x in r["rows"][m].items()} for m in METHODS},
+                           # the same on the paper's 14 joints (None in records written before they existed)
+                           "paper_metric": {"camera": [r["rows"]["camera"].get("mpjpe_paper_mm"),
+                                                       r["rows"]["camera"].get("pa_mpjpe_paper_mm")],
+                                            **{m: {n: [x.get("mpjpe_paper_mm"), x.get("pa_mpjpe_paper_mm")]
+                                                   for n, x in r["rows"][m].items()} for m in METHODS}}}
                           for r in ok]
         else:
             groups = sorted({r["case"]["group"] for r in ok})
             tables[det] = {g: episode_table(recs, g) for g in groups}
+            calib[det] = {row: summarise_calibration([(r.get("calibration") or {}).get(row) for r in ok])
+                          for row, _ in ROWS}
             if suite in ("blanket", "standing-aid"):
                 tables[det]["scenario"] = _legs_summary(recs)
             timing[det] = _timing(ok, {"active_camera_ms": ("active_camera_ms",),
@@ -165,9 +199,12 @@ def summarise(suite: str, recs_by_detector: dict[str, list[dict]]) -> dict:
                            "chosen_view": r["loop"]["chosen_view"], "contacts": r["loop"]["num_contacts"],
                            "legs_accepted": r["loop"]["legs"]["accepted"],
                            **{row: [round(r["rows"][row]["errors_mm"][c], 2) for c in COLUMNS]
-                              for row, _ in ROWS if row in r["rows"]}}
+                              for row, _ in ROWS if row in r["rows"]},
+                           # the absolute error over the paper's 14 joints, per row
+                           "all_paper_metric": {row: (None if (v := abs_error_paper_from_record(r["rows"][row])) is None
+                                                      else round(v, 2)) for row, _ in ROWS if row in r["rows"]}}
                           for r in ok]
-    return {"tables": tables, "timing": timing, "counts": counts, "cases": cases}
+    return {"tables": tables, "timing": timing, "counts": counts, "cases": cases, "calibration": calib}
 
 
 def findings(suite: str, tables: dict) -> list[dict]:
@@ -238,6 +275,13 @@ def _timing_md(timing: dict) -> list[str]:
     return lines
 
 
+def _ci_md(d: dict | None) -> str:
+    """An interval's "mean [lo, hi]", "—" where absent (an older result) or empty."""
+    if not d or d.get("mean") is None or not np.isfinite(d["mean"]):
+        return "—"
+    return f"{_f(d['mean'])} [{_f(d['lo'])}, {_f(d['hi'])}]"
+
+
 def results_markdown(suite: str, results: dict) -> str:
     t = results["tables"]
     s = results["settings"]
@@ -253,12 +297,15 @@ def results_markdown(suite: str, results: dict) -> str:
     if suite == "occlusion":
         for det, tab in t.items():
             lines += ["", f"## Table I analogue — detector: {det}", "",
-                      "MPJPE and PA-MPJPE [mm], mean [95 % bootstrap CI over cases]; the paper's ProHMR rows on 3DPW-OC beside.",
-                      "", "| method | n | MPJPE | PA-MPJPE | paper MPJPE | paper PA-MPJPE |", "|---|---|---|---|---|---|"]
+                      "MPJPE and PA-MPJPE [mm], mean [95 % bootstrap CI over cases]: ours on the 17 evaluation joints "
+                      "(pelvis included), and (14) the paper's metric on the 14 LSP joints (pelvis excluded, "
+                      "pipeline/evaluation/metrics.py); the paper's ProHMR rows on 3DPW-OC beside.",
+                      "", "| method | n | MPJPE | PA-MPJPE | MPJPE (14) | PA-MPJPE (14) | paper MPJPE | paper PA-MPJPE |",
+                      "|---|---|---|---|---|---|---|---|"]
             for r in tab["table1"]:
-                mp, pa = r["mpjpe_mm"], r["pa_mpjpe_mm"]
                 lines.append(f"| {'camera only' if r['method'] == 'camera' else r['method']} | {r['n']} | "
-                             f"{_f(mp['mean'])} [{_f(mp['lo'])}, {_f(mp['hi'])}] | {_f(pa['mean'])} [{_f(pa['lo'])}, {_f(pa['hi'])}] | "
+                             f"{_ci_md(r['mpjpe_mm'])} | {_ci_md(r['pa_mpjpe_mm'])} | {_ci_md(r.get('mpjpe_paper_metric_mm'))} | "
+                             f"{_ci_md(r.get('pa_mpjpe_paper_metric_mm'))} | "
                              f"{_f(r['paper_mpjpe_mm'])} | {_f(r['paper_pa_mpjpe_mm'])} |")
             lines += ["", "By kind of case (MPJPE [mm], means):", "",
                       "| group | occluder | cases | truncation (joints out of frame) | person found | camera only | AM+SF n=30 |",
@@ -266,6 +313,8 @@ def results_markdown(suite: str, results: dict) -> str:
             for b in tab["by_kind"]:
                 lines.append(f"| {b['group']} | {b['occluder']} | {b['n']} | {100 * b['truncation']:.0f} % | {b['person_found']} | "
                              f"{_f(b['camera_mpjpe_mm'])} | {_f(b['am_sf_mpjpe_mm'])} |")
+            lines += calibration_lines((results.get("calibration") or {}).get(det, {}).get("camera"),
+                                       f"camera-only estimate, detector: {det}")
     else:
         for det, tab in t.items():
             for g, rows in tab.items():
@@ -275,8 +324,9 @@ def results_markdown(suite: str, results: dict) -> str:
                           "Absolute Euclidean error [mm] (no translation alignment), mean over episodes; the paper's "
                           "ProHMR rows (real HSR, EasyMocap ground truth) in brackets." if g in PAPER_ROBOT and suite == "robot"
                           else "Absolute Euclidean error [mm] (no translation alignment), mean over episodes.", "",
-                          "| row | camera | touch | LiDAR | " + " | ".join(COLUMNS) + " | All 95 % CI | PA-MPJPE |",
-                          "|---|---|---|---|" + "---|" * len(COLUMNS) + "---|---|"]
+                          "| row | camera | touch | LiDAR | " + " | ".join(COLUMNS) + " | All 95 % CI | PA-MPJPE | All (14) | "
+                          "MPJPE (14) | PA-MPJPE (14) |",
+                          "|---|---|---|---|" + "---|" * len(COLUMNS) + "---|---|---|---|---|"]
                 for r in rows:
                     cells = []
                     for c in COLUMNS:
@@ -287,7 +337,16 @@ def results_markdown(suite: str, results: dict) -> str:
                     ci = r["all_ci"]
                     sens = " | ".join("✓" if x else "" for x in r["sensors"])
                     lines.append(f"| {r['label']} (n={r['n']}) | {sens} | " + " | ".join(cells)
-                                 + f" | [{_f(ci['lo'])}, {_f(ci['hi'])}] | {_f(r['pa_mpjpe_mm'])} |")
+                                 + f" | [{_f(ci['lo'])}, {_f(ci['hi'])}] | {_f(r['pa_mpjpe_mm'])} | "
+                                 f"{_f((r.get('all_paper_metric_ci') or {}).get('mean'))} | "
+                                 f"{_f(r.get('mpjpe_paper_metric_mm'))} | {_f(r.get('pa_mpjpe_paper_metric_mm'))} |")
+            lines += ["", "(14): the paper's metric on the 14 LSP joints (pelvis excluded): the absolute mean "
+                      "('All' on the paper's joints), root-aligned MPJPE and PA-MPJPE (pipeline/evaluation/metrics.py)."]
+            cal = {row: c for row, c in ((results.get("calibration") or {}).get(det) or {}).items() if c}
+            for row, c in cal.items():
+                lines += calibration_lines(c, f"{ROW_LABELS.get(row, row)}, detector: {det} (all groups)")
+            if not cal:
+                lines += calibration_lines(None, f"detector: {det}")
             sc = tab.get("scenario")
             if sc:
                 lines += ["", f"Scenario facts ({det}): {sc['episodes']} episodes; LiDAR: "

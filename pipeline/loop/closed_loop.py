@@ -36,7 +36,7 @@ from pipeline.body.model import BodyModel, BodyParams
 from pipeline.body.surface import vertex_normals
 from pipeline.estimation import fusion
 from pipeline.estimation.distribution import PoseDistribution
-from pipeline.estimation.uncertainty import vertex_sigma
+from pipeline.estimation.uncertainty import forward_samples, positional_variance
 from pipeline.loop import active_measurement as am
 from pipeline.robot import BASE_DOFS
 from pipeline.robot.collision import Obstacles
@@ -81,7 +81,9 @@ class Stage:
     ml:       BodyParams (batch 1), the maximum-likelihood pose
     joints:   (17, 3) evaluation joints of ``ml`` [m], world
     vertices: (V, 3) ML mesh; sigma: (V,) σ_mesh [m²] of the current samples
-    info:     what the step did (chosen view, scores, contacts, scan, timings)"""
+    info:     what the step did (chosen view, scores, contacts, scan, timings)
+    sample_joints (S, 17, 3), sample_vertices (S, V, 3) float32 [m]: the current samples' bodies
+              (the forward σ_mesh is computed from; the evaluation's calibration reads them)"""
 
     name: str
     ml: BodyParams
@@ -90,6 +92,8 @@ class Stage:
     sigma: np.ndarray
     info: dict = dataclasses.field(default_factory=dict)
     seconds: float = 0.0
+    sample_joints: np.ndarray | None = None
+    sample_vertices: np.ndarray | None = None
 
 
 @dataclasses.dataclass
@@ -118,11 +122,13 @@ def _forward(model: BodyModel, params: BodyParams):
 
 def _stage(name, model, dist, info, t0) -> Stage:
     out = _forward(model, dist.ml)
+    samples = forward_samples(model, dist.samples)  # one forward: σ_mesh and the samples' bodies
     return Stage(
         name=name, ml=dist.ml,
         joints=out.joints[0].double().numpy(), vertices=out.vertices[0].double().numpy(),
-        sigma=np.asarray(vertex_sigma(model, dist), dtype=np.float64), info=info,
+        sigma=np.asarray(positional_variance(samples.vertices), dtype=np.float64), info=info,
         seconds=time.perf_counter() - t0,
+        sample_joints=samples.joints.float().numpy(), sample_vertices=samples.vertices.float().numpy(),
     )
 
 

@@ -73,6 +73,7 @@ def test_spearman_on_known_ranks():
     # ties take average ranks: x ranks (1.5, 1.5, 3, 4), y ranks (1, 2, 3, 4)
     rx, ry = np.array([1.5, 1.5, 3, 4]) - 2.5, np.array([1, 2, 3, 4]) - 2.5
     assert cal.spearman([7, 7, 8, 9], [1, 2, 3, 4]) == pytest.approx((rx @ ry) / np.sqrt((rx @ rx) * (ry @ ry)))
+    assert cal.rankdata([3.0, 1.0, 3.0, 2.0]).tolist() == [3.5, 1.0, 3.5, 2.0]
     assert np.isnan(cal.spearman([1, 2], [1, 2])) and np.isnan(cal.spearman([1, 1, 1], [1, 2, 3]))
 
 
