@@ -90,6 +90,20 @@ def test_quick_occlusion_end_to_end(occlusion_quick):
     rec = _case(out, 0)
     assert rec["status"] == "ok" and rec["case"]["view"]["distance_m"] >= 0.4
     assert 0.0 <= rec["image"]["truncation"] <= 1.0
+    # the paper's metric beside ours (14 LSP joints: pelvis, spine and thorax left out), and the
+    # camera-only estimate's calibration, in every case record, the tables, results.md and a figure
+    for row in [rec["rows"]["camera"], *rec["rows"]["AM+SF"].values()]:
+        assert {"mpjpe_paper_mm", "pa_mpjpe_paper_mm", "all_paper_mm"} <= set(row)
+    assert t1[("camera", 0)]["mpjpe_paper_metric_mm"]["n"] == 3
+    assert "| MPJPE (14) | PA-MPJPE (14) |" in md and "### Calibration" in md
+    cal = rec["calibration"]
+    assert cal["num_samples"] == int(OCC_SAMPLES) and len(cal["relative"]["u"]) == 16 and len(cal["absolute"]["u"]) == 17
+    assert cal["min_of_s"]["mode_mpjpe_mm"] == pytest.approx(rec["rows"]["camera"]["mpjpe_mm"])
+    assert cal["min_of_s"]["mpjpe_mm"] <= cal["min_of_s"]["mode_mpjpe_mm"] + 50.0
+    assert 0.0 < cal["relative"]["normal_mode"]["variance_fraction"] < 1.0
+    suite_cal = res["calibration"]["simulated"]["camera"]
+    assert suite_cal["cases"] == 3 and set(suite_cal["relative"]["joints"]["coverage"]) >= {"0.5", "0.8", "0.95"}
+    assert "figures/calibration_simulated.png" in figs
 
 
 def test_quick_occlusion_numbers(occlusion_quick):

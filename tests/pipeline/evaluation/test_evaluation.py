@@ -110,3 +110,65 @@ def test_occlusion_table_and_findings():
     worse = [_occ_record(100.0, {"RM+CS": 99, "RM+SF": 90, "AM+CS": 98, "AM+SF": 95})]
     f2 = {x["claim"]: x["holds"] for x in tables.findings("occlusion", tables.summarise("occlusion", {"d": worse})["tables"])}
     assert not f2["AM beats RM with SF"]
+
+
+def test_paper_metric_columns_and_old_records():
+    """Records written before the paper's metric existed tabulate with "—"; new ones carry it."""
+    old = [_occ_record(100.0 + k, {"RM+CS": 99 + k, "RM+SF": 90 + k, "AM+CS": 98 + k, "AM+SF": 80 + k}) for k in range(3)]
+    s = tables.summarise("occlusion", {"simulated": old})
+    cam = next(r for r in s["tables"]["simulated"]["table1"] if r["method"] == "camera")
+    assert cam["mpjpe_paper_metric_mm"]["n"] == 0 and cam["mpjpe_mm"]["mean"] == pytest.approx(101.0)
+    assert s["calibration"]["simulated"]["camera"] is None
+    assert s["cases"]["simulated"][0]["paper_metric"]["camera"] == [None, None]
+    res = {**s, "settings": {"seed": 0, "quick": True, "num_samples": 16, "detectors": ["simulated"]},
+           "versions": {}, "time": {"cases_total_s": 1.0, "this_run_s": 1.0}}
+    md = tables.results_markdown("occlusion", res)
+    assert "| MPJPE (14) |" in md and "| camera only | 0 | 101.0 [" in md and "| — | — | 92.9 | 62.2 |" in md
+    assert "no case record holds calibration data" in md
+    new = [dict(r) for r in old]
+    for k, r in enumerate(new):
+        r["rows"] = {m: ({n: {**x, "mpjpe_paper_mm": x["mpjpe_mm"] + 10, "pa_mpjpe_paper_mm": 1.0} for n, x in v.items()}
+                         if m != "camera" else {**v, "mpjpe_paper_mm": v["mpjpe_mm"] + 10, "pa_mpjpe_paper_mm": 1.0})
+                     for m, v in r["rows"].items()}
+    s2 = tables.summarise("occlusion", {"simulated": new})
+    cam2 = next(r for r in s2["tables"]["simulated"]["table1"] if r["method"] == "camera")
+    assert cam2["mpjpe_paper_metric_mm"]["mean"] == pytest.approx(111.0) and cam2["mpjpe_paper_metric_mm"]["n"] == 3
+
+
+def test_episode_table_recomputes_the_paper_all_from_per_joint_errors():
+    from pipeline.body import skeleton
+    from pipeline.evaluation.metrics import LSP14_JOINTS
+
+    per_joint = {n: (100.0 if n in LSP14_JOINTS else 1000.0) for n in skeleton.EVAL_JOINT_NAMES}
+    row = {"errors_mm": {c: 1.0 for c in tables.COLUMNS}, "per_joint_mm": per_joint, "mpjpe_mm": 5.0, "pa_mpjpe_mm": 4.0}
+    rec = {"status": "ok", "index": 0, "case": {"group": "standing", "pose": "p", "subject": 0, "start": 0},
+           "rows": {"camera_start": row}, "loop": {"chosen_view": "v", "num_contacts": 0, "legs": {"accepted": 0}}}
+    t = tables.episode_table([rec], "standing")
+    assert t[0]["all_paper_metric_ci"]["mean"] == pytest.approx(100.0)  # the pelvis, spine, thorax left out
+    assert t[0]["mpjpe_paper_metric_mm"] != t[0]["mpjpe_paper_metric_mm"]  # NaN: not recomputable
+    s = tables.summarise("robot", {"simulated": [rec]})
+    assert s["cases"]["simulated"][0]["all_paper_metric"] == {"camera_start": 100.0}
+    assert s["calibration"]["simulated"]["camera_start"] is None
+
+
+def test_stage_calibration_and_the_figure(tmp_path):
+    """A loop stage's samples against the truth, aggregated and drawn."""
+    from pipeline.body import skeleton
+    from pipeline.evaluation.calibration import summarise_calibration
+    from pipeline.evaluation.episodes import stage_calibration
+    from pipeline.evaluation.figures import calibration_figure
+    from pipeline.loop.closed_loop import Stage
+
+    J = len(skeleton.EVAL_JOINT_NAMES)
+    rng = np.random.default_rng(0)
+    recs = []
+    for k in range(12):
+        mode = rng.normal(0.0, 0.3, (J, 3))
+        st = Stage("initial", None, mode, np.zeros((5, 3)), np.zeros(5),
+                   sample_joints=(mode + 0.03 * rng.normal(size=(32, J, 3))).astype(np.float32))
+        recs.append(stage_calibration(st, mode + 0.03 * rng.normal(size=(J, 3))))
+    assert stage_calibration(Stage("x", None, np.zeros((J, 3)), np.zeros((5, 3)), np.zeros(5)), np.zeros((J, 3))) is None
+    s = summarise_calibration(recs)
+    assert 0.6 < s["relative"]["joints"]["z2_mean"] < 1.6
+    path = calibration_figure(tmp_path / "cal.png", {"camera (start view)": s}, recs, "test")
+    assert path.stat().st_size > 10_000
