@@ -126,13 +126,18 @@ def _points(samples: np.ndarray, mode: np.ndarray, gt: np.ndarray) -> dict:
             "z2_mode": err_mode ** 2 / np.maximum(var, _EPS), "u": pit(d, ds), "err_mode": err_mode, "mu": mu}
 
 
-def _normal_stats(samples: np.ndarray, gt: np.ndarray, var3: np.ndarray, normals: np.ndarray) -> dict:
-    """Calibration along unit ``normals`` (V, 3): mean/median z², coverage, variance fraction."""
-    S = samples.shape[0]
-    proj = np.einsum("svk,vk->sv", samples, normals)  # (S, V)
+def _project(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """(..., V, 3) points on (V, 3) normals -> (..., V) (three products: faster than einsum here)."""
+    return points[..., 0] * normals[:, 0] + points[..., 1] * normals[:, 1] + points[..., 2] * normals[:, 2]
+
+
+def _normal_stats(proj: np.ndarray, gt_proj: np.ndarray, var3: np.ndarray, normals: np.ndarray) -> dict:
+    """Calibration along unit ``normals`` (V, 3) from the samples' projections on them (S, V) and
+    the truth's (V,): mean/median z², coverage, variance fraction (of ``var3`` (V,), the 3D σ²)."""
+    S = proj.shape[0]
     mu = proj.mean(0)
     var = (1.0 + 1.0 / S) * ((proj - mu) ** 2).sum(0) / (S - 1)
-    e = np.einsum("vk,vk->v", gt, normals) - mu
+    e = gt_proj - mu
     ok = np.linalg.norm(normals, axis=1) > 0.5  # unused vertices have a zero normal
     z2 = e[ok] ** 2 / np.maximum(var[ok], _EPS)
     ds = np.abs(proj - mu)[:, ok] * np.sqrt((S + 1.0) / (S - 1.0))
@@ -183,6 +188,7 @@ def calibration_record(sample_joints, mode_joints, gt_joints, sample_vertices=No
 
         f = np.asarray(faces)
         normals = {"normal_mode": vertex_normals(mv, f), "normal_true": vertex_normals(gv, f)}
+        proj = {k: (_project(sv, n), _project(gv, n)) for k, n in normals.items()}  # absolute, (S, V) and (V,)
     rec: dict = {"num_samples": int(sj.shape[0]), "levels": list(LEVELS)}
     keep = [i for i in range(J) if i != _ROOT]
     for variant in VARIANTS:
@@ -209,7 +215,10 @@ def calibration_record(sample_joints, mode_joints, gt_joints, sample_vertices=No
             out["vertices"] = {"sigma_rms_mm": 1000.0 * float(np.sqrt(var3.mean())),
                                "error_rms_mm": 1000.0 * float(np.sqrt(((vm - vg) ** 2).sum(-1).mean()))}
             for key, n in normals.items():
-                out[key] = _normal_stats(vs, vg, var3, n)
+                ps, pg = proj[key]
+                if variant == "relative":  # (x - p)·n = x·n - p·n
+                    ps, pg = ps - sj[:, _ROOT] @ n.T, pg - n @ gj[_ROOT]
+                out[key] = _normal_stats(ps, pg, var3, n)
         rec[variant] = out
     rec["min_of_s"] = _min_of_s(sj, gj, mj)
     return _json(rec)
