@@ -148,7 +148,7 @@ def main(argv=None) -> int:
     import torch
 
     from pipeline.body.model import BodyModel
-    from pipeline.evaluation.calibration import calibration_lines
+    from pipeline.evaluation.calibration import calibration_table_lines
     from pipeline.loop.registry import ESTIMATORS, RegistryError
 
     for name in args.estimator:
@@ -174,8 +174,8 @@ def main(argv=None) -> int:
         print(f"## estimator {r['estimator']}: {r['views']} held-out views, S = {r['num_samples']}; mode MPJPE "
               f"{r['mpjpe_mm']:.1f} mm (paper's 14 joints {r['mpjpe_paper_mm']:.1f}); fit {r['fit_s']['mean']:.2f} s "
               f"mean, {r['fit_s']['max']:.2f} s max (loaded shared CPU)")
-        print("\n".join(calibration_lines(r["calibration"], f"estimator {r['estimator']}, held-out synthetic views")))
-        print()
+    print("\n".join(calibration_table_lines({r["estimator"]: r["calibration"] for r in results},
+                                           "held-out synthetic views (benchmarks/calibration.py)")))
     if args.json is not None:
         from pipeline.files import atomic_write_bytes
 

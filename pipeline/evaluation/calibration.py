@@ -288,33 +288,49 @@ def summarise_calibration(records: list[dict | None]) -> dict | None:
     return _json(out)
 
 
-def calibration_lines(cal: dict | None, title: str) -> list[str]:
-    """Markdown: the calibration table of ``summarise_calibration``'s result ("—" when None)."""
+def calibration_lines(cal: dict | None, title: str, label: str | None = None) -> list[str]:
+    """Markdown: the calibration table of one ``summarise_calibration`` result ("—" when None);
+    several estimates in one table: ``calibration_table_lines``."""
+    return calibration_table_lines({label or "estimate": cal}, title)
+
+
+def calibration_table_lines(cals: dict, title: str) -> list[str]:
+    """Markdown: one table for {label: ``summarise_calibration`` result or None}: per estimate and
+    variant, the joints and (with vertices) the normals of the mode's mesh; the min-of-S lines."""
     def f(x, d=2):
         return "—" if x is None or not np.isfinite(x) else f"{x:.{d}f}"
 
-
     lines = ["", f"### Calibration — {title}", ""]
-    if not cal:
+    have = {k: c for k, c in cals.items() if c}
+    if not have:
         return lines + ["— (no case record holds calibration data: written before it existed)"]
-    lines += [f"{cal['cases']} estimates; e²/σ² target 0.7–1.5, Spearman(σ, error) target ≥ 0.6; coverage nominal = "
-              "the level (pipeline/evaluation/calibration.py).", "",
-              "| variant | what | e²/σ² mean | median | per axis | mode's e²/σ² | 50 % | 80 % | 95 % | RMS σ [mm] | "
-              "RMS error [mm] | Spearman per joint (mean) | pooled |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    for variant in VARIANTS:
-        j = cal[variant]["joints"]
-        c = j["coverage"]
-        lines.append(f"| {variant} | joints | {f(j['z2_mean'])} | {f(j['z2_median'])} | {f(j['z2_axis_mean'])} | "
-                     f"{f(j['z2_mode_mean'])} | {f(c['0.5'])} | {f(c['0.8'])} | {f(c['0.95'])} | {f(j['sigma_rms_mm'], 0)} | "
-                     f"{f(j['error_rms_mm'], 0)} | {f(j['spearman_mean'])} | {f(j['spearman_pooled'])} |")
-        for key, label in (("normal_mode", "along the mode's normals"), ("normal_true", "along the true normals")):
-            n = cal[variant].get(key)
+    lines += ["e²/σ² (target 0.7–1.5), coverage (nominal: the level) and Spearman(σ, the mode's error) per joint "
+              "across cases (mean over joints; target ≥ 0.6) and pooled over (case, joint); relative = pelvis-relative "
+              "(the occlusion suite's targets), absolute = world frame; normals: the error and spread along the mode's "
+              "vertex normals, with the normal's share of the variance (pipeline/evaluation/calibration.py).", "",
+              "| estimate | n | variant | what | e²/σ² mean | median | per axis | mode's e²/σ² | 50 % | 80 % | 95 % | "
+              "RMS σ [mm] | RMS error [mm] | Spearman per joint | pooled |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for label, cal in cals.items():
+        if not cal:
+            lines.append(f"| {label} | 0 | | — | | | | | | | | | | | |")
+            continue
+        for variant in VARIANTS:
+            j = cal[variant]["joints"]
+            c = j["coverage"]
+            lines.append(f"| {label} | {cal['cases']} | {variant} | joints | {f(j['z2_mean'])} | {f(j['z2_median'])} | "
+                         f"{f(j['z2_axis_mean'])} | {f(j['z2_mode_mean'])} | {f(c['0.5'])} | {f(c['0.8'])} | {f(c['0.95'])} | "
+                         f"{f(j['sigma_rms_mm'], 0)} | {f(j['error_rms_mm'], 0)} | {f(j['spearman_mean'])} | "
+                         f"{f(j['spearman_pooled'])} |")
+            n = cal[variant].get("normal_mode")
             if n:
                 c = n["coverage"]
-                lines.append(f"| {variant} | {label} (variance share {f(n['variance_fraction'])}) | {f(n['z2_mean'])} | "
-                             f"{f(n['z2_median'])} | | | {f(c['0.5'])} | {f(c['0.8'])} | {f(c['0.95'])} | "
+                lines.append(f"| {label} | {cal['cases']} | {variant} | normals (share {f(n['variance_fraction'])}) | "
+                             f"{f(n['z2_mean'])} | {f(n['z2_median'])} | | | {f(c['0.5'])} | {f(c['0.8'])} | {f(c['0.95'])} | "
                              f"{f(n['sigma_rms_mm'], 0)} | {f(n['error_rms_mm'], 0)} | | |")
-    m = cal["min_of_s"]
-    lines += ["", f"Min-of-S MPJPE {f(m['mpjpe_mm'], 1)} mm against the mode's {f(m['mode_mpjpe_mm'], 1)} "
-              f"(paper's 14 joints: {f(m['mpjpe_paper_mm'], 1)} against {f(m['mode_mpjpe_paper_mm'], 1)})."]
+    lines.append("")
+    for label, cal in have.items():
+        m = cal["min_of_s"]
+        lines.append(f"- {label}: min-of-S MPJPE {f(m['mpjpe_mm'], 1)} mm against the mode's {f(m['mode_mpjpe_mm'], 1)} "
+                     f"(paper's 14 joints: {f(m['mpjpe_paper_mm'], 1)} against {f(m['mode_mpjpe_paper_mm'], 1)})")
     return lines

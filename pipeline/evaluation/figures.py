@@ -117,13 +117,13 @@ def calibration_figure(path, summaries: dict, records: list[dict], title: str, v
         bx.set_xscale("log")
         bx.set_yscale("log")
         bx.legend(fontsize=7, loc="upper left")
-    first = next(iter(summaries.values()), None)
+    first_label, first = next(iter(summaries.items()), (None, None))
     if first:
         j = first[variant]["joints"]
         rho = "—" if j["spearman_mean"] is None else f"{j['spearman_mean']:.2f}"
         pooled = "—" if j["spearman_pooled"] is None else f"{j['spearman_pooled']:.2f}"
-        bx.set_title(f"σ against the mode's error per joint and case (Spearman per joint {rho}, pooled {pooled})",
-                     fontsize=8)
+        bx.set_title(f"{first_label}: σ against the mode's error per joint and case\n"
+                     f"(Spearman per joint across cases {rho}, pooled {pooled})", fontsize=8)
     bx.set_xlabel("predicted σ [mm]")
     bx.set_ylabel("real error of the mode [mm]")
     bx.grid(alpha=0.3, which="both")

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.evaluation.calibration import calibration_lines, summarise_calibration
+from pipeline.evaluation.calibration import calibration_table_lines, summarise_calibration
 from pipeline.evaluation.episodes import ROW_LABELS, ROW_SENSORS, ROWS
 from pipeline.evaluation.occlusion import MEASURED_NS, METHODS
 from pipeline.evaluation.stats import bootstrap_ci, mean_std
@@ -313,8 +313,8 @@ def results_markdown(suite: str, results: dict) -> str:
             for b in tab["by_kind"]:
                 lines.append(f"| {b['group']} | {b['occluder']} | {b['n']} | {100 * b['truncation']:.0f} % | {b['person_found']} | "
                              f"{_f(b['camera_mpjpe_mm'])} | {_f(b['am_sf_mpjpe_mm'])} |")
-            lines += calibration_lines((results.get("calibration") or {}).get(det, {}).get("camera"),
-                                       f"camera-only estimate, detector: {det}")
+            lines += calibration_table_lines({"camera only": ((results.get("calibration") or {}).get(det) or {}).get("camera")},
+                                             f"detector: {det}")
     else:
         for det, tab in t.items():
             for g, rows in tab.items():
@@ -342,11 +342,9 @@ def results_markdown(suite: str, results: dict) -> str:
                                  f"{_f(r.get('mpjpe_paper_metric_mm'))} | {_f(r.get('pa_mpjpe_paper_metric_mm'))} |")
             lines += ["", "(14): the paper's metric on the 14 LSP joints (pelvis excluded): the absolute mean "
                       "('All' on the paper's joints), root-aligned MPJPE and PA-MPJPE (pipeline/evaluation/metrics.py)."]
-            cal = {row: c for row, c in ((results.get("calibration") or {}).get(det) or {}).items() if c}
-            for row, c in cal.items():
-                lines += calibration_lines(c, f"{ROW_LABELS.get(row, row)}, detector: {det} (all groups)")
-            if not cal:
-                lines += calibration_lines(None, f"detector: {det}")
+            cal = ((results.get("calibration") or {}).get(det) or {})
+            lines += calibration_table_lines({ROW_LABELS.get(row, row): c for row, c in cal.items()},
+                                             f"detector: {det}, all groups")
             sc = tab.get("scenario")
             if sc:
                 lines += ["", f"Scenario facts ({det}): {sc['episodes']} episodes; LiDAR: "

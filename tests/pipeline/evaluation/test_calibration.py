@@ -142,8 +142,10 @@ def test_summary_skips_old_records_and_markdown_shows_dashes():
     assert any("—" in x for x in lines)
     s = cal.summarise_calibration([None] + _gaussian_cases(5, 32, 1.0))
     assert s["cases"] == 5
-    md = "\n".join(cal.calibration_lines(s, "simulated"))
-    assert "| relative | joints |" in md and "Min-of-S" in md
+    md = "\n".join(cal.calibration_lines(s, "simulated", "camera only"))
+    assert "| camera only | 5 | relative | joints |" in md and "min-of-S" in md
+    md2 = "\n".join(cal.calibration_table_lines({"a": s, "b": None}, "two"))
+    assert "| a | 5 | absolute | joints |" in md2 and "| b | 0 |" in md2
 
 
 def test_bad_shapes_name_the_input():
