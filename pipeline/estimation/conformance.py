@@ -27,7 +27,7 @@ import torch
 
 from pipeline.body.joint_limits import default_joint_limits
 from pipeline.body.model import BodyModel, BodyParams
-from pipeline.estimation.distribution import PoseDistribution
+from pipeline.estimation.distribution import PoseDistributionBase
 from pipeline.sensing.detections import Detection2D, Evidence
 
 
@@ -50,8 +50,8 @@ def _fail(check: str, msg: str) -> ConformanceError:
 
 
 def _validate(dist, check: str, num_samples: int) -> None:
-    if not isinstance(dist, PoseDistribution):
-        raise _fail(check, f"fit must return a PoseDistribution (got {type(dist).__name__})")
+    if not isinstance(dist, PoseDistributionBase):
+        raise _fail(check, f"fit must return a PoseDistributionBase (got {type(dist).__name__})")
     s, ml = dist.samples, dist.ml
     if not isinstance(s, BodyParams) or s.batch_size != num_samples:
         raise _fail(check, f"samples must be BodyParams of batch {num_samples} (got {getattr(s, 'batch_size', s)})")

@@ -4,13 +4,27 @@ Parameter vectors (``PARAM_DIM`` = 69) are laid out as ``[pose (57, POSE_JOINT_N
 global_orient (3) | transl (3) | phenotype (6)]``; ``params_to_vector`` / ``vector_to_params``
 convert.
 
-The density of :class:`PoseDistribution` is a Gaussian ``N(mean, precision^-1)`` over that vector
-(the camera estimator's Laplace approximation, see docs/estimator.md); ``log_density`` is
-differentiable so sensor fusion can minimise ``-log p(theta, beta | I) + data term`` over samples by
-back-propagation (paper eq. 13-14).
+:class:`PoseDistributionBase` is what every estimator returns and what fusion, sigma_mesh, the
+conformance check and the evaluation read; it assumes no Gaussian:
+
+* ``samples`` (BodyParams, S), ``ml`` (BodyParams, 1: the mode), ``detector``, ``diagnostics``;
+* ``log_density(params) -> (B,)``, differentiable w.r.t. the parameters;
+* ``draw(n, seed) -> BodyParams (n)``, seeded;
+* ``covariance`` (69, 69): the samples' moments unless the density has its own;
+* optionally a latent space (``has_latent``): ``encode(params) -> z (B, D)``, ``decode(z) ->
+  params``, both differentiable, ``latent`` (S, D) the samples' own z, the base density of z a
+  standard normal; sensor fusion then optimises z (``pipeline.estimation.fusion``);
+* ``with_samples(samples, ml, diagnostics, latent=None)``: the same density with other samples
+  (what a fusion update returns).
+
+Two kinds: :class:`GaussianPoseDistribution` (``PoseDistribution`` is the same class, the name
+every caller used so far): ``N(mean, precision^-1)`` over that vector (the camera estimator's
+Laplace approximation, see docs/estimator.md), and the learned estimator's flow distribution
+(``pipeline.estimation.flow_distribution.FlowPoseDistribution``).
 """
 from __future__ import annotations
 
+import abc
 import dataclasses
 import math
 
@@ -50,9 +64,69 @@ def vector_to_params(x: torch.Tensor) -> BodyParams:
     )
 
 
+class PoseDistributionBase(abc.ABC):
+    """The interface of a pose distribution (see the module docstring). Subclasses are dataclasses
+    with at least the fields ``samples``, ``ml``, ``detector`` and ``diagnostics``."""
+
+    samples: BodyParams
+    ml: BodyParams
+    detector: str
+    diagnostics: dict
+
+    @property
+    def num_samples(self) -> int:
+        return self.samples.batch_size
+
+    @abc.abstractmethod
+    def log_density(self, params: BodyParams) -> torch.Tensor:
+        """(B,) log p(params | I), differentiable w.r.t. ``params`` (BodyParams, batch B)."""
+
+    def neg_log_density(self, params: BodyParams) -> torch.Tensor:
+        return -self.log_density(params)
+
+    @abc.abstractmethod
+    def draw(self, n: int, seed: int = 0) -> BodyParams:
+        """``n`` fresh samples (seeded: the same seed gives the same samples)."""
+
+    @abc.abstractmethod
+    def with_samples(self, samples: BodyParams, ml: BodyParams, diagnostics: dict | None = None,
+                     latent: torch.Tensor | None = None, latent_ml: torch.Tensor | None = None) -> "PoseDistributionBase":
+        """The same density with other samples and mode (and, with a latent space, their z: (S, D)
+        and (1, D))."""
+
+    @property
+    def covariance(self) -> torch.Tensor:
+        """(69, 69) float64: the samples' covariance (about their mean, S - 1 in the denominator)."""
+        x = params_to_vector(self.samples).double()
+        d = x - x.mean(0, keepdim=True)
+        return d.T @ d / max(1, x.shape[0] - 1)
+
+    @property
+    def std(self) -> torch.Tensor:
+        """(69,) marginal standard deviations."""
+        return torch.sqrt(torch.diagonal(self.covariance))
+
+    def std_params(self) -> BodyParams:
+        """Marginal standard deviations laid out as BodyParams (batch 1)."""
+        return vector_to_params(self.std[None])
+
+    # the optional latent space (fusion optimises in it where there is one)
+    has_latent: bool = False
+    latent_dim: int | None = None
+    latent: torch.Tensor | None = None  # (S, D) the samples' own latents, where ``has_latent``
+
+    def encode(self, params: BodyParams) -> torch.Tensor:
+        """(B, D) latent z of ``params`` (differentiable); only where ``has_latent``."""
+        raise NotImplementedError(f"{type(self).__name__} has no latent space")
+
+    def decode(self, z: torch.Tensor) -> BodyParams:
+        """BodyParams (B) of latents z (B, D) (differentiable); only where ``has_latent``."""
+        raise NotImplementedError(f"{type(self).__name__} has no latent space")
+
+
 @dataclasses.dataclass
-class PoseDistribution:
-    """p(theta, beta | I) from one image.
+class GaussianPoseDistribution(PoseDistributionBase):
+    """p(theta, beta | I) from one image, a Gaussian over the 69-vector.
 
     samples:      BodyParams, batch S, drawn from the density (pose clamped to the joint limits,
                   phenotype to [0, 1])
@@ -78,22 +152,9 @@ class PoseDistribution:
         self._log_norm = -0.5 * PARAM_DIM * math.log(2 * math.pi) + torch.log(torch.diagonal(self._chol)).sum()
 
     @property
-    def num_samples(self) -> int:
-        return self.samples.batch_size
-
-    @property
     def covariance(self) -> torch.Tensor:
         """(69, 69) covariance = precision^-1."""
         return torch.cholesky_inverse(self._chol)
-
-    @property
-    def std(self) -> torch.Tensor:
-        """(69,) marginal standard deviations."""
-        return torch.sqrt(torch.diagonal(self.covariance))
-
-    def std_params(self) -> BodyParams:
-        """Marginal standard deviations laid out as BodyParams (batch 1)."""
-        return vector_to_params(self.std[None])
 
     def log_density(self, params: BodyParams) -> torch.Tensor:
         """(B,) log N(x; mean, precision^-1) of ``params`` (differentiable w.r.t. them)."""
@@ -102,12 +163,19 @@ class PoseDistribution:
         y = d @ self._chol.to(x.device)  # (B, 69): y_b = L^T d_b, |y|^2 = d^T P d
         return (self._log_norm - 0.5 * (y * y).sum(-1)).to(x.dtype)
 
-    def neg_log_density(self, params: BodyParams) -> torch.Tensor:
-        return -self.log_density(params)
-
     def draw(self, n: int, seed: int = 0, limits=None) -> BodyParams:
         """``n`` fresh samples (seeded; same seed -> same samples), clamped like ``samples``."""
         return sample_gaussian(self.mean, self._chol, n, seed, limits, dtype=self.ml.pose.dtype)
+
+    def with_samples(self, samples: BodyParams, ml: BodyParams, diagnostics: dict | None = None,
+                     latent: torch.Tensor | None = None, latent_ml: torch.Tensor | None = None) -> "GaussianPoseDistribution":
+        """The same Gaussian (mean, precision) with other samples and mode (the latents unused)."""
+        return GaussianPoseDistribution(samples=samples, ml=ml, mean=self.mean, precision=self.precision,
+                                        detector=self.detector,
+                                        diagnostics=dict(self.diagnostics if diagnostics is None else diagnostics))
+
+
+PoseDistribution = GaussianPoseDistribution  # the name the fit estimator and users construct
 
 
 def sample_gaussian(mean: torch.Tensor, chol_precision: torch.Tensor, n: int, seed: int, limits=None, dtype=torch.float32) -> BodyParams:

@@ -62,8 +62,9 @@ import torch
 
 from pipeline.body import skeleton
 from pipeline.body.model import BodyModel, BodyParams, stack_params
-from pipeline.sensing.measurements import SurfacePoints
-from pipeline.estimation.distribution import PARAM_DIM, SLICES, PoseDistribution, params_to_vector, vector_to_params
+from pipeline.sensing.measurements import FreeSpaceCapsule, SurfacePoints
+from pipeline.estimation.distribution import (PARAM_DIM, SLICES, PoseDistribution, PoseDistributionBase,
+                                              params_to_vector, vector_to_params)
 from pipeline.rotations import axis_angle_to_matrix, euler_xyz_to_matrix
 from pipeline.body.surface import DownsampledSurface, downsampled_surface, nearest_vertex, point_to_surface
 
@@ -339,8 +340,10 @@ DATA_TERMS = ("gaussian", "paper")
 PRIORS = ("sample", "density")
 OFFSETS = ("paper", "icp", "none")
 OFFSET_FROM = ("ml", "samples")
+ROBUST = ("none", "geman-mcclure", "cauchy")
+SPACES = ("auto", "params", "latent")
 _CHOICES = {"method": METHODS, "data_term": DATA_TERMS, "prior": PRIORS, "offset": OFFSETS,
-            "offset_from": OFFSET_FROM}
+            "offset_from": OFFSET_FROM, "robust": ROBUST, "space": SPACES}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -382,7 +385,26 @@ class FusionConfig:
     include_ml: True (default): optimise the image ML pose too (density prior, unperturbed points)
                 as one more candidate for ``ml``; False: ``ml`` is the best optimised sample
     clamp_limits: True (default): clamp the optimised poses to the joint limits and the phenotype
-                to [0, 1] before the final objective
+                to [0, 1] before the final objective (the latent path decodes within them)
+    robust:     the data term's loss on the point-to-surface distance d_k (with data_term
+                "gaussian"): "none" (default: d^2 / 2 sigma^2), "geman-mcclure"
+                (d^2 / 2 sigma^2 * c^2 / (c^2 + d^2): bounded by c^2 / 2 sigma^2, a point far from
+                every sample surface stops pulling) or "cauchy" (c^2 / 2 sigma^2 log(1 + d^2 / c^2):
+                grows only logarithmically); both equal the Gaussian term for d << c
+    robust_scale_m: c [m] of the robust loss (a float > 0, default 0.10: a point 10 cm from the
+                surface already pulls only half as hard as the Gaussian term would under
+                Geman-McClure; the samples' real errors are 10-30 cm, so smaller scales also mute
+                genuine measurements)
+    free_space_sigma_m: the free-space term's scale [m] (a float > 0, default 0.01): a kept
+                surface vertex at depth e inside a free-space capsule costs e^2 / 2 sigma^2
+    space:      where the samples are optimised: "auto" (default: the distribution's latent space
+                where it has one, else the Gaussian's whitened parameters), "params" or "latent"
+    latent_free_offset: True (default): in the latent space the global offset is not charged to
+                the density (``free_offset`` for that path only; the paper's code optimises the
+                flow's latent with the translation outside it). Measured on the committed flow, the
+                standing preset's two views, 10 true points: ML joint error 758 -> 143 mm and
+                223 -> 172 mm, against 758 -> 371 and 223 -> 222 with the charged, gated offset
+                (the flow is narrow in depth given the pose, so the gate drops the offset).
     """
 
     alpha: float = 0.01
@@ -399,12 +421,23 @@ class FusionConfig:
     offset_gate: bool = True
     include_ml: bool = True
     clamp_limits: bool = True
+    robust: str = "none"
+    robust_scale_m: float = 0.10
+    free_space_sigma_m: float = 0.01
+    space: str = "auto"
+    latent_free_offset: bool = True
 
     def __post_init__(self):
         for name, allowed in _CHOICES.items():
             value = getattr(self, name)
             if value not in allowed:
                 raise ValueError(f"FusionConfig.{name}: unknown value {value!r}; expected one of {allowed}")
+        for name in ("robust_scale_m", "free_space_sigma_m"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"FusionConfig.{name}: expected a finite float > 0 (got {value!r})")
+        if self.robust != "none" and self.data_term != "gaussian":
+            raise ValueError(f"FusionConfig.robust: {self.robust!r} needs data_term 'gaussian' (got {self.data_term!r})")
 
 
 @dataclasses.dataclass
@@ -479,7 +512,9 @@ class _Objective:
     o_vec:      (69,) float64 the accumulated offset placed in the translation slot (zero unless
                 ``free_offset``): a candidate x is x + o_vec in the image frame
     r0:         1 if row 0 is the ML candidate, else 0
-    data_term, alpha: see :class:`FusionConfig`
+    data_term, alpha, robust, robust_scale: see :class:`FusionConfig`
+    free_space: (C, 7) float64 capsules [start (3), end (3), radius] or None
+    free_space_sigma: the free-space term's scale [m]
     """
 
     fwd: SurfaceForward
@@ -492,16 +527,70 @@ class _Objective:
     r0: int
     data_term: str
     alpha: float
+    robust: str = "none"
+    robust_scale: float = 0.10
+    free_space: torch.Tensor | None = None
+    free_space_sigma: float = 0.01
 
 
-def _data_cost(d: torch.Tensor, sigma: torch.Tensor, data_term: str, alpha: float) -> torch.Tensor:
+def _data_cost(d: torch.Tensor, sigma: torch.Tensor, data_term: str, alpha: float, robust: str = "none",
+               scale: float = 0.10) -> torch.Tensor:
     """Data term of each candidate: distances d (R, K) [m] -> (R,) float64.
 
-    "gaussian": sum_k d_k^2 / (2 sigma_k^2), sigma (K,); "paper": alpha / K sum_k d_k."""
+    "gaussian": sum_k d_k^2 / (2 sigma_k^2), sigma (K,), or with ``robust`` (scale c [m])
+    "geman-mcclure": sum_k d_k^2 / (2 sigma_k^2) c^2 / (c^2 + d_k^2), "cauchy":
+    sum_k c^2 / (2 sigma_k^2) log(1 + d_k^2 / c^2); "paper": alpha / K sum_k d_k."""
     d = d.double()
     if data_term == "gaussian":
-        return (0.5 * d**2 / sigma[None] ** 2).sum(-1)
+        if robust == "none":
+            return (0.5 * d**2 / sigma[None] ** 2).sum(-1)
+        c2 = float(scale) ** 2
+        if robust == "geman-mcclure":
+            return (0.5 * d**2 / sigma[None] ** 2 * (c2 / (c2 + d**2))).sum(-1)
+        return (0.5 * c2 / sigma[None] ** 2 * torch.log1p(d**2 / c2)).sum(-1)
     return alpha / max(d.shape[-1], 1) * d.sum(-1)
+
+
+def capsule_tensor(capsules) -> torch.Tensor | None:
+    """(C, 7) float64 [start, end, radius] of FreeSpaceCapsules (None for none)."""
+    caps = list(capsules or [])
+    if not caps:
+        return None
+    rows = []
+    for i, c in enumerate(caps):
+        if not isinstance(c, FreeSpaceCapsule):
+            raise TypeError(f"fuse: free_space[{i}] must be a FreeSpaceCapsule (got {type(c).__name__})")
+        rows.append(np.r_[c.start, c.end, c.radius])
+    return torch.as_tensor(np.stack(rows), dtype=torch.float64)
+
+
+def free_space_cost(verts: torch.Tensor, capsules: torch.Tensor, sigma: float) -> torch.Tensor:
+    """The free-space term of each candidate: kept vertices verts (R, n, 3) [m], capsules (C, 7)
+    -> (R,) float64 sum over vertices and capsules of e^2 / (2 sigma^2), e = max(0, radius -
+    distance to the capsule's axis segment) the vertex's depth inside the capsule."""
+    v = verts.double()
+    a, b, r = capsules[:, 0:3], capsules[:, 3:6], capsules[:, 6]
+    ab = b - a  # (C, 3)
+    L2 = (ab * ab).sum(-1).clamp_min(1e-18)
+    rel = v[:, None] - a[None, :, None]  # (R, C, n, 3)
+    t = ((rel * ab[None, :, None]).sum(-1) / L2[None, :, None]).clamp(0.0, 1.0)  # (R, C, n)
+    dist = torch.sqrt(((rel - t[..., None] * ab[None, :, None]) ** 2).sum(-1) + 1e-18)
+    e = torch.relu(r[None, :, None] - dist)
+    return (0.5 * e**2 / float(sigma) ** 2).sum((1, 2))
+
+
+def _surface_cost(obj: "_Objective", verts: torch.Tensor, pts_rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Data term (+ the free-space term) of posed kept vertices verts (R, n, 3) against pts_rows
+    (R, K, 3). -> (cost (R,) float64, distances d (R, K) float32 [m])."""
+    if pts_rows.shape[1]:
+        d, _ = point_to_surface(verts, pts_rows, obj.surface)
+        cost = _data_cost(d, obj.sigma, obj.data_term, obj.alpha, obj.robust, obj.robust_scale)
+    else:
+        d = torch.zeros(verts.shape[0], 0, dtype=verts.dtype)
+        cost = torch.zeros(verts.shape[0], dtype=torch.float64)
+    if obj.free_space is not None:
+        cost = cost + free_space_cost(verts, obj.free_space, obj.free_space_sigma)
+    return cost, d
 
 
 def _mahalanobis(x: torch.Tensor, mean: torch.Tensor, chol: torch.Tensor) -> torch.Tensor:
@@ -527,8 +616,11 @@ def _candidate_costs(obj: _Objective, x: torch.Tensor, pts_rows: torch.Tensor, s
     if state is None:
         state = obj.fwd.rest_state(p.phenotype.clamp(0.0, 1.0))
     verts = obj.fwd.vertices(state, p.pose, p.global_orient, p.transl)
-    d, _ = point_to_surface(verts, pts_rows, obj.surface)
-    data = _data_cost(d, obj.sigma, obj.data_term, obj.alpha)
+    if obj.robust == "none" and obj.free_space is None:  # the original path, bit for bit
+        d, _ = point_to_surface(verts, pts_rows, obj.surface)
+        data = _data_cost(d, obj.sigma, obj.data_term, obj.alpha)
+    else:
+        data, d = _surface_cost(obj, verts, pts_rows)
     dens = _mahalanobis(x + obj.o_vec, obj.mean, obj.chol)
     if prior == "sample":  # each sample anchored at its image-density draw (image frame)
         y = (x[obj.r0 :] + obj.o_vec - obj.anchor) @ obj.chol
@@ -708,20 +800,36 @@ def _diagnostics(cfg: FusionConfig, K: int, S: int, d_before: float, gated: torc
     }
 
 
+def _uses_latent(dist: PoseDistributionBase, cfg: FusionConfig) -> bool:
+    """Whether :func:`fuse` optimises ``dist`` in its latent space (``cfg.space``); a clear error
+    for a distribution that has neither the space asked for nor a Gaussian precision."""
+    has_latent = bool(getattr(dist, "has_latent", False))
+    if cfg.space == "latent" and not has_latent:
+        raise ValueError(f"FusionConfig.space: 'latent' but {type(dist).__name__} has no latent space")
+    latent = has_latent and cfg.space != "params"
+    if not latent and getattr(dist, "precision", None) is None:
+        raise TypeError(f"fuse: {type(dist).__name__} has neither a latent space (encode/decode) nor a Gaussian "
+                        f"precision; fusion needs one of them")
+    return latent
+
+
 def fuse(
     model: BodyModel,
-    dist: PoseDistribution,
+    dist: PoseDistributionBase,
     measurements: SurfacePoints,
     config: FusionConfig = FusionConfig(),
     *,
     seed: int = 0,
     surface: DownsampledSurface | None = None,
+    free_space=None,
 ) -> FusionResult:
     """Fuse surface measurements into ``dist`` (paper Sec. "Sensor Fusion"); see the module docstring.
 
-    config:  the settings (:class:`FusionConfig`; the defaults are the pipeline's)
-    seed:    measurement-noise draws of the samples (deterministic)
-    surface: the down-sampled surface (default: :func:`pipeline.body.surface.downsampled_surface`)
+    config:     the settings (:class:`FusionConfig`; the defaults are the pipeline's)
+    seed:       measurement-noise draws of the samples (deterministic)
+    surface:    the down-sampled surface (default: :func:`pipeline.body.surface.downsampled_surface`)
+    free_space: FreeSpaceCapsules (e.g. touches that met nothing): sample surfaces crossing them are
+                penalised (:func:`free_space_cost`); with none, the result is that of no argument
     """
     cfg = config
     t_start = time.perf_counter()
@@ -731,9 +839,15 @@ def fuse(
     K, S = len(measurements), dist.num_samples
     pts = _as_points(measurements, torch.float32)  # (K, 3)
     sig = _measurement_sigmas(measurements, cfg.sigma_floor_m)  # (K,)
-    anchor, o_prev = _fusion_state(dist)
-    chol = torch.linalg.cholesky(dist.precision)  # (69, 69); before the early return: raises for any method
-    if cfg.method == "cs" or K == 0:
+    caps = capsule_tensor(free_space)
+    latent = _uses_latent(dist, cfg)
+    if latent:  # the distribution's own decode carries any earlier offset (its frame's)
+        anchor, o_prev = _latent_fusion_state(dist), torch.zeros(3, dtype=torch.float64)
+        chol = None
+    else:
+        anchor, o_prev = _fusion_state(dist)
+        chol = torch.linalg.cholesky(dist.precision)  # (69, 69); before the early return: raises for any method
+    if cfg.method == "cs" or (K == 0 and caps is None):
         return _unoptimised_result(model, dist, measurements, cfg.method, surface, t_start)
 
     X0, r0 = _candidates(dist, cfg.include_ml)  # (R, 69): [ml, samples]
@@ -743,15 +857,25 @@ def fuse(
     timings["rest"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    t_off = _update_offset(cfg, fwd, surface, dist, V0, r0, pts, sig, o_prev)
+    t_off = (_update_offset(cfg, fwd, surface, dist, V0, r0, pts, sig, o_prev) if K
+             else torch.zeros(3, dtype=torch.float64))
     timings["offset"] = time.perf_counter() - t
-    o_total = o_prev + t_off if cfg.free_offset else torch.zeros(3, dtype=torch.float64)
+    free_offset = cfg.free_offset or (latent and cfg.latent_free_offset)
+    o_total = o_prev + t_off if free_offset else torch.zeros(3, dtype=torch.float64)
     o_vec = torch.zeros(PARAM_DIM, dtype=torch.float64)
     o_vec[SLICES["transl"]] = o_total
-    obj = _Objective(fwd, surface, sig, dist.mean, chol, anchor, o_vec, r0, cfg.data_term, cfg.alpha)
+    if latent:
+        obj = _Objective(fwd, surface, sig, None, None, anchor, o_vec, r0, cfg.data_term, cfg.alpha,
+                         cfg.robust, cfg.robust_scale_m, caps, cfg.free_space_sigma_m)
+    else:
+        obj = _Objective(fwd, surface, sig, dist.mean, chol, anchor, o_vec, r0, cfg.data_term, cfg.alpha,
+                         cfg.robust, cfg.robust_scale_m, caps, cfg.free_space_sigma_m)
     with torch.no_grad():
-        d_before = point_to_surface(V0[r0:], pts, surface)[0].double().mean().item()
+        d_before = point_to_surface(V0[r0:], pts, surface)[0].double().mean().item() if K else float("nan")
     pts_rows = _measurement_rows(pts, R, r0, sig, cfg.prior == "sample" and cfg.perturb, seed)
+    if latent:
+        return _fuse_latent(obj, dist, cfg, X0, state, t_off, pts, pts_rows, S, d_before, o_total, free_offset,
+                            timings, t_start)
     fixed_state = None if cfg.optimise_phenotype else state  # None: recomputed from the phenotype
     X0s, gated = _starting_points(obj, X0, t_off, pts_rows, fixed_state, cfg)
 
@@ -796,9 +920,146 @@ def posterior_after(dist: PoseDistribution, result: FusionResult) -> PoseDistrib
     if "anchor" in result.diagnostics:
         diag["fusion_state"] = {"anchor": result.diagnostics["anchor"],
                                 "t_offset_total": result.diagnostics["t_offset_total"]}
-    return PoseDistribution(
-        samples=result.samples, ml=result.ml, mean=dist.mean, precision=dist.precision,
-        detector=dist.detector, diagnostics=diag,
+    if "latent_anchor" in result.diagnostics:  # the flow's frame takes the update's free offset
+        diag["fusion_state"] = {"latent_anchor": result.diagnostics["latent_anchor"],
+                                "t_offset_total": result.diagnostics["t_offset_total"]}
+        return dist.with_samples(result.samples, result.ml, diag, latent=result.diagnostics["latent"],
+                                 latent_ml=result.diagnostics["latent_ml"], offset=result.diagnostics["latent_offset"])
+    return dist.with_samples(result.samples, result.ml, diag)
+
+
+# ----------------------------------------------------------------------------------------------
+# fusion in a latent space (a distribution with encode/decode, e.g. the learned estimator's flow)
+
+
+def _latent_fusion_state(dist) -> torch.Tensor:
+    """Anchor latents (S, D): the image distribution's own z, from an earlier fusion, or the
+    samples' latents."""
+    st = dist.diagnostics.get("fusion_state") if dist.diagnostics else None
+    if st is not None and "latent_anchor" in st and st["latent_anchor"].shape[0] == dist.num_samples:
+        return st["latent_anchor"].double()
+    return dist.latent.double()
+
+
+def _latent_costs(obj: _Objective, dist, z: torch.Tensor, pts_rows: torch.Tensor, state: dict | None,
+                  phen: torch.Tensor | None, prior: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Objective of every candidate in the latent space (differentiable w.r.t. z).
+
+    z:        (R, D) float64 latents (of the image-frame parameters)
+    pts_rows: (R, K, 3) each candidate's measurement points
+    state:    rest state of the held phenotypes ``phen`` (R, 6), or None (phenotype optimised: the
+              decoded phenotype, rest state recomputed)
+    prior:    "density" (1/2 |z|^2 = -log N(z; 0, I) up to its constant, for all) or "sample"
+              (rows r0: 1/2 |z - anchor|^2, their own image draw; row 0, the ML candidate, 1/2 |z|^2)
+    -> (cost (R,) float64, distances d (R, K) [m], candidates X (R, 69) float64 in the fusion frame)
+    """
+    p = dist.decode(z)
+    x = params_to_vector(p).double() - obj.o_vec
+    if phen is not None:
+        x = torch.cat([x[:, : SLICES["phenotype"].start], phen], 1)
+    q = vector_to_params(x)
+    if state is None:
+        state = obj.fwd.rest_state(q.phenotype.clamp(0.0, 1.0))
+    verts = obj.fwd.vertices(state, q.pose, q.global_orient, q.transl)
+    data, d = _surface_cost(obj, verts, pts_rows)
+    dens = 0.5 * (z * z).sum(-1)
+    if prior == "sample":
+        y = z[obj.r0 :] - obj.anchor
+        pr = torch.cat([dens[: obj.r0], 0.5 * (y * y).sum(-1)])
+    else:
+        pr = dens
+    return pr + data, d, x
+
+
+def _fuse_latent(obj: _Objective, dist, cfg: FusionConfig, X0: torch.Tensor, state: dict, t_off: torch.Tensor,
+                 pts: torch.Tensor, pts_rows: torch.Tensor, S: int, d_before: float, o_total: torch.Tensor,
+                 free_offset: bool, timings: dict, t_start: float) -> FusionResult:
+    """:func:`fuse` for a distribution with a latent space: each candidate's latent z is optimised
+    under -log N(z; 0, I) (the ML candidate) or 1/2 |z - z_s|^2 (sample s, anchored at its own
+    image draw: randomise-then-optimise, as ``prior="sample"`` in parameter space) + the data term
+    (+ the free-space term). The start: the candidates' own z (the ML candidate: the stored mode's,
+    z = 0 for the flow's own mode), shifted by the global offset: by default (``latent_free_offset``)
+    the offset is not charged to the density, the candidates being decode(z) - o (the paper's
+    behaviour); otherwise as in parameter space (z of the shifted parameters, at the candidate's
+    own fibre, gated by the starting objective). L-BFGS directly on z (the base space is already
+    white); a candidate whose objective ends above its start keeps its start. Poses decode within
+    the joint limits."""
+    r0 = obj.r0
+    latent_ml = getattr(dist, "latent_ml", None)
+    zml = torch.zeros(1, dist.latent_dim, dtype=torch.float64) if latent_ml is None else latent_ml.double()
+    Z0 = torch.cat([zml, dist.latent.double()], 0) if r0 else dist.latent.double()
+    phen = None if cfg.optimise_phenotype else X0[:, SLICES["phenotype"]]
+    fixed_state = None if cfg.optimise_phenotype else state
+    with torch.no_grad():
+        Xd = params_to_vector(dist.decode(Z0)).double()  # the candidates, float64 (image frame)
+        gated = None
+        Zs = Z0
+        if cfg.offset != "none" and not free_offset and bool(t_off.abs().sum() > 0):
+            Xs = Xd.clone()
+            Xs[:, SLICES["transl"]] -= t_off
+            Zshift = dist.encode(vector_to_params(Xs + obj.o_vec), like=Z0)
+            if cfg.offset_gate:
+                c_shift, _, _ = _latent_costs(obj, dist, Zshift, pts_rows, fixed_state, phen, cfg.prior)
+                c_keep, _, _ = _latent_costs(obj, dist, Z0, pts_rows, fixed_state, phen, cfg.prior)
+                gated = c_shift <= c_keep
+                Zs = torch.where(gated[:, None], Zshift, Z0)
+            else:
+                Zs = Zshift
+
+    t = time.perf_counter()
+    z = Zs.clone().requires_grad_(True)
+    evaluations = 0
+    if cfg.method == "sf" and cfg.iters > 0:
+        opt = torch.optim.LBFGS([z], lr=1.0, max_iter=int(cfg.iters), history_size=10, line_search_fn="strong_wolfe",
+                                tolerance_grad=1e-6, tolerance_change=1e-10)
+
+        def closure():  # the zero-argument callable torch.optim.LBFGS.step needs
+            nonlocal evaluations
+            evaluations += 1
+            opt.zero_grad()
+            cost, _, _ = _latent_costs(obj, dist, z, pts_rows, fixed_state, phen, cfg.prior)
+            total = cost.sum()
+            total.backward()
+            return total
+
+        opt.step(closure)
+    timings["optimise"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    z = z.detach()
+    with torch.no_grad():
+        # a candidate whose optimised objective is not finite or above its start keeps its start
+        # (the candidates' objectives are separate; L-BFGS steps on their sum)
+        c_end, _, _ = _latent_costs(obj, dist, z, pts_rows, fixed_state, phen, cfg.prior)
+        c_start, _, _ = _latent_costs(obj, dist, Zs, pts_rows, fixed_state, phen, cfg.prior)
+        reverted = ~(torch.isfinite(c_end) & (c_end <= c_start))
+        z = torch.where(reverted[:, None], Zs, z)
+        post, d_after, X = _latent_costs(obj, dist, z, pts[None].expand(z.shape[0], -1, -1), fixed_state, phen,
+                                         "density")
+        # with the phenotype held, the returned phenotype is the held one and z the optimised latent;
+        # the decoded phenotype of z drifts from it (the flow is very narrow in the phenotype, so
+        # re-encoding the held phenotype would move z far): the drift is reported
+        drift = (params_to_vector(dist.decode(z)).double()[:, SLICES["phenotype"]] - X[:, SLICES["phenotype"]]).abs().max()
+    best = int(torch.argmin(post))
+    timings["final"] = time.perf_counter() - t
+    timings["total"] = time.perf_counter() - t_start
+    dtype = dist.samples.pose.dtype
+    diag = _diagnostics(cfg, len(pts), S, d_before, gated, d_after, r0, o_total, obj.anchor)
+    del diag["anchor"]
+    diag.update({"space": "latent", "latent_anchor": obj.anchor, "latent": z[r0:], "latent_ml": z[best : best + 1],
+                 "latent_offset": o_total,
+                 "free_space": 0 if obj.free_space is None else int(obj.free_space.shape[0]),
+                 "reverted": int(reverted.sum()), "phenotype_drift": float(drift)})
+    return FusionResult(
+        samples=vector_to_params(X[r0:]).to(dtype),
+        ml=vector_to_params(X[best : best + 1]).to(dtype),
+        t_offset=t_off,
+        loss=post[r0:].double(),
+        ml_loss=float(post[best]),
+        ml_source="ml" if (r0 and best == 0) else f"sample {best - r0}",
+        timings=timings,
+        iterations=evaluations,
+        diagnostics=diag,
     )
 
 

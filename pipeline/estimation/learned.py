@@ -9,9 +9,10 @@ the mode (z = 0) in the camera frame and puts them in the world with the known c
 Several views (the start view and the chosen view): the flow reads one view; the views are then
 used together by refining the flow's mode with the camera estimator's fit over all views
 (``refine_views``), whose Laplace posterior is returned, its samples the flow's where one view is
-given. The returned :class:`PoseDistribution` keeps the flow's samples and mode; its Gaussian
-density (the one fusion reads today) is the samples' moments in parameter space (a moment match,
-not the flow's density: a stated approximation until fusion optimises in the flow's latent space).
+given. With one view the returned distribution is the flow's own
+(:class:`~pipeline.estimation.flow_distribution.FlowPoseDistribution`, built by
+:class:`FlowDistributionBuilder`): its density is the flow's, carried to world BodyParams by the
+change of variables, and its latent space the flow's base space, where fusion optimises.
 """
 from __future__ import annotations
 
@@ -23,14 +24,13 @@ import torch
 
 from pipeline.body.model import BodyModel, BodyParams
 from pipeline.body.joint_limits import default_joint_limits
-from pipeline.estimation.distribution import PARAM_DIM, PoseDistribution, params_to_vector
+from pipeline.estimation.distribution import PoseDistributionBase
 from pipeline.estimation.flow import ConditionalFlow, TargetCodec, camera_attitude, features
 from pipeline.paths import ASSETS_DIR
 from pipeline.rotations import axis_angle_to_matrix, matrix_to_axis_angle_stable
 from pipeline.sensing.detections import Evidence
 
 DEFAULT_WEIGHTS = ASSETS_DIR / "estimators" / "learned-simulated.pt"
-COVARIANCE_FLOOR = 1e-4   # added to the sample covariance's diagonal (rad², m²) before inverting
 
 
 def evidence_features(ev: Evidence) -> torch.Tensor:
@@ -55,8 +55,25 @@ def to_world(params_cam: BodyParams, world_from_camera: np.ndarray) -> BodyParam
     return BodyParams(params_cam.pose.float(), matrix_to_axis_angle_stable(R), t, params_cam.phenotype.float())
 
 
+class FlowDistributionBuilder:
+    """Builds the returned distribution of one view from the flow: a float64 copy of the flow made
+    once, S samples and the mode decoded through ``flow_distribution`` (the flow's density and
+    latent space; ``pipeline.estimation.flow_distribution``)."""
+
+    def __init__(self, flow: ConditionalFlow):
+        from pipeline.estimation.flow_distribution import float64_flow
+
+        self.flow64 = float64_flow(flow)
+
+    def __call__(self, ev: Evidence, num_samples: int, seed: int, diagnostics: dict | None = None):
+        from pipeline.estimation.flow_distribution import flow_distribution
+
+        return flow_distribution(self.flow64, evidence_features(ev), ev.camera.world_from_camera, num_samples, seed,
+                                 ev.detection.detector, diagnostics)
+
+
 class LearnedEstimator:
-    """``fit(evidence or [evidence, ...], *, init, support_hint, num_samples, seed)`` -> PoseDistribution."""
+    """``fit(evidence or [evidence, ...], *, init, support_hint, num_samples, seed)`` -> PoseDistributionBase."""
 
     name = "learned"
 
@@ -72,6 +89,7 @@ class LearnedEstimator:
         self.codec = TargetCodec()
         self.limits = default_joint_limits()
         self.refine_views = refine_views  # a CameraEstimator (or None: the flow's samples only)
+        self._build = None  # FlowDistributionBuilder, made on first use
 
     @torch.no_grad()
     def _flow_params(self, ev: Evidence, num_samples: int, seed: int) -> tuple[BodyParams, BodyParams]:
@@ -87,19 +105,20 @@ class LearnedEstimator:
         return samples, ml
 
     def fit(self, evidence: Evidence | Sequence[Evidence], *, init: BodyParams | None = None,
-            support_hint: str | None = None, num_samples: int = 64, seed: int = 0) -> PoseDistribution:
+            support_hint: str | None = None, num_samples: int = 64, seed: int = 0) -> PoseDistributionBase:
         evs = [evidence] if isinstance(evidence, Evidence) else list(evidence)
-        samples, ml = self._flow_params(evs[0], num_samples, seed)
+        flow_dist = self._flow_distribution(evs[0], num_samples, seed)
+        samples, ml = flow_dist.samples, flow_dist.ml
         if self.refine_views is not None and len(evs) > 1:
             dist = self.refine_views.fit(evs, init=ml if init is None else init, support_hint=support_hint,
                                          num_samples=num_samples, seed=seed)
             dist.diagnostics["estimator"] = "learned+refined"
             return dist
-        x = params_to_vector(samples).double()
-        mean = params_to_vector(ml).double()[0]
-        d = x - mean
-        cov = d.T @ d / max(1, len(x) - 1) + COVARIANCE_FLOOR * torch.eye(PARAM_DIM, dtype=torch.float64)
-        det = evs[0].detection
-        return PoseDistribution(samples=samples, ml=ml, mean=mean, precision=torch.linalg.inv(cov),
-                                detector=det.detector,
-                                diagnostics={"estimator": "learned", "person_found": bool(det.person_found)})
+        return flow_dist
+
+    def _flow_distribution(self, ev: Evidence, num_samples: int, seed: int) -> PoseDistributionBase:
+        """The flow's distribution of one view (:class:`FlowDistributionBuilder`)."""
+        if self._build is None:
+            self._build = FlowDistributionBuilder(self.flow)
+        return self._build(ev, num_samples, seed, {"estimator": "learned",
+                                                   "person_found": bool(ev.detection.person_found)})

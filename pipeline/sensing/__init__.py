@@ -6,7 +6,7 @@ from pipeline import exports_of, lazy_exports
 
 __getattr__, __dir__, __all__ = lazy_exports(__name__, exports_of({
     "world": "World Observation protocol_members",
-    "measurements": "LidarScan TouchContact SurfacePoints surface_points",
+    "measurements": "LidarScan TouchContact SurfacePoints surface_points FreeSpaceCapsule",
     "detections": "Detection2D Detector Evidence NUM_KEYPOINTS",
     "simulated_detector": "SimulatedDetector simulated_silhouette simulated_occluders observation_evidence",
     "blazepose": "BlazePoseDetector mediapipe_available",

@@ -241,3 +241,38 @@ def surface_points(
     if not pts:
         return SurfacePoints(np.zeros((0, 3)), np.zeros(0, "<U8"), np.zeros(0))
     return SurfacePoints(np.concatenate(pts), np.array(src, dtype="<U8"), np.concatenate(sig))
+
+
+@dataclasses.dataclass(frozen=True)
+class FreeSpaceCapsule:
+    """A swept volume known to be free of the person (a touch that met nothing: the palm's path).
+
+    start, end: (3,) world points [m], the axis of the sweep (start may equal end: a sphere)
+    radius:     [m] > 0, half the swept width (the HSR palm ~0.04)
+
+    Fusion (``pipeline.estimation.fusion.fuse(..., free_space=[...])``) penalises sample surfaces
+    that cross it.
+    """
+
+    start: np.ndarray
+    end: np.ndarray
+    radius: float
+
+    def __post_init__(self):
+        for name in ("start", "end"):
+            v = _f64(getattr(self, name))
+            if v.shape != (3,) or not np.isfinite(v).all():
+                raise ValueError(f"FreeSpaceCapsule.{name}: expected a finite (3,) point [m] (got {getattr(self, name)!r})")
+            object.__setattr__(self, name, v)
+        r = float(self.radius)
+        if not (math.isfinite(r) and r > 0):
+            raise ValueError(f"FreeSpaceCapsule.radius: expected a finite radius > 0 [m] (got {self.radius!r})")
+        object.__setattr__(self, "radius", r)
+
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        """(N,) signed distance [m] of points (N, 3) to the capsule's surface (< 0 inside)."""
+        p = _f64(points).reshape(-1, 3)
+        ab = self.end - self.start
+        L2 = float(ab @ ab)
+        t = np.zeros(len(p)) if L2 == 0 else np.clip((p - self.start) @ ab / L2, 0.0, 1.0)
+        return np.linalg.norm(p - (self.start + t[:, None] * ab), axis=-1) - self.radius
