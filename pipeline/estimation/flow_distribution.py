@@ -270,16 +270,22 @@ def float64_flow(flow: ConditionalFlow) -> ConditionalFlow:
 
 @torch.no_grad()
 def flow_distribution(flow64: ConditionalFlow, features: torch.Tensor, world_from_camera, num_samples: int,
-                      seed: int, detector: str, diagnostics: dict | None = None) -> FlowPoseDistribution:
+                      seed: int, detector: str, diagnostics: dict | None = None, samples: BodyParams | None = None,
+                      ml: BodyParams | None = None) -> FlowPoseDistribution:
     """The flow distribution of one view: S samples (z from ``torch.Generator(seed)``) and the mode
     (z = 0), decoded in float64 and kept in float32 like every other distribution's samples.
 
-    flow64: from :func:`float64_flow`; features (1, 71); world_from_camera (4, 4)."""
+    flow64: from :func:`float64_flow`; features (1, 71); world_from_camera (4, 4); ``samples`` and
+    ``ml``, if given, are the same draws decoded otherwise (the learned estimator passes its float32
+    codec path's, so that what it returns does not move by a float32 rounding): they must equal
+    decode(latent) and decode(0) to float32 rounding."""
     feats = features.to(_DT).reshape(1, -1)
     frame = WorldTargets.of(world_from_camera)
     z = _base_draw(num_samples, seed)
     nf = flow64.distribution(feats)
-    samples = frame.to_params(nf.transform.inv(z)).to(torch.float32)
-    ml = frame.to_params(nf.transform.inv(torch.zeros(1, TARGET_DIM, dtype=_DT))).to(torch.float32)
+    if samples is None:
+        samples = frame.to_params(nf.transform.inv(z)).to(torch.float32)
+    if ml is None:
+        ml = frame.to_params(nf.transform.inv(torch.zeros(1, TARGET_DIM, dtype=_DT))).to(torch.float32)
     return FlowPoseDistribution(samples=samples, ml=ml, detector=detector, flow=flow64, features=feats, frame=frame,
                                 latent=z, diagnostics=dict(diagnostics or {}))

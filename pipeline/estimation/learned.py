@@ -65,11 +65,12 @@ class FlowDistributionBuilder:
 
         self.flow64 = float64_flow(flow)
 
-    def __call__(self, ev: Evidence, num_samples: int, seed: int, diagnostics: dict | None = None):
+    def __call__(self, ev: Evidence, num_samples: int, seed: int, diagnostics: dict | None = None,
+                 samples: BodyParams | None = None, ml: BodyParams | None = None):
         from pipeline.estimation.flow_distribution import flow_distribution
 
         return flow_distribution(self.flow64, evidence_features(ev), ev.camera.world_from_camera, num_samples, seed,
-                                 ev.detection.detector, diagnostics)
+                                 ev.detection.detector, diagnostics, samples=samples, ml=ml)
 
 
 class LearnedEstimator:
@@ -120,5 +121,7 @@ class LearnedEstimator:
         """The flow's distribution of one view (:class:`FlowDistributionBuilder`)."""
         if self._build is None:
             self._build = FlowDistributionBuilder(self.flow)
+        samples, ml = self._flow_params(ev, num_samples, seed)  # the float32 codec path's (unchanged numbers)
         return self._build(ev, num_samples, seed, {"estimator": "learned",
-                                                   "person_found": bool(ev.detection.person_found)})
+                                                   "person_found": bool(ev.detection.person_found)},
+                           samples=samples, ml=ml)

@@ -60,10 +60,10 @@ def test_the_learned_estimator_returns_the_flows_distribution(dist, estimator, s
     y, ladj = nf.transform.inv.call_and_ladj(dist.latent)
     base = -0.5 * (dist.latent**2).sum(-1) - 0.5 * TARGET_DIM * np.log(2 * np.pi)
     assert (nf.log_prob(y) - (base - ladj)).abs().max() < 1e-8
-    # a fresh draw with the same seed gives the samples
+    # a fresh draw with the same seed gives the samples (decoded in float64)
     d2 = dist.draw(S, seed=0)
     for a, b in zip(d2.tensors(), dist.samples.tensors()):
-        assert torch.equal(a, b)
+        assert (a - b).abs().max() < 2e-5
 
 
 def test_latent_round_trips(dist):
@@ -73,9 +73,9 @@ def test_latent_round_trips(dist):
     q = dist.decode(z)
     for a, b in zip(p.tensors(), q.tensors()):
         assert (a - b).abs().max() < 1e-9
-    # the samples are the decoded latents (float32)
+    # the samples are the decoded latents (to float32 rounding)
     for a, b in zip(p.tensors(), dist.samples.tensors()):
-        assert (a.float() - b).abs().max() < 1e-6
+        assert (a.float() - b).abs().max() < 2e-5
     # differentiable both ways
     zz = dist.latent[:2].clone().requires_grad_(True)
     pp = dist.decode(zz)
