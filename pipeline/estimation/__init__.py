@@ -7,7 +7,7 @@ from pipeline import exports_of, lazy_exports
 __getattr__, __dir__, __all__ = lazy_exports(__name__, exports_of({
     "estimator": "CameraEstimator EstimatorConfig",
     "prior": "PosePrior PhenotypePrior GaussianPrior default_pose_prior",
-    "distribution": "PoseDistribution PoseDistributionBase GaussianPoseDistribution params_to_vector vector_to_params sample_gaussian",
+    "distribution": "PoseDistribution PoseDistributionBase GaussianPoseDistribution moment_matched params_to_vector vector_to_params sample_gaussian",
     "flow_distribution": "FlowPoseDistribution flow_distribution",
     "uncertainty": "Uncertainty uncertainty vertex_sigma joint_sigma",
     "fusion": "FusionConfig FusionResult fuse posterior_after closest_sample free_space_cost",

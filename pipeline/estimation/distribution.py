@@ -178,6 +178,18 @@ class GaussianPoseDistribution(PoseDistributionBase):
 PoseDistribution = GaussianPoseDistribution  # the name the fit estimator and users construct
 
 
+def moment_matched(dist: PoseDistributionBase, covariance_floor: float = 1e-4) -> GaussianPoseDistribution:
+    """A Gaussian with ``dist``'s samples and mode: mean = the mode, covariance = the samples'
+    second moments about it + ``covariance_floor`` I (rad^2, m^2). What the learned estimator
+    returned before it returned its flow's own distribution (for comparisons)."""
+    x = params_to_vector(dist.samples).double()
+    mean = params_to_vector(dist.ml).double()[0]
+    d = x - mean
+    cov = d.T @ d / max(1, len(x) - 1) + covariance_floor * torch.eye(PARAM_DIM, dtype=torch.float64)
+    return GaussianPoseDistribution(samples=dist.samples, ml=dist.ml, mean=mean, precision=torch.linalg.inv(cov),
+                                    detector=dist.detector, diagnostics=dict(dist.diagnostics))
+
+
 def sample_gaussian(mean: torch.Tensor, chol_precision: torch.Tensor, n: int, seed: int, limits=None, dtype=torch.float32) -> BodyParams:
     """x = mean + L^-T eps with precision = L L^T, eps ~ N(0, I) from ``torch.Generator(seed)``;
     pose clamped to ``limits`` (default: the repository's joint limits) and phenotype to [0, 1]."""
