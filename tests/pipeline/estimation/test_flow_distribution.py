@@ -183,3 +183,35 @@ def test_the_learned_estimator_conforms(body_model, estimator, scene):
     # calibration smoke test's bound is lifted
     rep = check_estimator(estimator, body_model, views=(scene[0], scene[1]), max_sigma=1e6)
     assert rep.checks["several_views"] == "ok" and rep.checks["no_detection"] == "ok"
+
+
+def test_latent_fusion_with_a_free_space_capsule(body_model, dist):
+    """A capsule clipping the front of the flow mode's left shin, no point: in the latent space too
+    the mode's shin leaves it."""
+    from pipeline.body import skeleton
+    from pipeline.sensing.measurements import FreeSpaceCapsule
+
+    surface = downsampled_surface()
+    fwd = surface_forward(body_model, surface)
+    with torch.no_grad():
+        V = fwd(dist.ml)[0].double().numpy()
+    parts = body_model.vertex_parts[surface.vertex_index]
+    shin = V[parts == skeleton.BODY_PART_IDS["shin.L"]]
+    centre = shin.mean(0)
+    cam = dist.frame.world_from_camera[:3, 3].numpy()
+    toward = (cam - centre) * np.array([1.0, 1.0, 0.0])
+    toward /= np.linalg.norm(toward)  # horizontal, towards the camera: the shin's seen side
+    front = shin[np.argmax(shin @ toward)] + 0.02 * toward
+    side = np.cross(toward, [0.0, 0.0, 1.0])
+    cap = FreeSpaceCapsule(front - 0.15 * side, front + 0.15 * side, 0.04)
+
+    def depth(params):
+        with torch.no_grad():
+            W = fwd(params).double().numpy()
+        return np.array([max(0.0, -cap.distance(w).min()) for w in W])
+
+    empty = SurfacePoints(np.zeros((0, 3)), [], [])
+    before = depth(dist.ml)[0]
+    res = fuse(body_model, dist, empty, free_space=[cap], seed=0)
+    assert res.diagnostics["space"] == "latent" and res.diagnostics["free_space"] == 1
+    assert before > 0.01 and depth(res.ml)[0] < 0.5 * before
