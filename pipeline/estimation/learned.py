@@ -10,9 +10,11 @@ Refinement (``refine_views``, a ``CameraEstimator``; on by default in the regist
 starts the camera estimator's fit against the view's keypoints, the segmenter's mask and the support
 (one start instead of the fit's two fixed yaw guesses), and the fit's Laplace posterior at the
 refined mode is returned. Several views (the start view and the chosen view) are refined together
-from the flow's mode of the first view. Without refinement (or when no person was found) the
-returned :class:`PoseDistribution` holds the flow's samples and mode, with a Gaussian density of the
-samples' moments (a moment match, not the flow's density).
+from the flow's mode of the first view. Without refinement (``refine_single_view=False``, or when no
+person was found and no place is given) the returned distribution is the flow's own
+(:class:`~pipeline.estimation.flow_distribution.FlowPoseDistribution`, built by
+:class:`FlowDistributionBuilder`): its density is the flow's, carried to world BodyParams by the
+change of variables, and its latent space the flow's base space, where fusion optimises.
 """
 from __future__ import annotations
 
@@ -24,14 +26,13 @@ import torch
 
 from pipeline.body.model import BodyModel, BodyParams
 from pipeline.body.joint_limits import default_joint_limits
-from pipeline.estimation.distribution import PARAM_DIM, PoseDistribution, params_to_vector
+from pipeline.estimation.distribution import PoseDistributionBase
 from pipeline.estimation.flow import ConditionalFlow, TargetCodec, camera_attitude, features
 from pipeline.paths import ASSETS_DIR
 from pipeline.rotations import axis_angle_to_matrix, matrix_to_axis_angle_stable
 from pipeline.sensing.detections import Evidence
 
 DEFAULT_WEIGHTS = ASSETS_DIR / "estimators" / "learned-simulated.pt"
-COVARIANCE_FLOOR = 1e-4   # added to the sample covariance's diagonal (rad², m²) before inverting
 
 
 def evidence_features(ev: Evidence) -> torch.Tensor:
@@ -56,8 +57,26 @@ def to_world(params_cam: BodyParams, world_from_camera: np.ndarray) -> BodyParam
     return BodyParams(params_cam.pose.float(), matrix_to_axis_angle_stable(R), t, params_cam.phenotype.float())
 
 
+class FlowDistributionBuilder:
+    """Builds the returned distribution of one view from the flow: a float64 copy of the flow made
+    once, S samples and the mode decoded through ``flow_distribution`` (the flow's density and
+    latent space; ``pipeline.estimation.flow_distribution``)."""
+
+    def __init__(self, flow: ConditionalFlow):
+        from pipeline.estimation.flow_distribution import float64_flow
+
+        self.flow64 = float64_flow(flow)
+
+    def __call__(self, ev: Evidence, num_samples: int, seed: int, diagnostics: dict | None = None,
+                 samples: BodyParams | None = None, ml: BodyParams | None = None):
+        from pipeline.estimation.flow_distribution import flow_distribution
+
+        return flow_distribution(self.flow64, evidence_features(ev), ev.camera.world_from_camera, num_samples, seed,
+                                 ev.detection.detector, diagnostics, samples=samples, ml=ml)
+
+
 class LearnedEstimator:
-    """``fit(evidence or [evidence, ...], *, init, support_hint, num_samples, seed)`` -> PoseDistribution."""
+    """``fit(evidence or [evidence, ...], *, init, support_hint, num_samples, seed)`` -> PoseDistributionBase."""
 
     name = "learned"
 
@@ -75,6 +94,7 @@ class LearnedEstimator:
         self.limits = default_joint_limits()
         self.refine_views = refine_views  # a CameraEstimator (or None: the flow's samples only)
         self.refine_single_view = bool(refine_single_view)  # refine one view's mode too (where a person was found)
+        self._build = None  # FlowDistributionBuilder, made on first use
 
     @torch.no_grad()
     def _flow_params(self, ev: Evidence, num_samples: int, seed: int) -> tuple[BodyParams, BodyParams]:
@@ -90,16 +110,15 @@ class LearnedEstimator:
         return samples, ml
 
     def fit(self, evidence: Evidence | Sequence[Evidence], *, init: BodyParams | None = None,
-            support_hint: str | None = None, num_samples: int = 64, seed: int = 0) -> PoseDistribution:
+            support_hint: str | None = None, num_samples: int = 64, seed: int = 0) -> PoseDistributionBase:
         evs = [evidence] if isinstance(evidence, Evidence) else list(evidence)
-        samples, ml = self._flow_params(evs[0], num_samples, seed)
+        samples, ml = self._flow_params(evs[0], num_samples, seed)  # the float32 codec path's
         det = evs[0].detection
         if self.refine_views is not None and len(evs) > 1:
             dist = self.refine_views.fit(evs, init=ml if init is None else init, support_hint=support_hint,
                                          num_samples=num_samples, seed=seed)
             dist.diagnostics["estimator"] = "learned+refined"
             return dist
-        diag = {"estimator": "learned", "person_found": bool(det.person_found)}
         if not det.person_found and init is not None and self.refine_views is not None:
             # nobody seen, but the caller knows where the person is (e.g. the LiDAR's legs): the
             # priors around that place, as the camera estimator gives them
@@ -109,10 +128,10 @@ class LearnedEstimator:
             return dist
         if self.refine_views is not None and self.refine_single_view and det.person_found:
             return self._refine_single_view(evs[0], ml, init, support_hint, num_samples, seed)
-        return self._moment_matched(samples, ml, det.detector, diag)
+        return self._flow_distribution(evs[0], num_samples, seed, samples, ml)
 
     def _refine_single_view(self, ev: Evidence, ml: BodyParams, init, support_hint, num_samples: int,
-                            seed: int) -> PoseDistribution:
+                            seed: int) -> PoseDistributionBase:
         """The flow's mode refined by the camera estimator's fit against this view's keypoints and
         mask (and the support: the floor under a standing person's feet), one start instead of the
         fit's fixed yaw guesses; returns the fit's Laplace posterior at the refined mode.
@@ -129,12 +148,12 @@ class LearnedEstimator:
                                 transl_shift_m=[float(v) for v in (dist.ml.transl.float()[0] - flow_t)])
         return dist
 
-    @staticmethod
-    def _moment_matched(samples: BodyParams, ml: BodyParams, detector: str, diag: dict) -> PoseDistribution:
-        """A Gaussian density with the samples' moments around ``ml`` (floored, see COVARIANCE_FLOOR)."""
-        x = params_to_vector(samples).double()
-        mean = params_to_vector(ml).double()[0]
-        d = x - mean
-        cov = d.T @ d / max(1, len(x) - 1) + COVARIANCE_FLOOR * torch.eye(PARAM_DIM, dtype=torch.float64)
-        return PoseDistribution(samples=samples, ml=ml, mean=mean, precision=torch.linalg.inv(cov),
-                                detector=detector, diagnostics=diag)
+    def _flow_distribution(self, ev: Evidence, num_samples: int, seed: int, samples: BodyParams,
+                           ml: BodyParams) -> PoseDistributionBase:
+        """The flow's distribution of one view (:class:`FlowDistributionBuilder`) around the flow's
+        ``samples`` and mode ``ml`` (from ``_flow_params``)."""
+        if self._build is None:
+            self._build = FlowDistributionBuilder(self.flow)
+        return self._build(ev, num_samples, seed, {"estimator": "learned",
+                                                   "person_found": bool(ev.detection.person_found)},
+                           samples=samples, ml=ml)
