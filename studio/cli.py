@@ -438,16 +438,24 @@ def cmd_demo(args) -> int:
         return EXIT_BAD_INPUT
 
     from pipeline.evaluation.report import write_episode_report
-    from studio.world import BlenderWorld
+    from studio import world as worlds
 
     with claim:
         out = claim.path
-        world = BlenderWorld(resolved, model)
+        pixels = worlds.needs_pixels(args.detector)
+        # a detector that reads no pixels runs on ray casts alone; the figures' RGB comes after the loop
+        world = worlds.BlenderWorld(resolved, model) if pixels else worlds.RecordingSimWorld(resolved, model)
         try:
             episode = setup.run(world)
         finally:
             if hasattr(setup.detector, "close"):
                 setup.detector.close()  # BlazePose's graph threads would otherwise keep the process alive
+        if not pixels:
+            engine = resolved.spec.render.engine if args.engine else "workbench"
+            progress(f"rendering the report's {len(world.captures)} views ({engine})")
+            figure_spec = dataclasses.replace(resolved.spec, render=dataclasses.replace(resolved.spec.render,
+                                                                                       engine=engine))
+            worlds.render_captures(dataclasses.replace(resolved, spec=figure_spec), model, world.captures)
         progress("writing the report")
         meta = {"scene": resolved.spec.name, "seed": resolved.spec.seed, "detector": args.detector, "start": args.start,
                 "start_height_m": args.start_height, "touches": args.touches, "num_samples": args.num_samples,
@@ -512,7 +520,9 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--seed", type=int, default=None, help="overrides the scene's seed")
         sp.add_argument("--view", action="append", default=[], metavar="az=DEG,h=M,d=M[,name=N][,look_at=JOINT]",
                         help="add a view (repeatable)")
-        sp.add_argument("--engine", choices=("cycles", "workbench"), default=None)
+        sp.add_argument("--engine", choices=("cycles", "workbench"), default=None,
+                        help="RGB engine (demo with a detector that reads no pixels: the report's figures, "
+                             "rendered after the loop, default workbench)")
         sp.add_argument("--samples", type=int, default=None, help="Cycles samples per pixel")
 
     r = sub.add_parser("render", help="build a scene in Blender and write renders with exact ground truth")

@@ -4,6 +4,12 @@
 robot's LiDAR and touch, the ``pipeline.sensing.World`` boundary) that also renders RGB
 with Cycles or Workbench; the robot's Blender objects are posed with it (its arm can enter the
 camera's view).
+
+Pixels only where a consumer reads them: :func:`needs_pixels` says whether a detector reads RGB
+(all but the simulated one, which reads the ground-truth passes). An episode whose detector does
+not runs on a :class:`RecordingSimWorld` (ray casts only: no Blender on the loop's critical path);
+:func:`render_captures` then renders the RGB of its captures for the report's figures, after the
+loop, with Blender (Workbench by default).
 """
 from __future__ import annotations
 
@@ -77,3 +83,41 @@ class BlenderWorld(SimWorld):
         gt.rgb = rgb
         gt.timings = {"rgb": t1 - t0, "gt": t2 - t1}
         return gt
+
+
+def needs_pixels(detector: str) -> bool:
+    """Whether detector ``detector`` reads the RGB image (every registered or plug-in detector but
+    ``simulated``, which reads the ground-truth passes)."""
+    return detector != "simulated"
+
+
+class RecordingSimWorld(SimWorld):
+    """A :class:`SimWorld` (ray casts only, black RGB) that remembers each ``capture``: ``captures``
+    is a list of (robot state, Observation), in order, for rendering their RGB afterwards."""
+
+    def __init__(self, resolved: ResolvedScene, body_model: BodyModel):
+        super().__init__(resolved, body_model)
+        self.captures: list = []
+
+    def capture(self, state) -> Observation:
+        obs = super().capture(state)
+        self.captures.append((state, obs))
+        return obs
+
+
+def render_captures(resolved: ResolvedScene, body_model: BodyModel, captures: list) -> dict:
+    """Render the RGB of ``captures`` ((robot state, Observation) pairs) with ``resolved.spec.render``
+    (engine, samples) and put each image in its observation's ``rgb`` (in place): the robot posed at
+    the capture's state, the observation's camera. Builds the Blender scene once. Returns timings [s]:
+    ``build`` (the scene) and ``render`` (all images)."""
+    t0 = time.perf_counter()
+    world = BlenderWorld(resolved, body_model)
+    t1 = time.perf_counter()
+    for state, obs in captures:
+        if state is not None and world.robot is not None:
+            blender_scene.pose_robot(world.robot_objects, world.robot.fk(state))
+        tr = time.perf_counter()
+        blender_scene.set_camera(obs.camera)
+        obs.rgb = render.render_rgb()
+        obs.timings = {**obs.timings, "rgb_after_loop": time.perf_counter() - tr}
+    return {"build": t1 - t0, "render": time.perf_counter() - t1}
