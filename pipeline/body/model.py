@@ -168,6 +168,28 @@ class BodyModel(torch.nn.Module):
         return np.where((b == c) & (a != b), b, a).astype(np.int32)
 
     def forward(self, params: BodyParams) -> BodyOutput:
+        out, to_world = self._posed_local(params)
+        dtype = self._anny.dtype
+        v_local = out["vertices"]
+        heads = out["bone_poses"][:, :, :3, 3]
+        kp_local = torch.einsum("kv,bvd->bkd", self._coco_weights.to(dtype), v_local)
+        ears = kp_local[:, self._ear_index].mean(1, keepdim=True)
+        joints_local = torch.where(self._eval_is_ears[None, :, None], ears, heads[:, self._eval_bone_index])
+        return BodyOutput(
+            vertices=to_world(v_local),
+            joints=to_world(joints_local),
+            keypoints=to_world(kp_local),
+            bone_heads=to_world(heads),
+        )
+
+    def vertices(self, params: BodyParams) -> torch.Tensor:
+        """(B, V, 3) world vertices of ``params``, exactly ``forward(params).vertices`` (the same
+        operations) without the joints and keypoints (a third of the time of a batched forward)."""
+        out, to_world = self._posed_local(params)
+        return to_world(out["vertices"])
+
+    def _posed_local(self, params: BodyParams):
+        """Anny's output in the body frame and the map ``to_world`` (body -> world, in ``self.dtype``)."""
         B = params.batch_size
         dtype = self._anny.dtype
         pose = params.pose.to(dtype)
@@ -188,17 +210,7 @@ class BodyModel(torch.nn.Module):
         def to_world(x: torch.Tensor) -> torch.Tensor:
             return (x @ R_p.transpose(-1, -2) + t_p).to(self.dtype)
 
-        v_local = out["vertices"]
-        heads = out["bone_poses"][:, :, :3, 3]
-        kp_local = torch.einsum("kv,bvd->bkd", self._coco_weights.to(dtype), v_local)
-        ears = kp_local[:, self._ear_index].mean(1, keepdim=True)
-        joints_local = torch.where(self._eval_is_ears[None, :, None], ears, heads[:, self._eval_bone_index])
-        return BodyOutput(
-            vertices=to_world(v_local),
-            joints=to_world(joints_local),
-            keypoints=to_world(kp_local),
-            bone_heads=to_world(heads),
-        )
+        return out, to_world
 
 
 def stack_params(items: Sequence[BodyParams]) -> BodyParams:

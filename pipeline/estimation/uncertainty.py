@@ -31,11 +31,24 @@ def forward_samples(model: BodyModel, params: BodyParams, chunk: int = 256) -> B
     return BodyOutput(*(torch.cat(ts, 0) for ts in zip(*(dataclasses.astuple(o) for o in outs))))
 
 
+def forward_vertices(model: BodyModel, params: BodyParams, chunk: int = 256) -> torch.Tensor:
+    """(S, V, 3) vertices of S parameter sets, gradient-free and chunked: exactly
+    ``forward_samples(model, params).vertices`` without computing joints and keypoints."""
+    outs = []
+    with torch.no_grad():
+        for s in range(0, params.batch_size, chunk):
+            p = BodyParams(*(t[s : s + chunk] for t in params.tensors()))
+            outs.append(model.vertices(p.to(model.dtype)))
+    return torch.cat(outs, 0)
+
+
 def positional_variance(points: torch.Tensor | np.ndarray) -> np.ndarray:
     """(S, N, 3) sample positions -> (N,) E|p - E p|^2 (population variance, summed over xyz) [m^2]."""
-    p = torch.as_tensor(points).double()
+    p = torch.as_tensor(points)
+    p = p.double() if p.dtype != torch.float64 else p.clone()  # a float64 copy, worked on in place
     mean = p.mean(0, keepdim=True)
-    return ((p - mean) ** 2).sum(-1).mean(0).numpy()
+    p.sub_(mean).square_()
+    return p.sum(-1).mean(0).numpy()
 
 
 @dataclasses.dataclass
@@ -86,8 +99,7 @@ def uncertainty(model: BodyModel, dist: PoseDistribution) -> Uncertainty:
 
 def vertex_sigma(model: BodyModel, dist: PoseDistribution) -> np.ndarray:
     """(V,) sigma_mesh [m^2]: per-vertex positional variance over the samples (paper eq. 4-5)."""
-    out = forward_samples(model, dist.samples)
-    return positional_variance(out.vertices)
+    return positional_variance(forward_vertices(model, dist.samples))
 
 
 def joint_sigma(model: BodyModel, dist: PoseDistribution) -> np.ndarray:
