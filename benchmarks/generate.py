@@ -1,6 +1,6 @@
 """Benchmark: `hmr-studio generate` throughput (samples/s) and peak memory per worker process.
 
-    .venv/bin/python benchmarks/generate.py [--num 8] [--workers 1 2] [--settings no-blanket default]
+    .venv/bin/python benchmarks/generate.py [--num 8] [--workers 1 2] [--settings no-blanket default render-free]
                                             [--engine local] [--image-size 640 480]
 
 Settings: ``default`` is the embedded default config (Cycles 640x480, 16 samples, denoised; a
@@ -31,10 +31,12 @@ def setting_config(name: str, image_size):
     cfg = load_config(None)
     if image_size:
         cfg = dataclasses.replace(cfg, camera=dataclasses.replace(cfg.camera, image_size=tuple(image_size)))
-    p = {"default": None, "no-blanket": 0.0, "blanket": 1.0}[name]
+    p = {"default": None, "no-blanket": 0.0, "blanket": 1.0, "render-free": 0.0}[name]
     if p is not None:
         occ = cfg.occluders
         cfg = dataclasses.replace(cfg, occluders=dataclasses.replace(occ, blanket=dataclasses.replace(occ.blanket, probability=p)))
+    if name == "render-free":
+        cfg = dataclasses.replace(cfg, sensors=dataclasses.replace(cfg.sensors, rgb=False))
     return cfg
 
 
@@ -42,7 +44,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--num", type=int, default=8)
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
-    ap.add_argument("--settings", nargs="+", default=["no-blanket", "default"], choices=("no-blanket", "default", "blanket"))
+    ap.add_argument("--settings", nargs="+", default=["no-blanket", "default"], choices=("no-blanket", "default", "blanket", "render-free"))
     ap.add_argument("--engine", default="local", choices=("local", "ray"))
     ap.add_argument("--image-size", type=int, nargs=2, default=None)
     ap.add_argument("--seed", type=int, default=0)

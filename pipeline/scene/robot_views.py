@@ -6,7 +6,9 @@ its triangles are made per :class:`~pipeline.robot.RobotState` by :func:`scene_w
 """
 from __future__ import annotations
 
+import collections
 import dataclasses
+import hashlib
 import math
 
 import numpy as np
@@ -62,11 +64,78 @@ def scene_with_robot(resolved: ResolvedScene, state=None, exclude_links=(), incl
     return SceneGeometry(caster, meshes, [m.instance_id for m in meshes])
 
 
+# obstacles_for's cache: each mesh's sampled surface points by its content (name, exact vertex and
+# face bytes), an LRU: the room, furniture and robot-independent meshes of a preset are sampled once
+# per process, a person once per scene (the camera IK of every drawn view and the touches share it)
+_SAMPLED: collections.OrderedDict = collections.OrderedDict()
+_SAMPLED_SIZE = 64
+_OBSTACLE_SPACING_M = 0.02  # Obstacles.from_meshes' default sampling spacing
+# and the assembled sets (KD-tree built) by all their meshes' keys: the same scene asked again
+_SETS: collections.OrderedDict = collections.OrderedDict()
+_SETS_SIZE = 2
+
+
+def _mesh_key(name: str, vertices, faces) -> tuple:
+    """What a mesh's sampled points depend on: its name and the exact bytes of its arrays."""
+    v = np.ascontiguousarray(vertices, dtype=np.float64)
+    f = np.ascontiguousarray(faces, dtype=np.int64)
+    return (name, v.shape, f.shape, hashlib.sha1(v.tobytes()).digest(), hashlib.sha1(f.tobytes()).digest())
+
+
+def _cached(cache: collections.OrderedDict, key, size: int, make):
+    hit = cache.get(key)
+    if hit is not None:
+        cache.move_to_end(key)
+        return hit
+    value = cache[key] = make()
+    while len(cache) > size:
+        cache.popitem(last=False)
+    return value
+
+
+def _sampled_points(key: tuple, vertices, faces) -> np.ndarray:
+    """(P, 3) ``Obstacles.from_meshes``' sampled points of one mesh (cached by ``key``; read-only)."""
+    from pipeline.robot.collision import _sample_triangles
+
+    def make():
+        pts = np.asarray(_sample_triangles(vertices, faces, _OBSTACLE_SPACING_M), dtype=np.float64).reshape(-1, 3)
+        pts.flags.writeable = False
+        return pts
+    return _cached(_SAMPLED, key, _SAMPLED_SIZE, make)
+
+
 def obstacles_for(resolved: ResolvedScene):
-    """Collision obstacles for the IK: the human, furniture, blanket, floor and walls."""
+    """Collision obstacles for the IK: the human, furniture, blanket, floor and walls.
+
+    Exactly ``Obstacles.from_meshes`` of the scene's meshes (equal names merged, the mesh named
+    "floor" as the plane at its highest vertex), with each mesh's sampled points cached by its
+    content, so the static collision set is not sampled again for every drawn view, touch or scene
+    of the same room; the same scene asked again gets the same (read-only) object."""
+    keys = [_mesh_key(m.name, m.vertices, m.faces) for m in resolved.meshes]
+    return _cached(_SETS, tuple(keys), _SETS_SIZE, lambda: _obstacles(resolved.meshes, keys))
+
+
+def _obstacles(meshes, keys):
     from pipeline.robot.collision import Obstacles
 
-    return Obstacles.from_meshes([(m.name, m.vertices, m.faces) for m in resolved.meshes])
+    names: list[str] = []
+    pts, labels = [], []
+    floor_z = None
+    for m, key in zip(meshes, keys):
+        if m.name == "floor":
+            vz = float(np.asarray(m.vertices)[:, 2].max())
+            floor_z = vz if floor_z is None else max(floor_z, vz)
+            continue
+        if m.name not in names:
+            names.append(m.name)
+        p = _sampled_points(key, m.vertices, m.faces)
+        pts.append(p)
+        labels.append(np.full(len(p), names.index(m.name)))
+    if floor_z is not None:
+        names.append("floor")
+    if not pts:
+        return Obstacles(tuple(names), np.zeros((0, 3)), np.zeros(0, np.int64), floor_z)
+    return Obstacles(tuple(names), np.concatenate(pts), np.concatenate(labels), floor_z)
 
 
 def arm_state(robot, spec_arm, source: str):

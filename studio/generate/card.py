@@ -54,6 +54,10 @@ def _thumb(rgb: np.ndarray, ann: dict, index: int) -> np.ndarray:
     return t
 
 
+# RGB of instance ids 0 background, 1 human, 2 robot, 3 blanket, 4 furniture (render-free thumbnails)
+INSTANCE_COLORS = np.array([[40, 40, 40], [230, 160, 120], [200, 200, 200], [90, 120, 200], [140, 100, 60]], np.uint8)
+
+
 def contact_sheet(root: pathlib.Path, rows: list[dict]) -> np.ndarray | None:
     """(H, W, 3) BGR grid of example RGB images with their box and keypoints (green visible,
     orange occluded), or None without samples."""
@@ -63,8 +67,12 @@ def contact_sheet(root: pathlib.Path, rows: list[dict]) -> np.ndarray | None:
     thumbs = []
     for i in sheet_indices(sorted(by_index)):
         r = by_index[i]
-        bgr = cv2.imread(str(pathlib.Path(root) / r["imgname"]), cv2.IMREAD_COLOR)
-        thumbs.append(_thumb(bgr[:, :, ::-1], r["annotation"], i))
+        path = pathlib.Path(root) / r["imgname"]
+        if path.name == "instance.png":  # a render-free dataset: the instance ids in colour
+            rgb = INSTANCE_COLORS[np.minimum(cv2.imread(str(path), cv2.IMREAD_UNCHANGED), len(INSTANCE_COLORS) - 1)]
+        else:
+            rgb = cv2.imread(str(path), cv2.IMREAD_COLOR)[:, :, ::-1]
+        thumbs.append(_thumb(rgb, r["annotation"], i))
     th, tw = thumbs[0].shape[:2]
     cols = min(SHEET_COLUMNS, len(thumbs))
     n_rows = -(-len(thumbs) // cols)

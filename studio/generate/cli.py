@@ -10,6 +10,7 @@ Blender starts only in the worker processes, after the checks.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import pathlib
 import re
 import sys
@@ -40,6 +41,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    help="restart a worker process after N samples (bounds bpy's memory growth; default 25)")
     g.add_argument("--merge", action="store_true",
                    help="make nothing: rebuild the dataset files over the sample folders present (after shards)")
+    g.add_argument("--no-rgb", action="store_true",
+                   help="render-free: every ground-truth file but no rgb.png (the config's sensors.rgb: false)")
     g.add_argument("--no-progress", action="store_true", help="no progress line")
     g.set_defaults(func=cmd_generate)
     return g
@@ -88,6 +91,8 @@ def options_from_args(args):
     per_worker = DEFAULT_MAX_SAMPLES_PER_WORKER if args.max_samples_per_worker is None else \
         _int("--max-samples-per-worker", args.max_samples_per_worker, 1)
     cfg = load_config(args.config)
+    if getattr(args, "no_rgb", False):
+        cfg = dataclasses.replace(cfg, sensors=dataclasses.replace(cfg.sensors, rgb=False))
     if args.engine == "ray" and not args.merge:
         try:
             import ray  # noqa: F401

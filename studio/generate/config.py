@@ -135,8 +135,10 @@ class OccludersConfig:
 @dataclasses.dataclass(frozen=True)
 class SensorsConfig:
     """The renderer and the robot's sensors (``RenderSpec``, ``LidarSpec``, ``TouchSpec`` of scene
-    files). ``touch_contacts`` touches per sample at random body points (0: none)."""
+    files). ``touch_contacts`` touches per sample at random body points (0: none). ``rgb``: false makes
+    a render-free dataset (every ground-truth file but no ``rgb.png``; Blender only for a blanket's cloth)."""
 
+    rgb: bool = field(True)
     render: RenderSpec = field(factory=RenderSpec)
     lidar: LidarSpec = field(factory=LidarSpec)
     touch: TouchSpec = field(factory=TouchSpec)
@@ -251,5 +253,8 @@ def dump_config(cfg: GenerateConfig) -> str:
 def config_digest(cfg: GenerateConfig, seed: int) -> str:
     """sha256 of the config (all defaults spelled out), the seed and the format version: the
     identity of a dataset, checked when a run resumes into an existing folder."""
-    blob = json.dumps({"format": CONFIG_FORMAT, "seed": int(seed), "config": config_dict(cfg)}, sort_keys=True)
+    data = config_dict(cfg)
+    if data["sensors"].get("rgb") is True:  # the default: the digests of datasets made before the key stay
+        del data["sensors"]["rgb"]
+    blob = json.dumps({"format": CONFIG_FORMAT, "seed": int(seed), "config": data}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()

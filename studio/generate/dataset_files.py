@@ -50,7 +50,8 @@ def load_row(root: pathlib.Path, index: int) -> dict:
     frag = json.loads((d / "coco.json").read_text())
     with np.load(d / "gt.npz", allow_pickle=False) as z:
         gt = {k: z[k] for k in z.files}
-    return {"index": index, "imgname": f"{layout.SAMPLES_DIR}/{layout.sample_name(index)}/rgb.png",
+    # the sample's image: rgb.png, or instance.png in a render-free dataset (what its COCO entry names)
+    return {"index": index, "imgname": frag["image"]["file_name"],
             "coco": frag, "annotation": frag["annotation"], "gt": gt}
 
 

@@ -49,6 +49,7 @@ FAILURES_DIR = "failures"
 IDENTITY_FILE = "generate.yaml"
 SAMPLE_FILES = ("rgb.png", "depth.npy", "instance.png", "parts.png", "vertex_visibility.npy", "lidar.npz",
                 "gt.npz", "labels.json", "coco.json")
+RGB_FILE = "rgb.png"  # not written by a render-free dataset (sensors.rgb: false)
 MANIFEST_FILE = "manifest.json"
 MANIFEST_FORMAT = 1
 _MANIFEST_MAX_BYTES = 1 << 20
@@ -115,8 +116,11 @@ def manifest_bytes(files: dict[str, bytes], index: int, seed: int, digest: str) 
     config digest (deterministic bytes)."""
     listing = {name: {"size": len(files[name]), "sha256": hashlib.sha256(files[name]).hexdigest()}
                for name in sorted(files)}
-    return json_bytes({"format": MANIFEST_FORMAT, "index": int(index), "seed": int(seed), "config_digest": digest,
-                       "files": listing})
+    rec = {"format": MANIFEST_FORMAT, "index": int(index), "seed": int(seed), "config_digest": digest,
+           "files": listing}
+    if RGB_FILE not in files:  # a render-free sample (sensors.rgb: false) says so
+        rec["rgb"] = False
+    return json_bytes(rec)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -167,7 +171,8 @@ def check_sample(root: pathlib.Path, index: int, digest: str, hashes: bool = Tru
     if rec.get("index") != index:
         return damaged(f"{MANIFEST_FILE} is sample {rec.get('index')!r}'s")
     files = rec["files"]
-    missing = [f for f in SAMPLE_FILES if f not in files]
+    required = SAMPLE_FILES if rec.get("rgb", True) is not False else tuple(f for f in SAMPLE_FILES if f != RGB_FILE)
+    missing = [f for f in required if f not in files]
     if missing:
         return damaged(f"{MANIFEST_FILE} lists no {missing[0]}")
     for name, want in sorted(files.items()):

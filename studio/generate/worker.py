@@ -2,7 +2,7 @@
 
 :func:`make_sample` draws sample ``(seed, index)`` (:mod:`studio.generate.sample`), builds the
 scene (resolve, side table, blanket cloth, the robot's camera IK for drawn views until one is
-reachable and sees the person), renders RGB, computes the exact ground truth and returns every
+reachable and sees the person), renders RGB (not with ``sensors.rgb: false``: render-free), computes the exact ground truth and returns every
 file of the sample as bytes. Any error of an attempt (a view the robot cannot take, a cloth that
 explodes, a placement that fails) redraws the sample from ``[seed, index, attempt + 1]``; after
 ``retries.attempts`` the sample is returned as a failure with the reasons.
@@ -183,16 +183,19 @@ def _make_attempt(task: SampleTask, attempt: int, earlier: list[dict]) -> tuple[
     camera = resolved.cameras["view"]
     state = resolved.robot_states["view"]
 
-    # RGB from Blender; the ground truth above is the same view of the same triangles
-    from studio import blender_scene, render
-    from studio.world import BlenderWorld
-
     t_r = time.perf_counter()
-    world = BlenderWorld(resolved, model)
-    _set_threads(task.threads)
-    world.set_robot_state(state)
-    blender_scene.set_camera(camera)
-    rgb = render.render_rgb()
+    if cfg.sensors.rgb:
+        # RGB from Blender; the ground truth above is the same view of the same triangles
+        from studio import blender_scene, render
+        from studio.world import BlenderWorld
+
+        world = BlenderWorld(resolved, model)
+        _set_threads(task.threads)
+        world.set_robot_state(state)
+        blender_scene.set_camera(camera)
+        rgb = render.render_rgb()
+    else:  # render-free (sensors.rgb: false): the LiDAR and the touches from the ray-cast world above
+        world, rgb = sim, None
     render_s = time.perf_counter() - t_r
 
     # amodal person mask: the human alone
@@ -339,10 +342,11 @@ def _sample_files(task, draw, resolved, model, obs, rgb, camera, state, amodal, 
         info["robot"]["arm_request"] = dict(resolved.spec.robot.arm)
     extra = {"sample": index, "preset": draw.preset, "support": resolved.spec.human.support, "occluders": occluders,
              "truncation": round(truncation, 6), "occlusion": round(occlusion, 6)}
-    frag = coco.sample_annotation(index, f"{layout.SAMPLES_DIR}/{name}/rgb.png", w, h, obs.keypoints.uv, vis,
+    image = layout.RGB_FILE if rgb is not None else "instance.png"  # render-free: the instance mask
+    frag = coco.sample_annotation(index, f"{layout.SAMPLES_DIR}/{name}/{image}", w, h, obs.keypoints.uv, vis,
                                   visible, amodal, extra)
-    files = {
-        "rgb.png": png_bytes(rgb),
+    files = {} if rgb is None else {layout.RGB_FILE: png_bytes(rgb)}
+    files |= {
         "depth.npy": layout.npy_bytes(obs.gt.depth.astype(np.float32)),
         "instance.png": png_bytes(inst.astype(np.uint8)),
         "parts.png": png_bytes(obs.gt.parts.astype(np.uint8)),
