@@ -304,3 +304,28 @@ def test_failing_samples_are_recorded_and_the_run_goes_on(tmp_path, capsys):
     before = _tree(out)
     assert cli.main(args) == 1
     assert _tree(out) == before
+
+
+def test_render_free_gives_the_same_ground_truth(reference, config_file, tmp_path):
+    """``--no-rgb``: every file of the reference's samples but rgb.png, byte for byte (blankets
+    included: their cloth is still simulated); the COCO entry names instance.png; a rerun resumes."""
+    out = tmp_path / "no_rgb"
+    assert _gen(out, config_file, "--no-rgb") == 0
+    for i in range(NUM):
+        a, b = reference / "samples" / layout.sample_name(i), out / "samples" / layout.sample_name(i)
+        names = sorted(p.name for p in b.iterdir())
+        assert names == sorted(p.name for p in a.iterdir() if p.name != "rgb.png")
+        for n in names:
+            if n not in ("coco.json", "manifest.json"):  # the image's name; the dataset's digest
+                assert (a / n).read_bytes() == (b / n).read_bytes(), (i, n)
+        ca, cb = (json.loads((d / "coco.json").read_text()) for d in (a, b))
+        assert ca["annotation"] == cb["annotation"]
+        assert cb["image"]["file_name"] == f"samples/{layout.sample_name(i)}/instance.png"
+        man = json.loads((b / "manifest.json").read_text())
+        assert man["rgb"] is False and "rgb.png" not in man["files"]
+        assert "rgb" not in json.loads((a / "manifest.json").read_text())
+    with np.load(out / "labels.npz") as z:
+        assert [str(s) for s in z["imgname"]] == [f"samples/{layout.sample_name(i)}/instance.png" for i in range(NUM)]
+    before = _tree(out)
+    assert _gen(out, config_file, "--no-rgb") == 0  # resumes: every sample verifies without rgb.png
+    assert _tree(out) == before
