@@ -565,6 +565,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--all-starts", action="store_true", help="robot suite: every pose from all 8 starts")
     e.add_argument("--limit", type=int, default=None, help="only the first N cases")
     e.add_argument("--no-figures", action="store_true", help="numbers only (no plots, no Blender renders)")
+    e.add_argument("--engine", default="local", metavar="local|ray",
+                   help="local worker processes (default) or Ray tasks (the same records)")
+    e.add_argument("--address", default=None, metavar="ADDR", help="a running Ray cluster (with --engine ray)")
     e.set_defaults(func=cmd_evaluate)
     ls = sub.add_parser("list", help="list scene presets and library poses")
     ls.set_defaults(func=cmd_list)

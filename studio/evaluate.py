@@ -258,6 +258,38 @@ def _run_case_star(args):
     return run_case(*args)
 
 
+def _ray_case(args):
+    """The Ray task: one case in a Ray worker (Blender's script paths dropped, as for the pool)."""
+    from studio.blender_process import drop_blender_script_paths
+
+    drop_blender_script_paths()
+    return run_case(*args)
+
+
+def _ray_cases(args: list, workers: int, address: str | None):
+    """Yield the records of ``args`` (run_case arguments) run as Ray tasks, as they finish: a local
+    cluster of ``workers`` CPUs, or the cluster at ``address`` (every node needs hmr-studio)."""
+    import ray
+
+    kwargs = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False}
+    started = not ray.is_initialized()
+    if started:
+        if address:
+            ray.init(address=address, **kwargs)
+        else:
+            ray.init(num_cpus=workers, object_store_memory=256 * 2**20, **kwargs)
+    try:
+        remote = ray.remote(num_cpus=1, max_calls=MAX_CASES_PER_WORKER)(_ray_case)
+        pending = [remote.remote(a) for a in args]
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            for ref in ready:
+                yield ray.get(ref)
+    finally:
+        if started:
+            ray.shutdown()
+
+
 # ---------------------------------------------------------------------------------------------- the run
 
 def case_path(out: pathlib.Path, detector: str, index: int, suite: str) -> pathlib.Path:
@@ -313,12 +345,18 @@ def claim_out_dir(out: pathlib.Path, cfg: RunConfig):
 
 
 def run_suite(cfg: RunConfig, out: pathlib.Path, workers: int = 1, progress=print, figures: bool = True,
-              renders: bool = True, command: str = "") -> dict:
+              renders: bool = True, command: str = "", engine: str = "local", address: str | None = None) -> dict:
     """Run (or resume) every case of ``cfg`` and write the results; returns results.json's content.
-    The folder is claimed for the run (:func:`claim_out_dir`): a second run on it refuses."""
+    The folder is claimed for the run (:func:`claim_out_dir`): a second run on it refuses.
+
+    engine: "local" (``workers`` processes here) or "ray" (Ray tasks, one CPU each: a local cluster of
+    ``workers`` CPUs, or the running cluster at ``address``); a case is a pure function of its
+    arguments on one torch thread, so both give the same records."""
+    if engine not in ("local", "ray"):
+        raise RunError(f"--engine: must be local or ray (got {engine!r})")
     with claim_out_dir(pathlib.Path(out), cfg) as claim:
         try:
-            return _run_suite(cfg, claim.path, workers, progress, figures, renders, command)
+            return _run_suite(cfg, claim.path, workers, progress, figures, renders, command, engine, address)
         finally:
             close_cached_detectors()
 
@@ -333,7 +371,7 @@ def close_cached_detectors() -> None:
 
 
 def _run_suite(cfg: RunConfig, out: pathlib.Path, workers: int, progress, figures: bool, renders: bool,
-               command: str) -> dict:
+               command: str, engine: str = "local", address: str | None = None) -> dict:
     from pipeline import files
     from studio import dataset_writer as dw
 
@@ -357,7 +395,10 @@ def _run_suite(cfg: RunConfig, out: pathlib.Path, workers: int, progress, figure
                  f"({rec['seconds']:.0f} s; {60 * rate:.1f} cases/min, ETA {eta / 60:.1f} min)")
 
     args = [(cfg.to_dict(), i, d) for d, i in todo]
-    if workers <= 1 or len(args) <= 1:
+    if engine == "ray":
+        for k, rec in enumerate(_ray_cases(args, workers, address), 1):
+            store(rec, k)
+    elif workers <= 1 or len(args) <= 1:
         for k, a in enumerate(args, 1):
             store(run_case(*a), k)
     else:
@@ -493,6 +534,16 @@ def main_evaluate(args) -> int:
             raise RunError(f"--seed: must be >= 0 (got {args.seed})")
         if args.touches < 0:
             raise RunError(f"--touches: must be >= 0 (got {args.touches})")
+        engine = getattr(args, "engine", "local")
+        if engine not in ("local", "ray"):
+            raise RunError(f"--engine: must be local or ray (got {engine!r})")
+        if getattr(args, "address", None) is not None and engine != "ray":
+            raise RunError(f"--address: needs --engine ray (got {args.address!r})")
+        if engine == "ray":
+            try:
+                import ray  # noqa: F401
+            except ImportError:
+                raise RunError("--engine: ray is not installed; pip install 'hmr-studio[ray]' (got 'ray')") from None
         from pipeline.loop.registry import DETECTORS as REGISTERED, ESTIMATORS, RegistryError
 
         try:
@@ -516,7 +567,8 @@ def main_evaluate(args) -> int:
         print(f"[{time.perf_counter() - t0:7.1f} s] {msg}", flush=True)
 
     results = run_suite(cfg, pathlib.Path(args.out), args.workers, progress, figures=not args.no_figures,
-                        renders=not args.no_figures, command="hmr-studio " + " ".join(sys.argv[1:]))
+                        renders=not args.no_figures, command="hmr-studio " + " ".join(sys.argv[1:]),
+                        engine=getattr(args, "engine", "local"), address=getattr(args, "address", None))
     from pipeline.evaluation.tables import headline
 
     print(headline(cfg.suite, results))

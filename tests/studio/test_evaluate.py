@@ -294,3 +294,20 @@ def test_image_stats_by_hand():
     assert s["truncation"] == pytest.approx(7 / 17) and s["occlusion"] == pytest.approx(4 / 10)
     assert (s["joints_in_frame"], s["joints_visible"], s["num_joints"]) == (10, 6, 17)
     assert s["visible_vertex_fraction"] == 0.25 and s["person_pixels"] == 3 and s["robot_pixels"] == 2
+
+
+def test_ray_engine_on_a_local_cluster_gives_the_same_records(robot_quick, tmp_path):
+    """``--engine ray`` (a local cluster, one CPU per task) computes the same episode as the local run."""
+    out = tmp_path / "ray"
+    assert _evaluate("robot", "--quick", "--limit", 1, "--engine", "ray", "--workers", 1, "--out", out,
+                     "--no-figures") == 0
+    assert _without_times(_robot_case(out, 0)) == _without_times(_robot_case(robot_quick, 0))
+
+
+def test_engine_arguments_are_checked(tmp_path, capsys):
+    for args, needle in ((("--engine", "dask"), "--engine: must be local or ray (got 'dask')"),
+                         (("--address", "127.0.0.1:6379"), "--address: needs --engine ray")):
+        assert _evaluate("robot", "--quick", "--out", tmp_path / "x", *args) == 2
+        err = capsys.readouterr().err
+        assert needle in err and len(err.strip().splitlines()) == 1
+        assert not (tmp_path / "x").exists()
