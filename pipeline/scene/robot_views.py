@@ -161,17 +161,36 @@ def arm_state(robot, spec_arm, source: str):
 MAX_ARM_VIEW_FRACTION = 0.02
 
 
+# robot_view_fraction's Embree scene of the static meshes, by the identity of the mesh objects (held)
+_STATIC_CASTERS: collections.OrderedDict = collections.OrderedDict()
+
+
+def static_caster(resolved: ResolvedScene) -> RayCaster:
+    """An Embree scene over ``resolved.meshes`` (the static scene, no robot), built once per list of
+    mesh objects (a mesh appended, e.g. a blanket or a side table, gives a new one)."""
+    meshes = list(resolved.meshes)
+    key = tuple(id(m) for m in meshes)
+    return _cached(_STATIC_CASTERS, key, 2, lambda: (meshes, RayCaster([(m.vertices, m.faces) for m in meshes])))[1]
+
+
 def robot_view_fraction(resolved: ResolvedScene, robot, state, intrinsics: Intrinsics, step: int = 8) -> float:
-    """Fraction of the head camera's image (sampled every ``step`` pixels) that sees the robot itself."""
+    """Fraction of the head camera's image (sampled every ``step`` pixels) that sees the robot itself.
+
+    The rays are cast against the static scene (built once, :func:`static_caster`) and against the
+    robot's links at ``state`` alone; a ray sees the robot where the robot's hit is the nearer one
+    (the first hit of the combined scene, without rebuilding the static scene for every pose)."""
 
     cam = robot.camera(state, intrinsics)
-    geo = scene_with_robot(resolved, state)
     origin, dirs = cam.pixel_rays()
     h, w = intrinsics.height, intrinsics.width
     dirs = dirs.reshape(h, w, 3)[::step, ::step].reshape(-1, 3)
-    hits = geo.caster.cast(origin, dirs)
-    ids = np.asarray(geo.instance_ids + [0])
-    return float(np.mean(ids[hits.mesh] == INSTANCE_IDS["robot"]))
+    links = [] if resolved.robot is None or state is None else robot_scene_meshes(
+        resolved.robot, state, resolved.spec.robot.color, resolved.spec.robot.accent_color)
+    if not links:
+        return 0.0
+    on_robot = RayCaster([(m.vertices, m.faces) for m in links]).cast(origin, dirs)
+    static = static_caster(resolved).cast(origin, dirs)
+    return float(np.mean(on_robot.hit & (on_robot.t < static.t)))
 
 
 def camera_arms(robot, arm: dict, allow_fallbacks: bool = True) -> list[dict]:
