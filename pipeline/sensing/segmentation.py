@@ -8,7 +8,10 @@ masks"):
 * it works at a coarse output stride (``stride_px``) on a blurred field and upsamples it, so fine
   structure (fingers, a thin gap between the legs) is lost and the contour is smooth;
 * a global erosion or dilation of up to ``boundary_px`` (drawn per image) and a low-frequency
-  random displacement of the contour (``wobble_px``, correlated over ``wobble_scale_px``);
+  random displacement of the contour (``wobble_px``, correlated over ``wobble_scale_px``), both for
+  a person seen in at least ``reference_area_px`` pixels and shrinking with the person's size below
+  it (by sqrt(area / reference_area_px), at least 0.25: a segmenter's contour error scales with the
+  object, as an ROI-mask network's fixed-size mask does);
 * with probability ``bleed_probability`` the segmenter takes a blanket region that touches the person
   for part of the person (up to ``bleed_px`` beyond the person's contour);
 * a person with fewer than ``min_area_px`` pixels is not found (an empty mask).
@@ -53,6 +56,7 @@ class SimulatedSegmenter:
     wobble_scale_px:    correlation length of that displacement [px]
     bleed_probability:  probability per image that a blanket region touching the person is taken as
                         person, up to ``bleed_px`` beyond the person's contour
+    reference_area_px:  person area [px] at and above which the boundary errors are full size
     min_area_px:        a person seen in fewer pixels is not found (empty mask)
     seed:               the n-th call uses ``np.random.default_rng([seed, n, 7])`` (a stream apart from
                         the detector's, which uses ``[seed, n]``)
@@ -64,6 +68,7 @@ class SimulatedSegmenter:
     wobble_scale_px: float = 40.0
     bleed_probability: float = 0.3
     bleed_px: float = 25.0
+    reference_area_px: float = 60000.0
     min_area_px: int = 300
     seed: int = 0
     name: str = "simulated-segmenter"
@@ -100,6 +105,8 @@ class SimulatedSegmenter:
         coarse_noise = rng.standard_normal((cells, cells))
         if mask.sum() < self.min_area_px:
             return np.zeros_like(mask)
+        size = float(np.clip(np.sqrt(mask.sum() / self.reference_area_px), 0.25, 1.0))
+        grow *= size
         m = mask.copy()
         if bleed and extra is not None and self.bleed_px > 0:
             near = ndimage.distance_transform_edt(~mask) <= self.bleed_px
@@ -108,7 +115,7 @@ class SimulatedSegmenter:
         sd = ndimage.distance_transform_edt(m) - ndimage.distance_transform_edt(~m)
         # smooth contour displacement field, resampled to the image
         zoom = (H / cells, W / cells)
-        wobble = ndimage.zoom(coarse_noise, zoom, order=3, mode="nearest")[:H, :W] * self.wobble_px
+        wobble = ndimage.zoom(coarse_noise, zoom, order=3, mode="nearest")[:H, :W] * (self.wobble_px * size)
         field = sd + grow + wobble
         # the network's coarse output: average the field over stride cells, upsample bilinearly
         pad = np.pad(field, ((0, gh * s - H), (0, gw * s - W)), mode="edge")

@@ -46,12 +46,13 @@ def test_boundary_moves_by_the_drawn_amount():
     H, W = 240, 320
     yy, xx = np.mgrid[:H, :W]
     disc = (yy - 120) ** 2 + (xx - 160) ** 2 <= 80 ** 2
-    seg = SimulatedSegmenter(stride_px=1, wobble_px=0.0, boundary_px=10.0, bleed_probability=0.0)
-    rng = np.random.default_rng(0)
     g = np.random.default_rng(0).uniform(-10, 10)
-    out = seg.degrade(disc, rng)
-    r_out = np.sqrt(out.sum() / np.pi)
-    assert abs(r_out - (80 + g)) < 1.0, (r_out, g)
+    for ref, scale in ((1.0, 1.0), (disc.sum() * 4.0, 0.5)):  # full size; a person half the reference size
+        seg = SimulatedSegmenter(stride_px=1, wobble_px=0.0, boundary_px=10.0, bleed_probability=0.0,
+                                 reference_area_px=ref)
+        out = seg.degrade(disc, np.random.default_rng(0))
+        r_out = np.sqrt(out.sum() / np.pi)
+        assert abs(r_out - (80 + scale * g)) < 1.0, (r_out, g, scale)
 
 
 def test_small_person_not_found():
