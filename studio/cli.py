@@ -418,7 +418,7 @@ def cmd_demo(args) -> int:
             except RegistryError as e:
                 raise UsageError(f"{flag} {name}: {e}") from None
         options = EpisodeOptions(detector=args.detector, estimator=args.estimator, num_samples=args.num_samples,
-                                 touches=args.touches, touch_base=args.touch_base)
+                                 touches=args.touches, touch_base=args.touch_base, am_rule=args.am_rule)
         from pipeline.body.model import BodyModel
 
         model = BodyModel()
@@ -451,7 +451,7 @@ def cmd_demo(args) -> int:
         progress("writing the report")
         meta = {"scene": resolved.spec.name, "seed": resolved.spec.seed, "detector": args.detector, "start": args.start,
                 "start_height_m": args.start_height, "touches": args.touches, "num_samples": args.num_samples,
-                "touch_base": args.touch_base, "estimator": args.estimator,
+                "touch_base": args.touch_base, "estimator": args.estimator, "am_rule": args.am_rule,
                 "command": "hmr-studio " + " ".join(sys.argv[1:])}
         metrics = write_episode_report(out, episode, resolved.body.joints[0].double().numpy(), resolved.human_vertices,
                                        meta, time.perf_counter() - t_start)
@@ -497,6 +497,15 @@ def cmd_list(args) -> int:
     return 0
 
 
+def _am_rule_arg(p) -> None:
+    from pipeline.loop.am_rules import AM_RULES, DEFAULT_AM_RULE
+
+    p.add_argument("--am-rule", choices=AM_RULES, default=DEFAULT_AM_RULE,
+                   help="active-measurement rule (docs/active_measurement.md): information (expected reduction of "
+                        "the joints' variance), argmax (the paper's argmax sigma), paper-code (the released code's "
+                        "softmax)")
+
+
 def _registry_names(kind: str) -> list[str]:
     from pipeline.loop.registry import DETECTORS, ESTIMATORS
 
@@ -539,6 +548,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--num-samples", type=int, default=64, help="pose samples S")
     d.add_argument("--touch-base", choices=("fixed", "free"), default="free",
                    help="free: the base may drive for a touch once the image is taken; fixed: the arm only")
+    _am_rule_arg(d)
     d.set_defaults(func=cmd_demo)
     e = sub.add_parser("evaluate", help="run an evaluation suite (the paper's tables on exact ground truth)")
     e.add_argument("suite", help="occlusion | robot | blanket | standing-aid")
@@ -555,6 +565,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--all-starts", action="store_true", help="robot suite: every pose from all 8 starts")
     e.add_argument("--limit", type=int, default=None, help="only the first N cases")
     e.add_argument("--no-figures", action="store_true", help="numbers only (no plots, no Blender renders)")
+    _am_rule_arg(e)
     e.set_defaults(func=cmd_evaluate)
     ls = sub.add_parser("list", help="list scene presets and library poses")
     ls.set_defaults(func=cmd_list)

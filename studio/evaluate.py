@@ -50,6 +50,7 @@ class RunConfig:
     all_starts: bool = False
     limit: int | None = None
     estimator: str = "fit"
+    am_rule: str = "argmax"
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -188,7 +189,7 @@ def _run_occlusion(case, resolved, world, detector_name: str, cfg: RunConfig) ->
                          seed=case.spec.seed)
     fit_s = time.perf_counter() - t
     res = occlusion.evaluate_case(_model(), dist, resolved.human_vertices, resolved.body.joints[0].double().numpy(),
-                                  seed=case.spec.seed)
+                                  seed=case.spec.seed, am_rule=cfg.am_rule, person_found=bool(det.person_found))
     out = res.to_dict()
     out["timings"]["fit_s"] = [fit_s]
     return {"rows": out["rows"], "timings": out["timings"], "chosen": out["chosen"], "image": image_stats(obs),
@@ -202,7 +203,7 @@ def _run_episode(case, resolved, world, detector_name: str, cfg: RunConfig) -> d
     from pipeline.loop.episode import EpisodeOptions, set_up_episode
 
     options = EpisodeOptions(detector=detector_name, estimator=cfg.estimator, num_samples=cfg.num_samples,
-                             touches=cfg.touches,
+                             touches=cfg.touches, am_rule=cfg.am_rule,
                              touch_base="free", lidar_only_stage=True)
     setup = set_up_episode(resolved, _model(), options, cache=_CACHE)
     path = setup.touch_path
@@ -269,7 +270,7 @@ RUN_FILE = "run.json"
 
 
 # settings added after runs were committed, and the value those runs had
-_ADDED_LATER = {"estimator": "fit"}
+_ADDED_LATER = {"estimator": "fit", "am_rule": "argmax"}
 
 
 def _run_check(out: pathlib.Path, cfg: RunConfig):
@@ -505,7 +506,7 @@ def main_evaluate(args) -> int:
         except RegistryError as e:
             raise RunError(f"--estimator {args.estimator}: {e}") from None
         cfg = RunConfig(args.suite, args.quick, dets, args.seed, args.num_samples, args.touches, args.all_starts,
-                        args.limit, args.estimator)
+                        args.limit, args.estimator, getattr(args, "am_rule", "argmax"))
         check_out_dir(args.out, cfg)
     except (RunError, OutputDirError) as e:
         print(f"hmr-studio: error: {e}", file=sys.stderr)

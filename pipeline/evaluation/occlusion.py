@@ -99,11 +99,17 @@ def greedy_uncertain(sigma: np.ndarray, vertices: np.ndarray, n: int, exclude_po
 
 
 def evaluate_case(model: BodyModel, dist, gt_vertices: np.ndarray, gt_joints: np.ndarray,
-                  ns: tuple[int, ...] = MEASURED_NS, seed: int = 0) -> OcclusionResult:
+                  ns: tuple[int, ...] = MEASURED_NS, seed: int = 0, am_rule: str = "argmax",
+                  person_found: bool = True) -> OcclusionResult:
     """All rows of Table I for one case, from the image posterior ``dist`` (a PoseDistribution).
 
     gt_vertices: (V, 3) ground-truth mesh [m]; gt_joints: (17, 3) [m]; ``seed`` fixes the RM draw
-    and every measurement's noise (the same noise per vertex index in every method)."""
+    and every measurement's noise (the same noise per vertex index in every method).
+    ``am_rule`` (``pipeline.loop.am_rules.AM_RULES``): "argmax" is the module docstring's AM;
+    "information" and "paper-code" choose all n_max vertices at once on the image posterior
+    (information: greedy with the closed-form covariance update, a spread over the body when
+    ``person_found`` is false; paper-code: the released code's softmax draws), so AM+CS and AM+SF
+    measure the same nested prefixes and AM+SF fuses only at the ``ns``."""
     from pipeline.estimation import fusion
     from pipeline.estimation.uncertainty import vertex_sigma
 
@@ -141,6 +147,10 @@ def evaluate_case(model: BodyModel, dist, gt_vertices: np.ndarray, gt_joints: np
     rows["RM+CS"] = {n: record(cs(rm[:n])) for n in ns}
     rows["RM+SF"] = {n: record(sf(rm[:n]).ml) for n in ns}
 
+    if am_rule != "argmax":
+        return _evaluate_am_at_once(model, dist, ns, seed, am_rule, person_found, rows, chosen, timings,
+                                    record, cs, sf)
+
     # AM on the image posterior (CS does not change sigma)
     t = time.perf_counter()
     sigma0 = np.asarray(vertex_sigma(model, dist))
@@ -175,4 +185,27 @@ def evaluate_case(model: BodyModel, dist, gt_vertices: np.ndarray, gt_joints: np
             timings["sigma_ms"].append(1000 * (time.perf_counter() - t))
             verts = _ml_vertices(model, cur.ml)
     chosen["AM+SF"] = picked
+    return OcclusionResult(rows, timings, chosen, cur.ml)
+
+
+def _evaluate_am_at_once(model, dist, ns, seed, am_rule, person_found, rows, chosen, timings, record, cs, sf):
+    """The AM rows for the rules that choose all n_max vertices at once (see :func:`evaluate_case`)."""
+    from pipeline.loop.am_rules import SampleMeshes, check_rule, choose_vertices
+
+    check_rule(am_rule)
+    t = time.perf_counter()
+    meshes = SampleMeshes.from_distribution(model, dist)
+    timings["sigma_ms"].append(1000 * (time.perf_counter() - t))
+    t = time.perf_counter()
+    picked = choose_vertices(am_rule, meshes, ns[-1], MEASUREMENT_SIGMA_M, np.random.default_rng([seed, 3303]),
+                             person_found=person_found)
+    timings["active_ms"].append(1000 * (time.perf_counter() - t))
+    chosen["AM+CS"] = picked
+    chosen["AM+SF"] = picked
+    rows["AM+CS"] = {n: record(cs(picked[:n])) for n in ns}
+    rows["AM+SF"] = {}
+    cur = dist
+    for n in ns:
+        cur = sf(picked[:n])
+        rows["AM+SF"][n] = record(cur.ml)
     return OcclusionResult(rows, timings, chosen, cur.ml)

@@ -9,4 +9,6 @@ __getattr__, __dir__, __all__ = lazy_exports(__name__, exports_of({
     "active_measurement": "ViewCandidate TouchChoice candidate_views score_views choose_view choose_touch_target",
     "episode": "EpisodeOptions EpisodeSetup set_up_episode episode_spec start_view support_hint make_detector make_estimator",
     "registry": "DETECTORS ESTIMATORS Registry RegistryError",
+    "information": "InformationSelector joint_state normal_observations view_gain spread_points",
+    "am_rules": "AM_RULES DEFAULT_AM_RULE SampleMeshes choose_vertices paper_code_draws",
 }))

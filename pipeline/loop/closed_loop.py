@@ -38,6 +38,8 @@ from pipeline.estimation import fusion
 from pipeline.estimation.distribution import PoseDistribution
 from pipeline.estimation.uncertainty import vertex_sigma
 from pipeline.loop import active_measurement as am
+from pipeline.loop import am_rules
+from pipeline.loop import information as info
 from pipeline.robot import BASE_DOFS
 from pipeline.robot.collision import Obstacles
 from pipeline.robot.ik import touch_reachability
@@ -51,6 +53,11 @@ from pipeline.sensing.world import World
 MAP_CLEARANCE_M = 0.04
 # a contact this close to the map felt the floor or furniture, not the person: it is not fused [m]
 MAP_CONTACT_M = 0.03
+# the information rule's view observation: visible vertices one per this voxel of the ML mesh [m],
+# each seen at its image position with this noise [px]
+VIEW_SPACING_M = 0.05
+VIEW_PIXEL_NOISE = 10.0
+TOUCH_NOISE_M = 0.02
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,6 +78,7 @@ class LoopConfig:
     support_hint: str | None = None    # "floor" for a standing person
     lidar_only_stage: bool = False     # also fuse the LiDAR points alone (the tables' "+ LiDAR" row)
     touch_path_clearance: bool = False # only targets whose palm path past them stays clear of the map
+    am_rule: str = "argmax"            # with selection "am": "argmax" (eq. 6, 8-9), "information", "paper-code"
     seed: int = 0
 
 
@@ -251,7 +259,10 @@ class ClosedLoop:
             cams = [world.robot.camera(p.state, intrinsics) if ok else fc
                     for fc, p, ok in zip(free_cams, plans, reachable)]
             ta = time.perf_counter()
-            ep.view_scores = am.score_views(cur.vertices, self.faces, cur.sigma, cams)
+            if cfg.selection == "am" and cfg.am_rule == "information" and self._person_found(ep):
+                ep.view_scores = self._view_information(ep, cur, cams, reachable)
+            else:
+                ep.view_scores = am.score_views(cur.vertices, self.faces, cur.sigma, cams)
             ep.timings["active_camera_ms"].append(1000 * (time.perf_counter() - ta))
             ep.view_candidates, ep.view_reachable = cand, reachable
             if reachable.any():
@@ -274,6 +285,71 @@ class ClosedLoop:
             "reachable": None if reachable is None else int(reachable.sum()),
         }, t0))
 
+    def _person_found(self, ep: _EpisodeState) -> bool:
+        return any(d.person_found for d in ep.detections.values())
+
+    def _meshes(self, dist: PoseDistribution) -> am_rules.SampleMeshes:
+        """One forward of ``dist``'s samples (cached for the last distribution asked about)."""
+        if getattr(self, "_meshes_of", None) is not dist:
+            self._meshes_cache = am_rules.SampleMeshes.from_distribution(self.model, dist)
+            self._meshes_of = dist
+        return self._meshes_cache
+
+    def _view_information(self, ep: _EpisodeState, cur: Stage, cams, reachable) -> np.ndarray:
+        """(N,) the information rule's view scores [m^2]: the expected reduction of the
+        pelvis-relative joints' variance by the image positions of the vertices visible (on the ML
+        mesh) in each reachable camera (-inf where unreachable)."""
+        meshes = self._meshes(ep.dist)
+        state = info.joint_state(meshes.joints)
+        vis = am.score_views(cur.vertices, self.faces, cur.sigma, cams, return_visibility=True)[1]
+        sub = np.zeros(len(cur.vertices), bool)
+        sub[am.touch_candidates(cur.vertices, VIEW_SPACING_M)] = True
+        S = len(meshes.vertices)
+        scores = np.full(len(cams), -np.inf)
+        for k, cam in enumerate(cams):
+            if not reachable[k]:
+                continue
+            idx = np.flatnonzero(vis[k] & sub)
+            uv, z = cam.project(meshes.vertices[:, idx].reshape(-1, 3))
+            uv = np.where((z > 0)[:, None], uv, 0.0).reshape(S, -1)
+            scores[k] = info.view_gain(state, uv, VIEW_PIXEL_NOISE)
+        return scores
+
+    def _touch_keys(self, ep: _EpisodeState, cur: Stage, rng) -> np.ndarray:
+        """(V,) the ranking keys of the touch search (larger first), by the selection and the rule:
+        RM random; argmax sigma; information: the expected joint-variance reduction on the images'
+        samples conditioned on the touches fused so far (a farthest-point spread from the points
+        tried when no person was detected); paper-code: the released code's softmax cost plus
+        Gumbel noise (sorting by it draws from the softmax without replacement)."""
+        cfg = self.config
+        if cfg.selection != "am":
+            return rng.random(len(cur.sigma))
+        if cfg.am_rule == "argmax":
+            return cur.sigma
+        meshes = self._meshes(ep.image_dist)
+        V = len(cur.sigma)
+        if cfg.am_rule == "information":
+            if not self._person_found(ep):
+                v = cur.vertices
+                if len(ep.tried):
+                    from scipy.spatial import cKDTree
+
+                    return cKDTree(ep.tried).query(v, k=1)[0]
+                return -np.linalg.norm(v - v.mean(0), axis=1)
+            fused = [int(c["vertex"]) for c in ep.contacts if c["contact"].success and not c["on_map"]]
+            cand = np.arange(V)
+            sel = meshes.selector(cand, TOUCH_NOISE_M)
+            for i in fused:
+                sel.condition(i)
+            return sel.gains()
+        cost = getattr(self, "_paper_cost_of", (None, None))
+        if cost[0] is not ep.image_dist:
+            self._paper_cost_of = cost = (ep.image_dist, meshes.paper_code_cost())
+        d = np.zeros(V)
+        for t in ep.tried:
+            d += np.linalg.norm(cur.vertices - t, axis=1)
+        return cost[1] + d + rng.gumbel(size=V)
+
     def _touches(self, ep: _EpisodeState) -> None:
         """3. k touches: choose (eq. 8-9 or along the task path), touch, fuse all points so far."""
         cfg, world = self.config, ep.world
@@ -286,7 +362,7 @@ class ClosedLoop:
             normals = vertex_normals(cur.vertices, self.faces)
             ta = time.perf_counter()
             if ep.touch_path is None:
-                choice = self._choose_touch(world, cur, normals, ep.camera_state, free, ep.tried, ep.rng)
+                choice = self._choose_touch(world, cur, normals, ep.camera_state, free, ep.tried, ep.rng, ep)
             else:
                 choice = self._choose_on_path(world, cur, ep.touch_path, ep.tried)
             ep.timings["active_touch_ms"].append(1000 * (time.perf_counter() - ta))
@@ -338,7 +414,7 @@ class ClosedLoop:
                                     info={"num_measurements": len(ep.measurements.points)})
         ep.stages.append(final)
 
-    def _choose_touch(self, world, cur: Stage, normals, start_state, free, tried: np.ndarray, rng):
+    def _choose_touch(self, world, cur: Stage, normals, start_state, free, tried: np.ndarray, rng, ep=None):
         cfg = self.config
         map_obs, clear_obs = self._map_obstacles(world)
         # the person as the robot believes it is (the ML mesh) is an obstacle too
@@ -366,7 +442,10 @@ class ClosedLoop:
         measured = tried if len(tried) else None
         # AM: argmax sigma_i Suc_i; RM: the same lazy search over random keys = a uniformly random
         # reachable vertex (the paper's RM baseline draws among the kinematically possible ones)
-        keys = cur.sigma if cfg.selection == "am" else rng.random(len(cur.sigma))
+        if ep is None or (cfg.selection == "am" and cfg.am_rule == "argmax"):
+            keys = cur.sigma if cfg.selection == "am" else rng.random(len(cur.sigma))
+        else:
+            keys = self._touch_keys(ep, cur, rng)
         choice = am.choose_touch_target(keys, cur.vertices, normals, reachable_fn, candidates=clear,
                                         measured_points=measured, max_evaluations=cfg.touch_candidates)
         return None if choice.vertex < 0 else choice

@@ -52,6 +52,8 @@ class EpisodeOptions:
     num_samples:         pose samples S; touches: touches per episode
     touch_base:          "free" (the base may drive for a touch once the images are taken) or "fixed"
     lidar_only_stage:    also fuse the LiDAR's points alone (the robot tables' "+ LiDAR" row)
+    am_rule:             the active-measurement rule, one of ``pipeline.loop.am_rules.AM_RULES``
+                         (docs/active_measurement.md)
     """
 
     detector: str = "simulated"
@@ -60,8 +62,13 @@ class EpisodeOptions:
     touches: int = 3
     touch_base: str = "free"
     lidar_only_stage: bool = False
+    am_rule: str = "argmax"
 
     def __post_init__(self):
+        from pipeline.loop.am_rules import AM_RULES
+
+        if self.am_rule not in AM_RULES:
+            raise SpecError(f"am_rule: must be one of {', '.join(AM_RULES)} (got {self.am_rule!r})")
         if self.num_samples < 2:
             raise SpecError(f"num_samples: must be >= 2 (got {self.num_samples})")
         if self.touches < 0:
@@ -116,7 +123,8 @@ def set_up_episode(resolved, model, options: EpisodeOptions = EpisodeOptions(), 
     if resolved.robot is None:
         raise SpecError("robot.enabled: an episode needs the robot (got false)")
     cfg = LoopConfig(num_samples=options.num_samples, num_touches=options.touches, touch_base=options.touch_base,
-                     support_hint=support_hint(spec), seed=spec.seed, lidar_only_stage=options.lidar_only_stage)
+                     support_hint=support_hint(spec), seed=spec.seed, lidar_only_stage=options.lidar_only_stage,
+                     am_rule=options.am_rule)
     detector = make_detector(options.detector, spec.seed, cache)
     estimator = make_estimator(options.estimator, model, spec.human.support, cache)
     path = assist_trajectory(resolved) if spec.assist.enabled else None
