@@ -147,3 +147,37 @@ def test_a_detector_that_finds_nobody_does_not_crash_the_loop(setup):
     errs = _all_joint_errors(setup, ep)
     assert errs == pytest.approx(list(NOBODY_ALL), **BAND)
     assert errs[3] < 0.3 * errs[0]
+
+
+def test_information_rule_chooses_by_the_expected_joint_variance_reduction(setup):
+    """``am_rule="information"``: the chosen view is the reachable one of largest information score
+    (finite, positive: a variance reduction), every touch target is a vertex, and the episode ends no worse than the camera stage."""
+    ep = _run(setup, SimulatedDetector(seed=0), am_rule="information")
+    assert [s.name for s in ep.stages] == STAGES
+    ok = np.asarray(ep.view_reachable)
+    scores = np.asarray(ep.view_scores)
+    assert np.all(np.isinf(scores[~ok])) and np.all(np.isfinite(scores[ok]))
+    assert ep.view_chosen == int(np.argmax(np.where(ok, scores, -np.inf)))
+    assert scores[ep.view_chosen] > 0
+    assert len(ep.contacts) >= 1 and all(c["vertex"] >= 0 for c in ep.contacts)
+    errs = _all_joint_errors(setup, ep)
+    assert errs[-1] <= errs[1] + 0.5
+
+
+def test_information_rule_spreads_over_the_body_when_nobody_is_found(setup):
+    """No detection: the information rule does not rank the prior's spread (the feet); its touches
+    follow a farthest-point spread seeded at the torso, so the first target lies above the knees."""
+    ep = _run(setup, NobodyDetector(), am_rule="information")
+    assert [s.name for s in ep.stages] == STAGES
+    targets = [np.asarray(c["target"]) for c in ep.contacts]
+    if targets:
+        cam = ep.stage("camera").vertices
+        z0, z1 = cam[:, 2].min(), cam[:, 2].max()
+        assert targets[0][2] > z0 + 0.3 * (z1 - z0)
+
+
+def test_paper_code_rule_runs_and_is_deterministic(setup):
+    a = _run(setup, SimulatedDetector(seed=0), am_rule="paper-code", num_touches=1)
+    b = _run(setup, SimulatedDetector(seed=0), am_rule="paper-code", num_touches=1)
+    assert [c["vertex"] for c in a.contacts] == [c["vertex"] for c in b.contacts]
+    assert _all_joint_errors(setup, a) == _all_joint_errors(setup, b)
