@@ -294,3 +294,26 @@ def test_image_stats_by_hand():
     assert s["truncation"] == pytest.approx(7 / 17) and s["occlusion"] == pytest.approx(4 / 10)
     assert (s["joints_in_frame"], s["joints_visible"], s["num_joints"]) == (10, 6, 17)
     assert s["visible_vertex_fraction"] == 0.25 and s["person_pixels"] == 3 and s["robot_pixels"] == 2
+
+
+def test_am_rule_is_part_of_a_runs_identity_and_older_runs_count_as_argmax(tmp_path):
+    """run.json records ``am_rule``; a run made before the key existed (no ``am_rule``) resumes
+    under ``argmax`` and refuses another rule, naming the key."""
+    from studio.evaluate import RunConfig, RunError, check_out_dir, claim_out_dir
+
+    out = tmp_path / "run"
+    with claim_out_dir(out, RunConfig("occlusion", quick=True)):
+        pass
+    run = json.loads((out / "run.json").read_text())
+    assert run["am_rule"] == "argmax"
+    del run["am_rule"]
+    (out / "run.json").write_text(json.dumps(run))
+    check_out_dir(out, RunConfig("occlusion", quick=True, am_rule="argmax"))
+    with pytest.raises(RunError, match="am_rule was 'argmax', now 'information'"):
+        check_out_dir(out, RunConfig("occlusion", quick=True, am_rule="information"))
+
+
+def test_am_rule_argument_is_checked(capsys):
+    with pytest.raises(SystemExit):
+        _evaluate("occlusion", "--out", "X", "--am-rule", "max")
+    assert "invalid choice: 'max'" in capsys.readouterr().err
