@@ -75,6 +75,26 @@ def stage_metrics(episode, gt_joints: np.ndarray) -> dict:
                        for s in episode.stages]}
 
 
+def touch_counts(contacts: list) -> dict:
+    """What the touches of one episode did (``Episode.contacts``): attempts (targets sent to the
+    world), ik_failures (the touch IK refused the target), misses (the palm met nothing within its
+    travel), on_map (felt the floor or furniture: not fused), on_person (felt the person, by the
+    ground truth's ``hit_instance`` where the world gives it, else any fused contact), other (felt
+    something else, e.g. the blanket or the robot, and was fused)."""
+    out = {"attempts": len(contacts), "ik_failures": 0, "misses": 0, "on_map": 0, "on_person": 0, "other": 0}
+    for c in contacts:
+        t = c["contact"]
+        if not t.success:
+            out["ik_failures" if str(t.reason).startswith("IK:") else "misses"] += 1
+        elif c.get("on_map", False):
+            out["on_map"] += 1
+        elif getattr(t, "hit_instance", None) is None or int(t.hit_instance) == INSTANCE_IDS["human"]:
+            out["on_person"] += 1
+        else:
+            out["other"] += 1
+    return out
+
+
 def episode_record(episode, gt_joints: np.ndarray) -> dict:
     """rows (per ``ROWS``: ``metrics.error_table``), what the loop did, its timings, the final ML."""
     stages = {s.name: s for s in episode.stages}
@@ -92,6 +112,7 @@ def episode_record(episode, gt_joints: np.ndarray) -> dict:
         "rows": rows,
         "loop": {"chosen_view": cam.get("chosen"), "views_reachable": cam.get("reachable"),
                  "contacts": contacts, "num_contacts": int(sum(c["success"] for c in contacts)),
+                 "touch_counts": touch_counts(episode.contacts),
                  "legs": leg_report(episode.scan, episode.legs), "detections": det},
         "timings": {k: [float(x) for x in v] for k, v in episode.timings.items()},
         "final_ml": params_record(stages["final"].ml),

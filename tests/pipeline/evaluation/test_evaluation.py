@@ -110,3 +110,25 @@ def test_occlusion_table_and_findings():
     worse = [_occ_record(100.0, {"RM+CS": 99, "RM+SF": 90, "AM+CS": 98, "AM+SF": 95})]
     f2 = {x["claim"]: x["holds"] for x in tables.findings("occlusion", tables.summarise("occlusion", {"d": worse})["tables"])}
     assert not f2["AM beats RM with SF"]
+
+
+def test_touch_counts_sort_every_attempt():
+    import numpy as np
+
+    from pipeline.evaluation.episodes import touch_counts
+    from pipeline.sensing.measurements import TouchContact
+    from pipeline.visibility.ground_truth import INSTANCE_IDS
+
+    nan = np.full(3, np.nan)
+    pt = np.zeros(3)
+
+    def c(success, reason, what=None, on_map=False):
+        return {"contact": TouchContact(success, reason, pt if success else nan, nan, pt, 0.1, None, what),
+                "on_map": on_map}
+
+    contacts = [c(False, "IK: out of reach"), c(False, "nothing within reach along the approach (0.20 m)"),
+                c(True, "contact", INSTANCE_IDS["human"]), c(True, "contact", INSTANCE_IDS["furniture"], on_map=True),
+                c(True, "contact", INSTANCE_IDS["blanket"]), c(True, "contact", None)]
+    assert touch_counts(contacts) == {"attempts": 6, "ik_failures": 1, "misses": 1, "on_map": 1, "on_person": 2,
+                                      "other": 1}
+    assert touch_counts([]) == {"attempts": 0, "ik_failures": 0, "misses": 0, "on_map": 0, "on_person": 0, "other": 0}
