@@ -318,7 +318,7 @@ class ClosedLoop:
     def _touch_keys(self, ep: _EpisodeState, cur: Stage, rng) -> np.ndarray:
         """(V,) the ranking keys of the touch search (larger first), by the selection and the rule:
         RM random; argmax sigma; information: the expected joint-variance reduction on the images'
-        samples conditioned on the touches fused so far (a farthest-point spread from the points
+        samples conditioned on the touches tried so far (a farthest-point spread from the points
         tried when no person was detected); paper-code: the released code's softmax cost plus
         Gumbel noise (sorting by it draws from the softmax without replacement)."""
         cfg = self.config
@@ -336,11 +336,13 @@ class ClosedLoop:
 
                     return cKDTree(ep.tried).query(v, k=1)[0]
                 return -np.linalg.norm(v - v.mean(0), axis=1)
-            fused = [int(c["vertex"]) for c in ep.contacts if c["contact"].success and not c["on_map"]]
-            cand = np.arange(V)
-            sel = meshes.selector(cand, TOUCH_NOISE_M)
-            for i in fused:
-                sel.condition(i)
+            # conditioned on every vertex tried so far: the fused ones were measured; a failed try
+            # (IK, miss, the map) is conditioned on as well, so that the next pick turns to what it
+            # would not have seen instead of the same region
+            sel = meshes.selector(np.arange(V), TOUCH_NOISE_M)
+            for c in ep.contacts:
+                if int(c["vertex"]) >= 0:
+                    sel.condition(int(c["vertex"]))
             return sel.gains()
         cost = getattr(self, "_paper_cost_of", (None, None))
         if cost[0] is not ep.image_dist:
