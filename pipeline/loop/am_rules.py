@@ -105,6 +105,22 @@ def paper_code_draws(rng: np.random.Generator, cost: np.ndarray, mode_vertices: 
     return np.asarray(out, dtype=np.int64)
 
 
+def contact_probability(vertices: np.ndarray, ray_points: np.ndarray, ray_normals: np.ndarray, standoff_m: float,
+                        travel_m: float, radius_m: float = 0.04) -> np.ndarray:
+    """(V,) P(contact) of a touch aimed at each vertex: the fraction of the S samples whose own
+    vertex i lies on the palm's swept path. The palm starts ``standoff_m`` outside ``ray_points``
+    (V, 3) along ``ray_normals`` (V, 3) (unit, outward), moves along minus the normal for
+    ``travel_m``; a sample's vertex counts when it is ahead of the start, within the travel and
+    within ``radius_m`` of the axis (the palm's half width). vertices: (S, V, 3)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    n = np.asarray(ray_normals, dtype=np.float64)
+    rel = v - (np.asarray(ray_points, dtype=np.float64) + standoff_m * n)[None]
+    t = -(rel * n[None]).sum(-1)
+    perp2 = (rel ** 2).sum(-1) - t * t
+    hit = (t >= 0) & (t <= travel_m) & (perp2 <= radius_m * radius_m)
+    return hit.mean(0)
+
+
 def candidate_index(ml_vertices: np.ndarray, spacing_m: float = CANDIDATE_SPACING_M) -> np.ndarray:
     """(K,) one vertex per ``spacing_m`` voxel of the mode mesh (lowest index; deterministic)."""
     from pipeline.loop.active_measurement import touch_candidates

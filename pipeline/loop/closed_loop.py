@@ -289,11 +289,15 @@ class ClosedLoop:
         return any(d.person_found for d in ep.detections.values())
 
     def _meshes(self, dist: PoseDistribution) -> am_rules.SampleMeshes:
-        """One forward of ``dist``'s samples (cached for the last distribution asked about)."""
-        if getattr(self, "_meshes_of", None) is not dist:
-            self._meshes_cache = am_rules.SampleMeshes.from_distribution(self.model, dist)
-            self._meshes_of = dist
-        return self._meshes_cache
+        """One forward of ``dist``'s samples (cached for the last two distributions asked about)."""
+        cache = self.__dict__.setdefault("_meshes_cache", [])
+        for d, m in cache:
+            if d is dist:
+                return m
+        m = am_rules.SampleMeshes.from_distribution(self.model, dist)
+        cache.append((dist, m))
+        del cache[:-2]
+        return m
 
     def _view_information(self, ep: _EpisodeState, cur: Stage, cams, reachable) -> np.ndarray:
         """(N,) the information rule's view scores [m^2]: the expected reduction of the
@@ -318,7 +322,8 @@ class ClosedLoop:
     def _touch_keys(self, ep: _EpisodeState, cur: Stage, rng) -> np.ndarray:
         """(V,) the ranking keys of the touch search (larger first), by the selection and the rule:
         RM random; argmax sigma; information: the expected joint-variance reduction on the images'
-        samples conditioned on the touches tried so far (a farthest-point spread from the points
+        samples conditioned on the touches tried so far, times P(contact) on the current samples
+        (:func:`am_rules.contact_probability`) (a farthest-point spread from the points
         tried when no person was detected); paper-code: the released code's softmax cost plus
         Gumbel noise (sorting by it draws from the softmax without replacement)."""
         cfg = self.config
@@ -343,7 +348,11 @@ class ClosedLoop:
             for c in ep.contacts:
                 if int(c["vertex"]) >= 0:
                     sel.condition(int(c["vertex"]))
-            return sel.gains()
+            # x P(contact): the share of the current samples whose surface the palm's path meets
+            p = am_rules.contact_probability(self._meshes(ep.dist).vertices, cur.vertices,
+                                             vertex_normals(cur.vertices, self.faces), ep.world.touch_standoff_m,
+                                             ep.world.touch_travel_m)
+            return sel.gains() * (p + 1e-3)  # (+ 1e-3: where no sample is met, the gain still ranks)
         cost = getattr(self, "_paper_cost_of", (None, None))
         if cost[0] is not ep.image_dist:
             self._paper_cost_of = cost = (ep.image_dist, meshes.paper_code_cost())

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from pipeline.loop.am_rules import AM_RULES, check_rule, paper_code_draws
+from pipeline.loop.am_rules import AM_RULES, check_rule, contact_probability, paper_code_draws
 from pipeline.loop.information import (InformationSelector, joint_state, normal_observations, spread_points,
                                        view_gain)
 
@@ -141,3 +141,14 @@ def test_rule_names():
     assert AM_RULES == ("information", "argmax", "paper-code")
     with pytest.raises(ValueError, match="am_rule: must be one of information, argmax, paper-code"):
         check_rule("max")
+
+
+def test_contact_probability_counts_the_samples_on_the_palms_path():
+    """One vertex at the origin, normal +z; the palm starts 0.10 m above and travels 0.20 m down,
+    half width 4 cm. Of 5 samples: on the path at z = 0, -0.09 and +0.05; below the travel
+    (z = -0.11); beside the axis (x = 0.05)."""
+    v = np.array([[[0, 0, 0.0]], [[0, 0, -0.09]], [[0, 0, 0.05]], [[0, 0, -0.11]], [[0.05, 0, 0]]])
+    p = contact_probability(v, np.zeros((1, 3)), np.array([[0, 0, 1.0]]), 0.10, 0.20)
+    assert p.tolist() == [pytest.approx(3 / 5)]
+    # a sample above the palm's start is not met either
+    assert contact_probability(np.array([[[0, 0, 0.12]]]), np.zeros((1, 3)), np.array([[0, 0, 1.0]]), 0.10, 0.20)[0] == 0
