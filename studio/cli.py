@@ -552,8 +552,8 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--detector", choices=_registry_names("detector"), default="simulated")
     d.add_argument("--start", type=int, default=0, help="start position 0..7 (azimuth 45 deg x K around the person)")
     d.add_argument("--start-height", type=float, default=1.0, help="start camera height [m]")
-    d.add_argument("--estimator", choices=_registry_names("estimator"), default="fit",
-                   help="the pose estimator (fit: the optimisation fit; learned: the trained flow)")
+    d.add_argument("--estimator", choices=_registry_names("estimator"), default="learned",
+                   help="the pose estimator (learned: the trained flow, its mode refined by the fit; fit: the optimisation fit from two yaw guesses)")
     d.add_argument("--touches", type=int, default=3, help="number of touches")
     d.add_argument("--num-samples", type=int, default=64, help="pose samples S")
     d.add_argument("--touch-base", choices=("fixed", "free"), default="free",
@@ -570,8 +570,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--seed", type=int, default=0, help="the suite's seed (cases, noise, samples)")
     e.add_argument("--num-samples", type=int, default=64, help="pose samples S")
     e.add_argument("--touches", type=int, default=3, help="touches per episode (episode suites)")
-    e.add_argument("--estimator", choices=_registry_names("estimator"), default="fit",
-                   help="the pose estimator (fit: the optimisation fit; learned: the trained flow)")
+    e.add_argument("--estimator", choices=_registry_names("estimator"), default="learned",
+                   help="the pose estimator (learned: the trained flow, its mode refined by the fit; fit: the optimisation fit from two yaw guesses)")
     e.add_argument("--all-starts", action="store_true", help="robot suite: every pose from all 8 starts")
     e.add_argument("--limit", type=int, default=None, help="only the first N cases")
     e.add_argument("--no-figures", action="store_true", help="numbers only (no plots, no Blender renders)")

@@ -49,8 +49,8 @@ class RunConfig:
     touches: int = 3
     all_starts: bool = False
     limit: int | None = None
-    estimator: str = "fit"
-    am_rule: str = "argmax"
+    estimator: str = "learned"
+    am_rule: str = "information"
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)

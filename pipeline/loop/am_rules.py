@@ -25,7 +25,7 @@ import numpy as np
 from pipeline.loop import information as info
 
 AM_RULES: tuple[str, ...] = ("information", "argmax", "paper-code")
-DEFAULT_AM_RULE = "argmax"
+DEFAULT_AM_RULE = "information"  # the expected reduction of the joints' variance (docs/active_measurement.md)
 POSITION_WEIGHT = 100.0   # the released code's weight of the positional variance (m^2) against the normals'
 CANDIDATE_SPACING_M = 0.02  # information / paper-code candidates: one vertex per 2 cm voxel of the mode mesh
 

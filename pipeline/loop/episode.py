@@ -57,12 +57,12 @@ class EpisodeOptions:
     """
 
     detector: str = "simulated"
-    estimator: str = "fit"
+    estimator: str = "learned"
     num_samples: int = 64
     touches: int = 3
     touch_base: str = "free"
     lidar_only_stage: bool = False
-    am_rule: str = "argmax"
+    am_rule: str = "information"
 
     def __post_init__(self):
         from pipeline.loop.am_rules import AM_RULES

@@ -54,8 +54,11 @@ def _run(setup, detector, **cfg):
 
 # seed 0, S = 16, 2 touches, one torch thread (tests/conftest.py): all-joint error [mm] per stage
 STAGES = ["initial", "camera", "touch", "lidar", "final"]
-SIMULATED_ALL = (25.9, 13.85, 13.85, 13.77, 13.77)
-NOBODY_ALL = (1301.8, 1301.8, 1301.8, 318.5, 318.5)
+# the fit reads the simulated segmenter's degraded mask (never the ground truth's): its start view at
+# 0.7 m is 135 mm off (26 mm with the exact mask before); the chosen view brings it to ~21 mm
+SIMULATED_ALL = (134.77, 20.63, 19.81, 17.48, 17.48)
+# nobody found: the loop localises the person by the LiDAR's legs first (1.3 m off without)
+NOBODY_ALL = (120.74, 120.74, 120.74, 121.74, 121.74)
 BAND = {"rel": 0.03, "abs": 1.0}  # float differences between machines, not a change of method
 
 
@@ -137,8 +140,9 @@ def test_the_chosen_view_maximises_the_exact_view_score(setup, simulated_episode
 
 
 def test_a_detector_that_finds_nobody_does_not_crash_the_loop(setup):
-    """Prior only (no keypoints, no silhouette): the estimate is 1.3 m off; the LiDAR's leg points
-    alone bring it to ~0.3 m."""
+    """Prior only (no keypoints, no silhouette), but the loop localises the person by the LiDAR's legs
+    and the map before it fits: the estimate starts ~0.12 m off instead of 1.3 m (the prior in
+    front of the camera), and the rest of the loop does not undo it."""
     ep = _run(setup, NobodyDetector(), num_touches=1)
     assert not ep.detections["initial"].person_found
     assert ep.stages[0].info["person_found"] is False
@@ -146,7 +150,8 @@ def test_a_detector_that_finds_nobody_does_not_crash_the_loop(setup):
     assert all(np.all(np.isfinite(s.joints)) for s in ep.stages)
     errs = _all_joint_errors(setup, ep)
     assert errs == pytest.approx(list(NOBODY_ALL), **BAND)
-    assert errs[3] < 0.3 * errs[0]
+    assert ep.stages[0].info["localised"]["source"] == "legs"
+    assert errs[0] < 200.0 and errs[-1] < errs[0] + 5.0
 
 
 def test_information_rule_chooses_by_the_expected_joint_variance_reduction(setup):

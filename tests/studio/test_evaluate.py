@@ -28,17 +28,20 @@ from studio import cli
 BAND = {"rel": 0.03, "abs": 1.0}  # float differences between machines: 3 % or 1 mm
 FUSED_BAND = {"rel": 0.04, "abs": 1.0}  # rows after AM choices and fusion
 OCC_SAMPLES = "16"
+# the defaults: the learned estimator (flow + refinement), the information rule, the simulated
+# segmenter's degraded mask, poses around the held-out test poses (changed in one commit, session 5)
 # occlusion --quick, S = 16: per case MPJPE [mm] of camera only and AM+SF n = 30
-OCC_CASES = {0: (121.0, 87.0), 1: (278.6, 259.4), 2: (116.5, 81.6)}
+OCC_CASES = {0: (56.2, 29.4), 1: (94.1, 61.7), 2: (229.4, 201.4)}
 # ... and the suite's means (Table I rows at n = 30)
-OCC_SUITE = {("camera", 0): 172.0, ("AM+SF", 30): 142.7, ("RM+SF", 30): 159.2, ("AM+CS", 30): 170.0}
+OCC_SUITE = {("camera", 0): 126.5, ("AM+SF", 30): 97.5, ("RM+SF", 30): 108.2, ("AM+CS", 30): 120.0}
 ROWS = ["camera_start", "active_camera", "touch", "lidar", "touch_lidar"]
 # episode suites, S = 64, 3 touches: all-joint error [mm] per row
-ROBOT = {"standing": (115.7, 12.9, 12.7, 12.6, 11.6), "sitting": (382.4, 382.4, 386.9, 382.4, 386.9)}
-STANDING_AID = (314.2, 314.2, 314.2, 299.3, 299.3)
-BLANKET = (796.7, 32.3, 32.4, 32.3, 32.4)
-# occlusion --quick --detector blazepose --limit 1, S = 16: occ0000 (BlazePose finds nobody at 0.6 m)
-BLAZEPOSE_OCC0 = {("camera", 0): 251.3, ("AM+SF", 30): 212.1, ("RM+SF", 30): 319.3, ("AM+CS", 30): 272.8}
+ROBOT = {"standing": (55.7, 35.2, 35.8, 28.7, 29.0), "sitting": (285.8, 64.7, 64.8, 64.7, 64.8)}
+STANDING_AID = (97.7, 77.8, 77.8, 77.8, 77.8)
+BLANKET = (377.0, 71.0, 69.7, 71.0, 69.7)
+# occlusion --quick --detector blazepose --limit 1, S = 16: occ0000 (BlazePose finds nobody at 0.6 m;
+# the selfie segmenter's mask is all the estimator has)
+BLAZEPOSE_OCC0 = {("camera", 0): 298.0, ("AM+SF", 30): 281.5, ("RM+SF", 30): 276.1, ("AM+CS", 30): 278.1}
 
 
 def _evaluate(*args) -> int:
@@ -122,7 +125,7 @@ def test_quick_occlusion_numbers(occlusion_quick):
     assert t1[("AM+SF", 30)] < t1[("camera", 0)] - 20.0
     assert t1[("RM+SF", 30)] < t1[("camera", 0)]
     assert t1[("AM+SF", 30)] < t1[("RM+SF", 30)]
-    for i in (0, 2):  # the two cases where the camera fit is close: AM+SF takes off a quarter or more
+    for i in (0, 1):  # the two cases where the camera fit is close: AM+SF takes off a fifth or more
         rec = _case(out, i)
         assert _mpjpe(rec, "AM+SF", 30) < 0.8 * _mpjpe(rec, "camera"), i
     f = {x["claim"]: x["holds"] for x in tables.findings("occlusion", res["tables"])}
@@ -144,6 +147,11 @@ def test_rerun_skips_finished_cases_and_gives_identical_numbers(occlusion_quick,
     assert "3 cases already done, 0 to run" in capsys.readouterr().out
     after = json.loads((out / "results.json").read_text())
     assert after["tables"] == before["tables"] and after["cases"] == before["cases"]
+
+
+def sc_accepted_not_human(res: dict, detector: str = "simulated") -> int:
+    """Accepted LiDAR leg clusters that were not the person (false legs), over the suite."""
+    return res["tables"][detector]["scenario"]["accepted_not_human"]
 
 
 def _rows(res: dict, group: str, detector: str = "simulated") -> dict:
@@ -168,7 +176,7 @@ def _robot_case(out, index: int) -> dict:
 def test_robot_suite_quick(robot_quick):
     """Tables II/III on one standing and one sitting episode: the active camera does the work when
     the person stands (README, results/README.md: it lowers the error), the touches and the LiDAR
-    change little; on the sitting episode nothing helps (a pinned, measured fact)."""
+    change little; on the sitting episode the chosen view does the work too (a pinned, measured fact)."""
     out = robot_quick
     res = json.loads((out / "results.json").read_text())
     for group, expected in ROBOT.items():
@@ -177,8 +185,10 @@ def test_robot_suite_quick(robot_quick):
         assert _all(rows) == pytest.approx(list(expected), **FUSED_BAND), group
         assert rows["camera_start"]["errors_mm"]["All"] == pytest.approx(expected[0], **BAND)
     standing = _all(_rows(res, "standing"))
-    assert standing[1] < 0.2 * standing[0]  # the active camera: 116 -> 13 mm
-    assert max(standing[2:]) <= standing[1] + 0.5  # touches and LiDAR do not undo it
+    assert standing[1] < 0.7 * standing[0]  # the active camera: 56 -> 35 mm
+    assert max(standing[2:]) <= standing[1] + 1.0  # touches and LiDAR do not undo it
+    sitting = _all(_rows(res, "sitting"))
+    assert sitting[1] < 0.3 * sitting[0]  # the active camera: 286 -> 65 mm
     assert _rows(res, "standing")["camera_start"]["paper_mm"]["All"] == 418.1
     assert "(418.1)" in (out / "results.md").read_text()
     f = {(x["claim"], x.get("group")): x["holds"] for x in tables.findings("robot", res["tables"])}
@@ -226,7 +236,8 @@ def test_standing_aid_suite_quick(tmp_path):
     rows = _rows(res, "sitting")
     assert list(rows) == ROWS
     assert _all(rows) == pytest.approx(list(STANDING_AID), **FUSED_BAND)
-    assert _all(rows)[3] < _all(rows)[0] - 5.0  # the LiDAR's leg points lower it (314 -> 299 mm)
+    assert _all(rows)[3] <= _all(rows)[1]  # no LiDAR leg is accepted here (chair legs are on the map)
+    assert sc_accepted_not_human(res) == 0
     sc = res["tables"]["simulated"]["scenario"]
     assert sc["episodes"] == 1 and 1 <= sc["contacts_tried"] <= 3
     rec = json.loads((out / "cases" / "simulated" / "aid0000.json").read_text())
@@ -237,7 +248,7 @@ def test_standing_aid_suite_quick(tmp_path):
 
 def test_blanket_suite_quick(tmp_path):
     """Under the blanket the active camera does the work (results/README.md: 608 -> 133 mm over the
-    suite; here 797 -> 32 mm) and the leg detector rejects the blanket."""
+    suite; here 377 -> 71 mm) and the leg detector rejects the blanket."""
     out = tmp_path / "blanket"
     assert _evaluate("blanket", "--quick", "--out", out, "--no-figures") == 0
     res = json.loads((out / "results.json").read_text())
@@ -246,14 +257,14 @@ def test_blanket_suite_quick(tmp_path):
     assert sc["blanket_clusters_accepted"] == 0  # the leg detector rejects the blanket
     rows = _rows(res, "lying")
     assert _all(rows) == pytest.approx(list(BLANKET), **FUSED_BAND)
-    assert _all(rows)[1] < 0.1 * _all(rows)[0]
+    assert _all(rows)[1] < 0.25 * _all(rows)[0]  # the active camera: 377 -> 71 mm
     rec = json.loads((out / "cases" / "simulated" / "bla0000.json").read_text())
     assert rec["blanket"]["max_penetration_mm"] < 5.0
 
 
 def test_blazepose_quick_suite(tmp_path, mediapipe):
     """The real detector on the case's Cycles render (BlenderWorld): at 0.6 m BlazePose finds no
-    person, the estimate is the silhouette's; the measurements lower its error all the same."""
+    person, the estimate is the selfie segmenter's mask's; the measurements lower its error a little."""
     out = tmp_path / "bp"
     assert _evaluate("occlusion", "--quick", "--detector", "blazepose", "--limit", 1, "--num-samples", OCC_SAMPLES,
                      "--out", out, "--no-figures") == 0
@@ -264,7 +275,7 @@ def test_blazepose_quick_suite(tmp_path, mediapipe):
     t1 = _table1(res, "blazepose")
     for key, value in BLAZEPOSE_OCC0.items():
         assert t1[key] == pytest.approx(value, **(BAND if key[0] == "camera" else FUSED_BAND)), key
-    assert t1[("AM+SF", 30)] < t1[("camera", 0)] - 20.0
+    assert t1[("AM+SF", 30)] < t1[("camera", 0)]
     # the runner closed its BlazePose (an open graph hangs the interpreter's exit)
     from studio import evaluate
 
@@ -336,7 +347,7 @@ def test_am_rule_is_part_of_a_runs_identity_and_older_runs_count_as_argmax(tmp_p
     with claim_out_dir(out, RunConfig("occlusion", quick=True)):
         pass
     run = json.loads((out / "run.json").read_text())
-    assert run["am_rule"] == "argmax"
+    assert run["am_rule"] == "information"  # the default
     del run["am_rule"]
     (out / "run.json").write_text(json.dumps(run))
     check_out_dir(out, RunConfig("occlusion", quick=True, am_rule="argmax"))
