@@ -45,7 +45,7 @@ from pipeline.robot.collision import Obstacles
 from pipeline.robot.ik import touch_reachability
 from pipeline.loop.localise import localise_person, placed_body, static_map
 from pipeline.sensing.leg_detector import detect_legs, map_ranges
-from pipeline.sensing.measurements import SurfacePoints
+from pipeline.sensing.measurements import FreeSpaceCapsule, SurfacePoints
 from pipeline.sensing.simulated_detector import observation_evidence
 from pipeline.sensing.world import World
 
@@ -80,6 +80,8 @@ class LoopConfig:
     lidar_only_stage: bool = False     # also fuse the LiDAR points alone (the tables' "+ LiDAR" row)
     touch_path_clearance: bool = False # only targets whose palm path past them stays clear of the map
     localise: bool = True              # nobody in the start view: localise the person by LiDAR legs / the map first
+    miss_free_space: bool = True       # a touch that met nothing: its swept palm path is free space in fusion
+    palm_radius_m: float = 0.04        # half the HSR palm's width: the radius of that swept volume
     am_rule: str = "argmax"            # with selection "am": "argmax" (eq. 6, 8-9), "information", "paper-code"
     seed: int = 0
 
@@ -120,6 +122,7 @@ class Episode:
     view_reachable: np.ndarray | None = None
     view_chosen: int | None = None
     timings: dict = dataclasses.field(default_factory=dict)
+    free_space: list = dataclasses.field(default_factory=list)  # FreeSpaceCapsules of the touches that missed
 
     def stage(self, name: str) -> Stage:
         return stage_by(self.stages, name)
@@ -182,6 +185,7 @@ class _EpisodeState:
         np.zeros((0, 3)), np.zeros(0, dtype="<U5"), np.zeros(0)))
     contacts: list = dataclasses.field(default_factory=list)
     tried: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 3)))  # touched or tried targets
+    free_space: list = dataclasses.field(default_factory=list)  # FreeSpaceCapsules of the touches that missed
     scan: object = None
     legs: object = None
     view_candidates: list = dataclasses.field(default_factory=list)
@@ -228,7 +232,8 @@ class ClosedLoop:
         self._lidar(ep)
         self._final(ep)
         return Episode(ep.stages, ep.observations, ep.detections, ep.measurements, ep.contacts, ep.scan, ep.legs,
-                       ep.view_candidates, ep.view_scores, ep.view_reachable, ep.view_chosen, ep.timings)
+                       ep.view_candidates, ep.view_scores, ep.view_reachable, ep.view_chosen, ep.timings,
+                       ep.free_space)
 
     def _initial(self, ep: _EpisodeState, start_state) -> None:
         """1. The start view: capture, detect, fit."""
@@ -405,10 +410,16 @@ class ClosedLoop:
                                 "on_map": on_map})
             self.progress(f"touch {k + 1}: vertex {choice.vertex}: {contact.reason}"
                           + (" on the map (floor or furniture): not the person, not fused" if on_map else ""))
-            if not contact.success or on_map:
+            if not contact.success:
+                capsule = self._miss_capsule(world, choice, contact)
+                if capsule is not None:  # the palm moved and met nothing: the estimate must not lie there
+                    ep.free_space.append(capsule)
+                    ep.dist = self._fuse(ep.image_dist, ep.measurements, ep.timings, ep.free_space)
+                continue
+            if on_map:
                 continue
             ep.measurements = _append(ep.measurements, contact.point[None], "touch", 0.02)
-            ep.dist = self._fuse(ep.image_dist, ep.measurements, ep.timings)
+            ep.dist = self._fuse(ep.image_dist, ep.measurements, ep.timings, ep.free_space)
         n = int(sum(c["contact"].success and not c["on_map"] for c in ep.contacts))
         ep.stages.append(_stage("touch", self.model, ep.dist, {"num_contacts": n}, t0))
 
@@ -425,7 +436,7 @@ class ClosedLoop:
                           f"{len(pts)} points")
             if len(pts):
                 ep.measurements = _append(ep.measurements, pts, "lidar", 0.02)
-                ep.dist = self._fuse(ep.image_dist, ep.measurements, ep.timings)
+                ep.dist = self._fuse(ep.image_dist, ep.measurements, ep.timings, ep.free_space)
         ep.stages.append(_stage("lidar", self.model, ep.dist,
                                 {"leg_points": 0 if ep.legs is None else int(ep.legs.leg_mask.sum())}, t0))
         if cfg.lidar_only_stage:
@@ -535,13 +546,28 @@ class ClosedLoop:
             self._map_key = key
         return self._map_cache
 
-    def _fuse(self, image_dist, measurements: SurfacePoints, timings):
+    def _miss_capsule(self, world, choice, contact) -> FreeSpaceCapsule | None:
+        """The swept volume of a touch that met nothing (the palm from its start, ``touch_standoff_m``
+        before the target, along the approach for the distance it moved), or None where the palm
+        did not move (an IK failure) or the option is off."""
+        if not self.config.miss_free_space or str(contact.reason).startswith("IK"):
+            return None
+        travel = float(contact.travel_m)
+        a = np.asarray(contact.approach, dtype=np.float64)
+        if not (np.isfinite(travel) and travel > 0 and np.isfinite(a).all()):
+            return None
+        start = np.asarray(choice.point, dtype=np.float64) - world.touch_standoff_m * a
+        return FreeSpaceCapsule(start, start + travel * a, self.config.palm_radius_m)
+
+    def _fuse(self, image_dist, measurements: SurfacePoints, timings, free_space=None):
         t = time.perf_counter()
         if self.config.fusion == "cs":
             best = fusion.closest_sample(self.model, image_dist, measurements)
             out = dataclasses.replace(image_dist, ml=best)
+        elif len(measurements) == 0 and not free_space:
+            out = image_dist
         else:
-            res = fusion.fuse(self.model, image_dist, measurements)
+            res = fusion.fuse(self.model, image_dist, measurements, free_space=free_space or None)
             out = fusion.posterior_after(image_dist, res)
         timings["fusion_ms"].append(1000 * (time.perf_counter() - t))
         return out

@@ -58,7 +58,8 @@ STAGES = ["initial", "camera", "touch", "lidar", "final"]
 # 0.7 m is 135 mm off (26 mm with the exact mask before); the chosen view brings it to ~21 mm
 SIMULATED_ALL = (134.77, 20.63, 19.81, 17.48, 17.48)
 # nobody found: the loop localises the person by the LiDAR's legs first (1.3 m off without)
-NOBODY_ALL = (120.74, 120.74, 120.74, 121.74, 121.74)
+# (its touch misses: the swept palm paths are free space, fused: +12 mm at the touch row here)
+NOBODY_ALL = (120.74, 120.74, 132.44, 121.74, 121.74)
 BAND = {"rel": 0.03, "abs": 1.0}  # float differences between machines, not a change of method
 
 
@@ -152,6 +153,8 @@ def test_a_detector_that_finds_nobody_does_not_crash_the_loop(setup):
     assert errs == pytest.approx(list(NOBODY_ALL), **BAND)
     assert ep.stages[0].info["localised"]["source"] == "legs"
     assert errs[0] < 200.0 and errs[-1] < errs[0] + 5.0
+    assert len(ep.free_space) == sum(not c["contact"].success and not str(c["contact"].reason).startswith("IK")
+                                     for c in ep.contacts)
 
 
 def test_information_rule_chooses_by_the_expected_joint_variance_reduction(setup):

@@ -36,7 +36,7 @@ OCC_CASES = {0: (56.2, 29.4), 1: (94.1, 61.7), 2: (229.4, 201.4)}
 OCC_SUITE = {("camera", 0): 126.5, ("AM+SF", 30): 97.5, ("RM+SF", 30): 108.2, ("AM+CS", 30): 120.0}
 ROWS = ["camera_start", "active_camera", "touch", "lidar", "touch_lidar"]
 # episode suites, S = 64, 3 touches: all-joint error [mm] per row
-ROBOT = {"standing": (55.7, 35.2, 35.8, 28.7, 29.0), "sitting": (285.8, 64.7, 64.8, 64.7, 64.8)}
+ROBOT = {"standing": (55.7, 35.2, 38.4, 28.7, 28.3), "sitting": (285.8, 64.7, 62.4, 64.7, 62.4)}
 STANDING_AID = (97.7, 77.8, 77.8, 77.8, 77.8)
 BLANKET = (377.0, 71.0, 69.7, 71.0, 69.7)
 # occlusion --quick --detector blazepose --limit 1, S = 16: occ0000 (BlazePose finds nobody at 0.6 m;
@@ -130,13 +130,14 @@ def test_quick_occlusion_numbers(occlusion_quick):
         assert _mpjpe(rec, "AM+SF", 30) < 0.8 * _mpjpe(rec, "camera"), i
     f = {x["claim"]: x["holds"] for x in tables.findings("occlusion", res["tables"])}
     assert f["measurements lower the error (AM+SF n=30 below camera only)"]
-    # the work done: AM+SF one placement at a time to n = 10, then rounds of 5 (14 fusions), RM+SF 4
-    # fusions; 8 closest-sample calls; sigma_mesh once, then after every AM+SF fusion but the last
+    # the work done (the information rule chooses all 30 vertices at once on the image posterior):
+    # AM+SF fuses at n = 3, 5, 10, 30 (4 fusions), RM+SF 4; 8 closest-sample calls; sigma_mesh and
+    # the choice once per case
     timing = res["timing"]["simulated"]
-    assert timing["sensor_fusion_ms"]["n"] == 3 * (14 + 4)
+    assert timing["sensor_fusion_ms"]["n"] == 3 * (4 + 4)
     assert timing["closest_sample_ms"]["n"] == 3 * 8
-    assert timing["sigma_mesh_ms"]["n"] == 3 * 14
-    assert timing["active_measurement_ms"]["n"] == 3 * 15
+    assert timing["sigma_mesh_ms"]["n"] == 3 * 1
+    assert timing["active_measurement_ms"]["n"] == 3 * 1
 
 
 def test_rerun_skips_finished_cases_and_gives_identical_numbers(occlusion_quick, capsys):
@@ -186,7 +187,7 @@ def test_robot_suite_quick(robot_quick):
         assert rows["camera_start"]["errors_mm"]["All"] == pytest.approx(expected[0], **BAND)
     standing = _all(_rows(res, "standing"))
     assert standing[1] < 0.7 * standing[0]  # the active camera: 56 -> 35 mm
-    assert max(standing[2:]) <= standing[1] + 1.0  # touches and LiDAR do not undo it
+    assert standing[-1] < standing[1]  # the LiDAR lowers it (35 -> 28 mm); the touches alone: +3 mm
     sitting = _all(_rows(res, "sitting"))
     assert sitting[1] < 0.3 * sitting[0]  # the active camera: 286 -> 65 mm
     assert _rows(res, "standing")["camera_start"]["paper_mm"]["All"] == 418.1

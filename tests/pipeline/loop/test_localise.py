@@ -72,3 +72,30 @@ def test_an_episode_that_sees_nobody_starts_near_the_person_when_it_localises(sc
     else:
         assert "localised" not in ep.stage("initial").info
         assert err > 0.3, err
+
+
+def test_a_touch_that_misses_becomes_free_space(scene, body_model):
+    """Without localisation the estimate is a metre off, so the touches meet nothing: each miss's
+    swept palm path (from the standoff point along the approach, for the distance moved) is kept as
+    a FreeSpaceCapsule and fused; with the option off there is none."""
+    runs = {}
+    for on in (True, False):
+        setup = set_up_episode(scene, body_model, EpisodeOptions(num_samples=8, touches=2))
+        setup = dataclasses.replace(setup, detector=NobodyDetector())
+        setup.loop.config = dataclasses.replace(setup.loop.config, localise=False, active_camera=False,
+                                                use_lidar=False, miss_free_space=on)
+        runs[on] = setup.run(SimWorld(scene, body_model))
+    ep = runs[True]
+    misses = [c for c in ep.contacts if not c["contact"].success and not str(c["contact"].reason).startswith("IK")]
+    assert len(ep.free_space) == len(misses) and not runs[False].free_space
+    standoff = SimWorld(scene, body_model).touch_standoff_m
+    for c, cap in zip(misses, ep.free_space):
+        t = c["contact"]
+        np.testing.assert_allclose(cap.start, np.asarray(c["target"]) - standoff * t.approach, atol=1e-9)
+        np.testing.assert_allclose(np.linalg.norm(cap.end - cap.start), t.travel_m, atol=1e-9)
+        assert cap.radius == 0.04
+    assert misses  # a metre off: the palm meets nothing
+    # the fused estimate lies no deeper in the swept volumes than without the term
+    final = ep.stage("touch").vertices
+    assert min(cap.distance(final).min() for cap in ep.free_space) >= min(
+            cap.distance(runs[False].stage("touch").vertices).min() for cap in ep.free_space) - 1e-6
