@@ -16,8 +16,11 @@ from studio import cli
 BAND = {"rel": 0.03, "abs": 1.0}
 STAGES = ["initial", "camera", "touch", "lidar", "final"]
 # all-joint error [mm] per stage of demo --engine workbench --num-samples 16 --touches 1
-DEMO_SIMULATED = (25.9, 13.85, 13.85, 11.7, 11.7)
-DEMO_BLAZEPOSE = (1301.8, 40.1, 40.1, 52.4, 52.4)
+# the defaults (learned estimator, information rule) on honest masks: the simulated segmenter's
+# degraded mask, mediapipe's selfie segmentation for BlazePose (with the exact mask, session 4:
+# 25.9 -> 11.7 and 1301.8 -> 52.4)
+DEMO_SIMULATED = (54.87, 47.76, 48.69, 31.73, 31.73)
+DEMO_BLAZEPOSE = (120.74, 287.07, 287.07, 266.50, 266.50)
 FIGURES = {"errors.png", "lidar.png", "sigma.png", "skeletons.png", "view_scores.png", "views.png"}
 SMALL = ["--engine", "workbench", "--num-samples", "16", "--touches", "1"]
 
@@ -45,18 +48,20 @@ def test_demo_simulated(tmp_path, capsys):
     assert m["meta"]["detector"] == "simulated" and m["meta"]["num_samples"] == 16
     errs = _all(m)
     assert errs == pytest.approx(list(DEMO_SIMULATED), **BAND)
-    assert errs[1] < 0.6 * errs[0] and errs[-1] <= errs[1] + 0.5  # the active camera halves it
+    assert errs[1] < errs[0] and errs[-1] < 0.7 * errs[0]  # the chosen view and the LiDAR lower it
     assert m["view_chosen"] is not None
 
 
 def test_demo_blazepose(tmp_path, mediapipe):
-    """The README's BlazePose row: at 0.7 m it finds no person (silhouette only, 1.3 m off); the
-    active camera's view brings the estimate to ~4 cm."""
+    """At 0.7 m BlazePose finds no person: the loop localises the person by the LiDAR's legs first
+    (121 mm off instead of 1.3 m); the chosen view's refit with BlazePose's keypoints and the selfie
+    segmenter's mask makes it worse (287 mm: a measured weakness, see the notes); no stage ends more
+    than 0.5 m off."""
     m = _demo(tmp_path / "demo_bp", "--detector", "blazepose")
     assert m["meta"]["detector"] == "blazepose"
     errs = _all(m)
     assert errs == pytest.approx(list(DEMO_BLAZEPOSE), **BAND)
-    assert errs[1] < 0.05 * errs[0]
+    assert errs[0] < 200.0 and max(errs) < 500.0
 
 
 def test_validate_presets_and_a_bad_file(tmp_path, capsys):
