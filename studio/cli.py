@@ -574,6 +574,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the pose estimator (learned: the trained flow, its mode refined by the fit; fit: the optimisation fit from two yaw guesses)")
     e.add_argument("--all-starts", action="store_true", help="robot suite: every pose from all 8 starts")
     e.add_argument("--limit", type=int, default=None, help="only the first N cases")
+    e.add_argument("--cases", type=int, default=None, metavar="N",
+                   help="occlusion: the suite's size (default 100); case i is the same in any size, so a run may grow")
+    e.add_argument("--compare-rules", default="", metavar="RULE[,RULE]",
+                   help="occlusion: further AM rules (argmax, paper-code, information) whose AM rows are computed on "
+                        "the same camera posterior, RM draw and noise as --am-rule's, with paired differences")
     e.add_argument("--no-figures", action="store_true", help="numbers only (no plots, no Blender renders)")
     e.add_argument("--engine", default="local", metavar="local|ray",
                    help="local worker processes (default) or Ray tasks (the same records)")

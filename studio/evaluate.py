@@ -51,18 +51,29 @@ class RunConfig:
     limit: int | None = None
     estimator: str = "learned"
     am_rule: str = "information"
+    compare_rules: tuple[str, ...] = ()  # occlusion: further AM rules on the same camera posterior
+    cases: int | None = None  # occlusion: the suite's size (default FULL_SIZES; case i is the same in any size)
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d["detectors"] = list(self.detectors)
+        d["compare_rules"] = list(self.compare_rules)
         d["format"] = RUN_FORMAT
         return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "RunConfig":
+        tuples = ("detectors", "compare_rules")
+        return cls(**{k: (tuple(v) if k in tuples else v) for k, v in d.items() if k != "format"})
 
     @property
     def indices(self) -> list[int]:
         from pipeline.evaluation.cases import suite_indices
 
-        idx = suite_indices(self.suite, self.quick, self.all_starts)
+        if self.cases is not None and not self.quick:
+            idx = list(range(self.cases))
+        else:
+            idx = suite_indices(self.suite, self.quick, self.all_starts)
         return idx if self.limit is None else idx[: self.limit]
 
 
@@ -189,10 +200,13 @@ def _run_occlusion(case, resolved, world, detector_name: str, cfg: RunConfig) ->
                          seed=case.spec.seed)
     fit_s = time.perf_counter() - t
     res = occlusion.evaluate_case(_model(), dist, resolved.human_vertices, resolved.body.joints[0].double().numpy(),
-                                  seed=case.spec.seed, am_rule=cfg.am_rule, person_found=bool(det.person_found))
+                                  seed=case.spec.seed, am_rule=cfg.am_rule, person_found=bool(det.person_found),
+                                  compare_rules=cfg.compare_rules)
     out = res.to_dict()
     out["timings"]["fit_s"] = [fit_s]
-    return {"rows": out["rows"], "timings": out["timings"], "chosen": out["chosen"], "image": image_stats(obs),
+    extra = {k: out[k] for k in ("rows_by_rule", "chosen_by_rule", "timings_by_rule") if k in out}
+    return {"rows": out["rows"], "timings": out["timings"], "chosen": out["chosen"], "am_rule": cfg.am_rule, **extra,
+            "image": image_stats(obs),
             "arm": arm, "detection": {"name": det.detector, "person_found": bool(det.person_found),
                                      "keypoints": int((np.asarray(det.confidence) > 0).sum()), "message": det.message},
             "camera_ml": params_record(dist.ml), "final_ml": params_record(res.final_ml),
@@ -223,7 +237,7 @@ def run_case(cfg_dict: dict, index: int, detector: str) -> dict:
     that fails is a record with ``status`` "failed" and the error."""
     import torch
 
-    cfg = RunConfig(**{k: (tuple(v) if k == "detectors" else v) for k, v in cfg_dict.items() if k != "format"})
+    cfg = RunConfig.from_dict(cfg_dict)
     torch.set_num_threads(1)  # the same numbers whatever the worker count
     t0 = time.perf_counter()
     case = None
@@ -303,7 +317,9 @@ RUN_FILE = "run.json"
 
 
 # settings added after runs were committed, and the value those runs had
-_ADDED_LATER = {"estimator": "fit", "am_rule": "argmax"}
+_ADDED_LATER = {"estimator": "fit", "am_rule": "argmax", "compare_rules": [], "cases": None}
+# settings that only select cases (case i is the same whatever they are): a run may grow or shrink
+_SELECTS_CASES = ("limit", "cases")
 
 
 def _run_check(out: pathlib.Path, cfg: RunConfig):
@@ -320,7 +336,7 @@ def _run_check(out: pathlib.Path, cfg: RunConfig):
         new = cfg.to_dict()
         for k in sorted(set(old) | set(new), key=str):
             was = old.get(k, _ADDED_LATER.get(k))  # a run made before the key existed had its default
-            if k != "limit" and was != new.get(k):  # --limit only selects cases: a run may grow
+            if k not in _SELECTS_CASES and was != new.get(k):  # --limit/--cases only select cases: a run may grow
                 raise RunError(f"--out: {out} holds a run with other settings: {k} was {was!r}, now "
                                f"{new.get(k)!r}; use another --out (got {str(out)!r})")
     return check
@@ -458,7 +474,7 @@ def finish(cfg: RunConfig, out: pathlib.Path, run_s: float, progress=print, figu
     from studio import dataset_writer as dw
 
     recs = load_cases(cfg, out)
-    summary = tables.summarise(cfg.suite, recs)
+    summary = tables.summarise(cfg.suite, recs, cfg.am_rule)
     results = {
         "suite": cfg.suite, "command": command, "settings": cfg.to_dict(), "versions": versions(),
         "tables": summary["tables"], "calibration": summary["calibration"], "timing": summary["timing"],
@@ -516,6 +532,21 @@ def qualitative_renders(cfg: RunConfig, recs: dict, fig_dir: pathlib.Path, progr
     return files
 
 
+def _parse_rules(text: str, primary: str) -> tuple[str, ...]:
+    """``--compare-rules`` "a,b" -> ("a", "b"): known rules, no repeats, not the primary rule."""
+    from pipeline.loop.am_rules import AM_RULES
+
+    rules = tuple(r.strip() for r in text.split(",") if r.strip())
+    for r in rules:
+        if r not in AM_RULES:
+            raise RunError(f"--compare-rules: unknown rule {r!r}; expected some of {', '.join(AM_RULES)}")
+        if r == primary:
+            raise RunError(f"--compare-rules: {r!r} is already --am-rule; name the other rules only")
+    if len(set(rules)) != len(rules):
+        raise RunError(f"--compare-rules: a rule is named twice (got {text!r})")
+    return rules
+
+
 def main_evaluate(args) -> int:
     """The CLI's ``evaluate`` command (arguments from ``studio.cli``)."""
     from pipeline.evaluation.cases import SUITES
@@ -558,8 +589,18 @@ def main_evaluate(args) -> int:
             ESTIMATORS.check(args.estimator)
         except RegistryError as e:
             raise RunError(f"--estimator {args.estimator}: {e}") from None
+        cases = getattr(args, "cases", None)
+        if cases is not None and args.suite != "occlusion":
+            raise RunError(f"--cases: only the occlusion suite has a size to choose (got {cases} for {args.suite!r})")
+        if cases is not None and not 1 <= cases <= 100_000:
+            raise RunError(f"--cases: must be in 1..100000 (got {cases})")
+        am_rule = getattr(args, "am_rule", "argmax")
+        compare = _parse_rules(getattr(args, "compare_rules", "") or "", am_rule)
+        if compare and args.suite != "occlusion":
+            raise RunError(f"--compare-rules: only the occlusion suite compares rules on the same posterior; run "
+                           f"the episode suites once per --am-rule (got {args.compare_rules!r} for {args.suite!r})")
         cfg = RunConfig(args.suite, args.quick, dets, args.seed, args.num_samples, args.touches, args.all_starts,
-                        args.limit, args.estimator, getattr(args, "am_rule", "argmax"))
+                        args.limit, args.estimator, am_rule, compare, cases)
         check_out_dir(args.out, cfg)
     except (RunError, OutputDirError) as e:
         print(f"hmr-studio: error: {e}", file=sys.stderr)

@@ -56,13 +56,22 @@ class OcclusionResult:
     chosen: dict
     final_ml: BodyParams | None = None  # AM+SF at the largest n
     calibration: dict | None = None  # of the camera-only estimate (``calibration.calibration_record``)
+    am_rule: str = "argmax"  # the rule of rows["AM+CS"] and rows["AM+SF"]
+    by_rule: dict = dataclasses.field(default_factory=dict)  # {rule: {"AM+CS": {n: record}, "AM+SF": ..., ...}}
 
     def to_dict(self) -> dict:
         rows = {"camera": self.rows["camera"]}
         for m in METHODS:
             rows[m] = {str(n): r for n, r in self.rows[m].items()}
-        return {"rows": rows, "timings": self.timings, "chosen": {k: [int(i) for i in v] for k, v in self.chosen.items()},
-                "calibration": self.calibration}
+        out = {"rows": rows, "timings": self.timings, "chosen": {k: [int(i) for i in v] for k, v in self.chosen.items()},
+               "calibration": self.calibration, "am_rule": self.am_rule}
+        if self.by_rule:
+            out["rows_by_rule"] = {rule: {m: {str(n): r for n, r in d[m].items()} for m in ("AM+CS", "AM+SF")}
+                                   for rule, d in self.by_rule.items()}
+            out["chosen_by_rule"] = {rule: {m: [int(i) for i in v] for m, v in d["chosen"].items()}
+                                     for rule, d in self.by_rule.items()}
+            out["timings_by_rule"] = {rule: d["timings"] for rule, d in self.by_rule.items()}
+        return out
 
 
 def ml_joints(model: BodyModel, params: BodyParams) -> np.ndarray:
@@ -106,7 +115,7 @@ def greedy_uncertain(sigma: np.ndarray, vertices: np.ndarray, n: int, exclude_po
 
 def evaluate_case(model: BodyModel, dist, gt_vertices: np.ndarray, gt_joints: np.ndarray,
                   ns: tuple[int, ...] = MEASURED_NS, seed: int = 0, am_rule: str = "argmax",
-                  person_found: bool = True) -> OcclusionResult:
+                  person_found: bool = True, compare_rules: tuple[str, ...] = ()) -> OcclusionResult:
     """All rows of Table I for one case, from the image posterior ``dist`` (a PoseDistribution).
 
     gt_vertices: (V, 3) ground-truth mesh [m]; gt_joints: (17, 3) [m]; ``seed`` fixes the RM draw
@@ -115,13 +124,19 @@ def evaluate_case(model: BodyModel, dist, gt_vertices: np.ndarray, gt_joints: np
     "information" and "paper-code" choose all n_max vertices at once on the image posterior
     (information: greedy with the closed-form covariance update, a spread over the body when
     ``person_found`` is false; paper-code: the released code's softmax draws), so AM+CS and AM+SF
-    measure the same nested prefixes and AM+SF fuses only at the ``ns``."""
+    measure the same nested prefixes and AM+SF fuses only at the ``ns``.
+    ``compare_rules``: further rules whose AM+CS and AM+SF rows are computed on the same image
+    posterior, RM draw and measurement noise (``OcclusionResult.by_rule``), so the rules can be
+    compared case by case; the primary ``am_rule``'s rows are ``rows["AM+CS"]``/``rows["AM+SF"]``."""
     from pipeline.estimation import fusion
-    from pipeline.estimation.uncertainty import forward_samples, positional_variance, vertex_sigma
+    from pipeline.estimation.uncertainty import forward_samples
 
     ns = tuple(sorted(ns))
     n_max = ns[-1]
     V = len(gt_vertices)
+    rules = (am_rule,) + tuple(r for r in compare_rules if r != am_rule)
+    if len(set(rules)) != len(rules):
+        raise ValueError(f"evaluate_case: compare_rules repeats a rule: {compare_rules!r}")
     rng = np.random.default_rng([seed, 3301])
     noise_by_vertex = rng.normal(0.0, MEASUREMENT_SIGMA_M, size=(V, 3))  # one draw per vertex
     timings = {"active_ms": [], "fusion_ms": [], "cs_ms": [], "sigma_ms": []}
@@ -135,56 +150,72 @@ def evaluate_case(model: BodyModel, dist, gt_vertices: np.ndarray, gt_joints: np
         idx = np.asarray(idx, dtype=np.int64)
         return measured_points(gt_vertices, idx, noise_by_vertex[idx])
 
-    def cs(idx):
+    def cs(idx, tm):
         t = time.perf_counter()
         best = fusion.closest_sample(model, dist, pts(idx))
-        timings["cs_ms"].append(1000 * (time.perf_counter() - t))
+        tm["cs_ms"].append(1000 * (time.perf_counter() - t))
         return best
 
-    def sf(idx):
+    def sf(idx, tm):
         t = time.perf_counter()
         res = fusion.fuse(model, dist, pts(idx))
-        timings["fusion_ms"].append(1000 * (time.perf_counter() - t))
+        tm["fusion_ms"].append(1000 * (time.perf_counter() - t))
         return fusion.posterior_after(dist, res)
 
     # RM: one uniform draw of n_max distinct vertices; n = prefix
     rm = np.random.default_rng([seed, 3302]).choice(V, size=n_max, replace=False)
     chosen["RM"] = rm
-    rows["RM+CS"] = {n: record(cs(rm[:n])) for n in ns}
-    rows["RM+SF"] = {n: record(sf(rm[:n]).ml) for n in ns}
+    rows["RM+CS"] = {n: record(cs(rm[:n], timings)) for n in ns}
+    rows["RM+SF"] = {n: record(sf(rm[:n], timings).ml) for n in ns}
 
-    if am_rule != "argmax":
-        res = _evaluate_am_at_once(model, dist, ns, seed, am_rule, person_found, rows, chosen, timings,
-                                   record, cs, sf)
-        t = time.perf_counter()  # the camera-only estimate's calibration, as for argmax
-        out = forward_samples(model, dist.samples)
-        res.calibration = calibration_record(out.joints, ml_joints(model, dist.ml), gt_joints, out.vertices,
-                                             _ml_vertices(model, dist.ml), gt_vertices, model.faces)
-        timings["calibration_ms"] = [1000 * (time.perf_counter() - t)]
-        return res
-
-    # AM on the image posterior (CS does not change sigma)
+    # the camera-only estimate's calibration, from the one forward of the S samples
     t = time.perf_counter()
-    sample_out = forward_samples(model, dist.samples)  # the one forward of the S samples: sigma_mesh ...
-    sigma0 = np.asarray(positional_variance(sample_out.vertices))
+    sample_out = forward_samples(model, dist.samples)
+    calib = calibration_record(sample_out.joints, ml_joints(model, dist.ml), gt_joints, sample_out.vertices,
+                               _ml_vertices(model, dist.ml), gt_vertices, model.faces)
+    timings["calibration_ms"] = [1000 * (time.perf_counter() - t)]
+
+    by_rule: dict = {}
+    final_ml = None
+    for k, rule in enumerate(rules):
+        tm = timings if k == 0 else {"active_ms": [], "fusion_ms": [], "cs_ms": [], "sigma_ms": []}
+        args = (model, dist, ns, seed, person_found, record, lambda i: cs(i, tm), lambda i: sf(i, tm), tm)
+        if rule == "argmax":
+            am = _am_argmax(*args, vertices_out=sample_out.vertices if k == 0 else None)
+        else:
+            am = _am_at_once(rule, *args)
+        if k == 0:
+            rows["AM+CS"], rows["AM+SF"] = am["AM+CS"], am["AM+SF"]
+            chosen["AM+CS"], chosen["AM+SF"] = am["chosen_cs"], am["chosen_sf"]
+            final_ml = am["final_ml"]
+        else:
+            by_rule[rule] = {"AM+CS": am["AM+CS"], "AM+SF": am["AM+SF"], "timings": tm,
+                             "chosen": {"AM+CS": am["chosen_cs"], "AM+SF": am["chosen_sf"]}}
+    del sample_out
+    return OcclusionResult(rows, timings, chosen, final_ml, calib, am_rule, by_rule)
+
+
+def _am_argmax(model, dist, ns, seed, person_found, record, cs, sf, timings, vertices_out=None) -> dict:
+    """The paper's AM rows (module docstring): AM+CS the greedy argmax σ on the image posterior,
+    AM+SF one placement at a time up to ``SEQUENTIAL_UP_TO``, then in rounds of ``ROUND_SIZE``."""
+    from pipeline.estimation.uncertainty import forward_samples, positional_variance, vertex_sigma
+
+    n_max = ns[-1]
+    t = time.perf_counter()
+    if vertices_out is None:
+        vertices_out = forward_samples(model, dist.samples).vertices
+    sigma0 = np.asarray(positional_variance(vertices_out))
     timings["sigma_ms"].append(1000 * (time.perf_counter() - t))
     v_ml = _ml_vertices(model, dist.ml)
-    t = time.perf_counter()  # ... and the camera-only estimate's calibration
-    calib = calibration_record(sample_out.joints, ml_joints(model, dist.ml), gt_joints, sample_out.vertices, v_ml,
-                               gt_vertices, model.faces)
-    timings["calibration_ms"] = [1000 * (time.perf_counter() - t)]
-    del sample_out
     t = time.perf_counter()
     am_cs = greedy_uncertain(sigma0, v_ml, n_max)
     timings["active_ms"].append(1000 * (time.perf_counter() - t))
-    chosen["AM+CS"] = am_cs
-    rows["AM+CS"] = {n: record(cs(am_cs[:n])) for n in ns}
+    out = {"AM+CS": {n: record(cs(am_cs[:n])) for n in ns}, "AM+SF": {}, "chosen_cs": am_cs}
 
     # AM+SF one placement at a time up to n = SEQUENTIAL_UP_TO, then in rounds of ROUND_SIZE:
     # each choice by sigma of the distribution fused with all measurements so far
     picked = np.zeros(0, dtype=np.int64)
     cur, sigma, verts = dist, sigma0, v_ml
-    rows["AM+SF"] = {}
     while len(picked) < n_max:
         k = len(picked)
         step = 1 if k < SEQUENTIAL_UP_TO else ROUND_SIZE
@@ -196,17 +227,18 @@ def evaluate_case(model: BodyModel, dist, gt_vertices: np.ndarray, gt_joints: np
         picked = np.concatenate([picked, new])
         cur = sf(picked)
         if len(picked) in ns:
-            rows["AM+SF"][len(picked)] = record(cur.ml)
+            out["AM+SF"][len(picked)] = record(cur.ml)
         if len(picked) < n_max:
             t = time.perf_counter()
             sigma = np.asarray(vertex_sigma(model, cur))
             timings["sigma_ms"].append(1000 * (time.perf_counter() - t))
             verts = _ml_vertices(model, cur.ml)
-    chosen["AM+SF"] = picked
-    return OcclusionResult(rows, timings, chosen, cur.ml, calib)
+    out["chosen_sf"] = picked
+    out["final_ml"] = cur.ml
+    return out
 
 
-def _evaluate_am_at_once(model, dist, ns, seed, am_rule, person_found, rows, chosen, timings, record, cs, sf):
+def _am_at_once(am_rule, model, dist, ns, seed, person_found, record, cs, sf, timings) -> dict:
     """The AM rows for the rules that choose all n_max vertices at once (see :func:`evaluate_case`)."""
     from pipeline.loop.am_rules import SampleMeshes, check_rule, choose_vertices
 
@@ -218,12 +250,10 @@ def _evaluate_am_at_once(model, dist, ns, seed, am_rule, person_found, rows, cho
     picked = choose_vertices(am_rule, meshes, ns[-1], MEASUREMENT_SIGMA_M, np.random.default_rng([seed, 3303]),
                              person_found=person_found)
     timings["active_ms"].append(1000 * (time.perf_counter() - t))
-    chosen["AM+CS"] = picked
-    chosen["AM+SF"] = picked
-    rows["AM+CS"] = {n: record(cs(picked[:n])) for n in ns}
-    rows["AM+SF"] = {}
+    out = {"AM+CS": {n: record(cs(picked[:n])) for n in ns}, "AM+SF": {}, "chosen_cs": picked, "chosen_sf": picked}
     cur = dist
     for n in ns:
         cur = sf(picked[:n])
-        rows["AM+SF"][n] = record(cur.ml)
-    return OcclusionResult(rows, timings, chosen, cur.ml)
+        out["AM+SF"][n] = record(cur.ml)
+    out["final_ml"] = cur.ml
+    return out

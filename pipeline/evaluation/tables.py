@@ -16,6 +16,7 @@ import numpy as np
 from pipeline.evaluation.calibration import calibration_table_lines, summarise_calibration
 from pipeline.evaluation.episodes import ROW_LABELS, ROW_SENSORS, ROWS
 from pipeline.evaluation.occlusion import MEASURED_NS, METHODS
+from pipeline.evaluation.paired import below_zero, paired_table, rule_means
 from pipeline.evaluation.stats import bootstrap_ci, mean_std
 from pipeline.evaluation.metrics import TABLE_JOINTS, abs_error_paper_from_record
 
@@ -162,15 +163,19 @@ def _legs_summary(recs: list[dict]) -> dict:
 
 # ---------------------------------------------------------------------------------------------- summary
 
-def summarise(suite: str, recs_by_detector: dict[str, list[dict]]) -> dict:
+def summarise(suite: str, recs_by_detector: dict[str, list[dict]], am_rule: str | None = None) -> dict:
     """tables, timing, counts, per-case rows and calibration (per detector: {row: the suite's
-    ``summarise_calibration`` or None}; occlusion's one row is "camera", the camera-only estimate)."""
+    ``summarise_calibration`` or None}; occlusion's one row is "camera", the camera-only estimate).
+    Occlusion also gets ``paired`` (``paired.paired_table``: AM − RM case by case, per rule) and
+    ``rules`` (each rule's mean AM rows); ``am_rule``: the run's rule, for records without one."""
     tables, timing, counts, cases, calib = {}, {}, {}, {}, {}
     for det, recs in recs_by_detector.items():
         counts[det] = _counts(recs)
         ok = _ok(recs)
         if suite == "occlusion":
-            tables[det] = {"table1": occlusion_table(recs), "by_kind": occlusion_breakdown(recs)}
+            tables[det] = {"table1": occlusion_table(recs), "by_kind": occlusion_breakdown(recs),
+                           "paired": paired_table(recs, MEASURED_NS, am_rule),
+                           "rules": rule_means(recs, MEASURED_NS, am_rule)}
             calib[det] = {"camera": summarise_calibration([r.get("calibration") for r in ok])}
             timing[det] = _timing(ok, {"active_measurement_ms": ("active_ms",), "sensor_fusion_ms": ("fusion_ms",),
                                        "closest_sample_ms": ("cs_ms",), "sigma_mesh_ms": ("sigma_ms",)})
@@ -223,6 +228,17 @@ def findings(suite: str, tables: dict) -> list[dict]:
             am_rm = [(n, mp("AM+SF", n), mp("RM+SF", n)) for n in MEASURED_NS]
             out.append({"claim": "AM beats RM with SF", "detector": det, "holds": all(a < b for _, a, b in am_rm),
                         "detail": "; ".join(f"n={n}: AM {a:.1f} vs RM {b:.1f}" for n, a, b in am_rm)})
+            paired = t.get("paired") or []
+            for rule in dict.fromkeys(r["rule"] for r in paired):
+                sel = {r["n"]: r for r in paired if r["rule"] == rule and r["fusion"] == "SF" and r["subset"] == "detected"}
+                if not all(n in sel for n in (5, 10)):
+                    continue
+                out.append({"claim": f"AM ({rule}) beats RM with SF at n = 5 and 10: paired 95 % CI below zero "
+                                     "(cases with a detection)", "detector": det,
+                            "holds": below_zero(paired, rule, (5, 10)),
+                            "detail": "; ".join(f"n={n}: {sel[n]['mean_mm']:+.1f} [{sel[n]['lo_mm']:+.1f}, "
+                                                f"{sel[n]['hi_mm']:+.1f}] on {sel[n]['cases']}"
+                                                for n in MEASURED_NS if n in sel)})
             out.append({"claim": "measurements lower the error (AM+SF n=30 below camera only)", "detector": det,
                         "holds": mp("AM+SF", MEASURED_NS[-1]) < mp("camera", 0),
                         "detail": f"camera {mp('camera', 0):.1f} -> AM+SF n={MEASURED_NS[-1]} {mp('AM+SF', MEASURED_NS[-1]):.1f}"})
@@ -282,6 +298,34 @@ def _ci_md(d: dict | None) -> str:
     return f"{_f(d['mean'])} [{_f(d['lo'])}, {_f(d['hi'])}]"
 
 
+def _paired_md(tab: dict, det: str) -> list[str]:
+    """The paired AM − RM table and the rules side by side (occlusion), empty for older results."""
+    paired = tab.get("paired") or []
+    if not paired:
+        return []
+    lines = ["", f"### Paired differences AM − RM — detector: {det}", "",
+             "MPJPE difference [mm] case by case (the same posterior, RM draw and noise in both), mean "
+             "[95 % bootstrap CI over cases]; negative: AM is better; 'AM better': cases where it is; "
+             "(14): the paper's 14-joint metric. 'detected': the cases where the detector found the person.", "",
+             "| rule | fusion | subset | n | cases | AM − RM | AM better | AM − RM (14) |", "|---|---|---|---|---|---|---|---|"]
+    for r in paired:
+        lines.append(f"| {r['rule']} | {r['fusion']} | {r['subset']} | {r['n']} | {r['cases']} | "
+                     f"{_f(r['mean_mm'])} [{_f(r['lo_mm'])}, {_f(r['hi_mm'])}] | {r['am_better']} | "
+                     f"{_f(r['mean_paper_mm'])} [{_f(r['lo_paper_mm'])}, {_f(r['hi_paper_mm'])}] |")
+    rules = tab.get("rules") or []
+    names = list(dict.fromkeys(r["rule"] for r in rules))
+    if len(names) > 1:
+        ns = sorted({r["n"] for r in rules})
+        lines += ["", f"### The AM rules on the same cases — detector: {det}", "",
+                  "Mean MPJPE [mm] over all ok cases (RM rows: the Table I above).", "",
+                  "| rule | " + " | ".join(f"{m} n={n}" for m in ("AM+CS", "AM+SF") for n in ns) + " |",
+                  "|---|" + "---|" * (2 * len(ns))]
+        for name in names:
+            by = {(r["method"], r["n"]): r["mpjpe_mm"] for r in rules if r["rule"] == name}
+            lines.append(f"| {name} | " + " | ".join(_f(by.get((m, n))) for m in ("AM+CS", "AM+SF") for n in ns) + " |")
+    return lines
+
+
 def results_markdown(suite: str, results: dict) -> str:
     t = results["tables"]
     s = results["settings"]
@@ -315,6 +359,7 @@ def results_markdown(suite: str, results: dict) -> str:
                              f"{_f(b['camera_mpjpe_mm'])} | {_f(b['am_sf_mpjpe_mm'])} |")
             lines += calibration_table_lines({"camera only": ((results.get("calibration") or {}).get(det) or {}).get("camera")},
                                              f"detector: {det}")
+            lines += _paired_md(tab, det)
     else:
         for det, tab in t.items():
             for g, rows in tab.items():

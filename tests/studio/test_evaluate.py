@@ -64,7 +64,10 @@ def _without_times(rec: dict) -> dict:
 @pytest.fixture(scope="module")
 def occlusion_quick(tmp_path_factory):
     out = tmp_path_factory.mktemp("occ") / "run"
-    assert _evaluate("occlusion", "--quick", "--num-samples", OCC_SAMPLES, "--out", out) == 0
+    # the paper-code rule rides along on the same posteriors (--compare-rules): the default rule's
+    # rows must not move, and the compared rule's rows are those of a run with it as --am-rule
+    assert _evaluate("occlusion", "--quick", "--num-samples", OCC_SAMPLES, "--compare-rules", "paper-code",
+                     "--out", out) == 0
     return out
 
 
@@ -354,6 +357,62 @@ def test_am_rule_is_part_of_a_runs_identity_and_older_runs_count_as_argmax(tmp_p
     check_out_dir(out, RunConfig("occlusion", quick=True, am_rule="argmax"))
     with pytest.raises(RunError, match="am_rule was 'argmax', now 'information'"):
         check_out_dir(out, RunConfig("occlusion", quick=True, am_rule="information"))
+
+
+def test_compared_rules_are_the_rules_own_rows_and_paired(occlusion_quick):
+    """``--compare-rules paper-code``: its AM rows in a case record are exactly those of the case
+    run with ``--am-rule paper-code`` (the same camera posterior, RM draw and noise); the paired
+    AM − RM table carries both rules, per n and subset, in results.json and results.md."""
+    from studio.evaluate import RunConfig, run_case
+
+    rec = _case(occlusion_quick, 1)
+    assert rec["am_rule"] == "information" and set(rec["rows_by_rule"]) == {"paper-code"}
+    cfg = RunConfig("occlusion", quick=True, num_samples=int(OCC_SAMPLES), am_rule="paper-code")
+    alone = run_case(cfg.to_dict(), 1, "simulated")
+    for m in ("AM+CS", "AM+SF"):
+        for n in ("3", "5", "10", "30"):
+            assert rec["rows_by_rule"]["paper-code"][m][n]["mpjpe_mm"] == pytest.approx(
+                alone["rows"][m][n]["mpjpe_mm"], abs=1e-6), (m, n)
+    assert rec["rows"]["RM+SF"] == alone["rows"]["RM+SF"] and rec["rows"]["camera"] == alone["rows"]["camera"]
+    res = json.loads((occlusion_quick / "results.json").read_text())
+    paired = res["tables"]["simulated"]["paired"]
+    assert {(r["rule"], r["fusion"], r["subset"], r["n"]) for r in paired} == {
+        (rule, f, sub, n) for rule in ("information", "paper-code") for f in ("SF", "CS")
+        for sub in ("detected", "all") for n in (3, 5, 10, 30)}
+    by = {(r["rule"], r["fusion"], r["subset"], r["n"]): r for r in paired}
+    r = by[("paper-code", "SF", "all", 30)]
+    d = [_case(occlusion_quick, i)["rows_by_rule"]["paper-code"]["AM+SF"]["30"]["mpjpe_mm"]
+         - _case(occlusion_quick, i)["rows"]["RM+SF"]["30"]["mpjpe_mm"] for i in range(3)]
+    assert r["cases"] == 3 and r["mean_mm"] == pytest.approx(sum(d) / 3) and r["lo_mm"] <= r["mean_mm"] <= r["hi_mm"]
+    md = (occlusion_quick / "results.md").read_text()
+    assert "### Paired differences AM − RM" in md and "### The AM rules on the same cases" in md
+
+
+def test_rule_and_size_arguments_are_checked(tmp_path, capsys):
+    for args, needle in ((("occlusion", "--compare-rules", "argmax,max"), "--compare-rules: unknown rule 'max'"),
+                         (("occlusion", "--compare-rules", "information"), "'information' is already --am-rule"),
+                         (("robot", "--compare-rules", "argmax"), "--compare-rules: only the occlusion suite"),
+                         (("robot", "--cases", "400"), "--cases: only the occlusion suite"),
+                         (("occlusion", "--cases", "0"), "--cases: must be in 1..100000 (got 0)")):
+        assert _evaluate(*args, "--out", tmp_path / "x") == 2
+        err = capsys.readouterr().err
+        assert needle in err and len(err.strip().splitlines()) == 1, err
+        assert not (tmp_path / "x").exists()
+
+
+def test_a_run_may_grow_with_cases_but_not_change_rules(tmp_path):
+    """``--cases`` only selects cases (case i is the same in a suite of any size): a 100-case run
+    grows to 400; the compared rules are part of the run's identity."""
+    from studio.evaluate import RunConfig, RunError, check_out_dir, claim_out_dir
+
+    out = tmp_path / "run"
+    with claim_out_dir(out, RunConfig("occlusion", compare_rules=("argmax",))):
+        pass
+    check_out_dir(out, RunConfig("occlusion", compare_rules=("argmax",), cases=400))
+    assert RunConfig("occlusion", cases=400).indices == list(range(400))
+    assert RunConfig("occlusion", cases=400, limit=5).indices == list(range(5))
+    with pytest.raises(RunError, match=r"compare_rules was \['argmax'\], now \[\]"):
+        check_out_dir(out, RunConfig("occlusion", cases=400))
 
 
 def test_am_rule_argument_is_checked(capsys):
