@@ -30,6 +30,8 @@ import traceback
 
 import numpy as np
 
+from pipeline.evaluation.cases import IMAGE_SUITES
+
 RUN_FORMAT = 1
 MAX_CASES_PER_WORKER = 12
 DETECTORS = ("simulated", "blazepose")
@@ -247,7 +249,7 @@ def run_case(cfg_dict: dict, index: int, detector: str) -> dict:
             return {"index": index, "detector": detector, "case": case.to_dict(), "status": "skipped",
                     "reason": reasons[-1], "attempts": len(reasons), "seconds": time.perf_counter() - t0}
         world = _world(resolved, detector)
-        body = _run_occlusion(case, resolved, world, detector, cfg) if cfg.suite == "occlusion" else \
+        body = _run_occlusion(case, resolved, world, detector, cfg) if cfg.suite in IMAGE_SUITES else \
             _run_episode(case, resolved, world, detector, cfg)
         blanket = resolved.extras.get("blanket")
         rec = {"index": index, "detector": detector, "case": case.to_dict(), "status": "ok", **body,
@@ -309,7 +311,7 @@ def _ray_cases(args: list, workers: int, address: str | None):
 # ---------------------------------------------------------------------------------------------- the run
 
 def case_path(out: pathlib.Path, detector: str, index: int, suite: str) -> pathlib.Path:
-    prefix = {"occlusion": "occ", "robot": "rob", "blanket": "bla", "standing-aid": "aid"}[suite]
+    prefix = {"occlusion": "occ", "occlusion-far": "far", "robot": "rob", "blanket": "bla", "standing-aid": "aid"}[suite]
     return out / "cases" / detector / f"{prefix}{index:04d}.json"
 
 
@@ -505,7 +507,7 @@ def finish(cfg: RunConfig, out: pathlib.Path, run_s: float, progress=print, figu
 
 def _score(rec: dict, suite: str) -> float:
     rows = rec["rows"]
-    if suite == "occlusion":
+    if suite in IMAGE_SUITES:
         return rows["AM+SF"][max(rows["AM+SF"], key=int)]["mpjpe_mm"]
     return rows["touch_lidar"]["errors_mm"]["All"]
 
@@ -590,14 +592,14 @@ def main_evaluate(args) -> int:
         except RegistryError as e:
             raise RunError(f"--estimator {args.estimator}: {e}") from None
         cases = getattr(args, "cases", None)
-        if cases is not None and args.suite != "occlusion":
-            raise RunError(f"--cases: only the occlusion suite has a size to choose (got {cases} for {args.suite!r})")
+        if cases is not None and args.suite not in IMAGE_SUITES:
+            raise RunError(f"--cases: only the occlusion suites have a size to choose (got {cases} for {args.suite!r})")
         if cases is not None and not 1 <= cases <= 100_000:
             raise RunError(f"--cases: must be in 1..100000 (got {cases})")
         am_rule = getattr(args, "am_rule", "argmax")
         compare = _parse_rules(getattr(args, "compare_rules", "") or "", am_rule)
-        if compare and args.suite != "occlusion":
-            raise RunError(f"--compare-rules: only the occlusion suite compares rules on the same posterior; run "
+        if compare and args.suite not in IMAGE_SUITES:
+            raise RunError(f"--compare-rules: only the occlusion suites compare rules on the same posterior; run "
                            f"the episode suites once per --am-rule (got {args.compare_rules!r} for {args.suite!r})")
         cfg = RunConfig(args.suite, args.quick, dets, args.seed, args.num_samples, args.touches, args.all_starts,
                         args.limit, args.estimator, am_rule, compare, cases)

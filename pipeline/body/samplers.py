@@ -191,6 +191,9 @@ def measure_body(
     return (h[0], m[0]) if single else (h, m)
 
 
+MEASURE_CHUNK = 16  # candidates measured per forward in sample_phenotype (a speed setting only)
+
+
 def sample_phenotype(
     rng: RNG,
     n: int = 1,
@@ -245,12 +248,18 @@ def sample_phenotype(
                 cols.append(rand.uniform((batch_size,), *r))
         cand = torch.stack(cols, 1)
         drawn += batch_size
-        h, m = measure_body(cand, model, batch_size)
-        ok = (h >= height_range_m[0]) & (h <= height_range_m[1]) & (m >= mass_range_kg[0]) & (m <= mass_range_kg[1])
-        kept.append(cand[ok])
-        kept_h.append(h[ok])
-        kept_m.append(m[ok])
-        found += int(ok.sum())
+        # measure the batch in draw order, a few at a time, and stop once n are accepted: the same
+        # phenotypes (the first accepted in draw order) and generator state as measuring it all
+        for start in range(0, batch_size, MEASURE_CHUNK):
+            chunk = cand[start : start + MEASURE_CHUNK]
+            h, m = measure_body(chunk, model, MEASURE_CHUNK)
+            ok = (h >= height_range_m[0]) & (h <= height_range_m[1]) & (m >= mass_range_kg[0]) & (m <= mass_range_kg[1])
+            kept.append(chunk[ok])
+            kept_h.append(h[ok])
+            kept_m.append(m[ok])
+            found += int(ok.sum())
+            if found >= n:
+                break
     phen = torch.cat(kept)[:n].float()
     if return_measurements:
         return phen, torch.cat(kept_h)[:n], torch.cat(kept_m)[:n]

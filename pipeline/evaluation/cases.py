@@ -9,6 +9,9 @@ Suites:
 - ``occlusion`` (Table I analogue): ``OCCLUSION_KINDS`` cycle (standing, sitting, lying on a bed,
   under a blanket, the robot's arm in front of the camera), random pose around the group's
   library, random adult (163-187 cm, 60-110 kg), random viewpoint at 0.4-1.5 m.
+- ``occlusion-far`` (the paper's Table I setting, like for like): the whole body in frame from
+  2.5-4 m (no truncation), object occluders (a box between the camera and the person: a low wide one
+  like a counter or a tall narrow one like a cabinet, ``FAR_KINDS``), otherwise as ``occlusion``.
 - ``robot`` (Tables II and III analogue): ``NUM_SUBJECTS`` subjects × 8 standing + 8 sitting library
   poses; the start position cycles through the 8 at 45° (``all_starts``: every start per pose).
 - ``blanket``: a person lying on a bed under a blanket (the paper's scenario), bedside starts.
@@ -24,7 +27,8 @@ import numpy as np
 from pipeline.loop.episode import START_HEIGHT_M, start_view
 from pipeline.scene.spec import SceneSpec, ViewSpec, load_scene, parse_scene, to_dict
 
-SUITES = ("occlusion", "robot", "blanket", "standing-aid")
+SUITES = ("occlusion", "occlusion-far", "robot", "blanket", "standing-aid")
+IMAGE_SUITES = ("occlusion", "occlusion-far")  # one given image per case, Table I's rows
 
 NUM_SUBJECTS = 10
 STANDING_POSES = ("standing/neutral", "standing/arms_raised", "standing/reaching_forward", "standing/hand_on_hip",
@@ -41,8 +45,16 @@ OCCLUSION_KINDS = (
 )
 OCCLUSION_DISTANCE_M = (0.4, 1.5)
 OCCLUSION_LOOK_AT = ("Spine", "Pelvis", "Thorax", "Neck", "L Knee", "R Knee", "L Elbow", "R Elbow")
-QUICK_SIZES = {"occlusion": 3, "robot": 2, "blanket": 1, "standing-aid": 1}
-FULL_SIZES = {"occlusion": 100, "robot": 160, "blanket": 8, "standing-aid": 8}
+# the far suite's kinds (10 per cycle): preset, occluder ("box": an object between camera and person)
+FAR_KINDS = (
+    ("standing", "box"), ("standing", "none"), ("sitting", "box"), ("standing", "box"), ("sitting", "furniture"),
+    ("lying", "box"), ("standing", "box"), ("sitting", "box"), ("lying", "furniture"), ("standing", "box"),
+)
+FAR_DISTANCE_M = (2.5, 4.0)
+FAR_ROOM_M = (10.0, 10.0)
+FAR_LOOK_AT = ("Pelvis", "Spine")
+QUICK_SIZES = {"occlusion": 3, "occlusion-far": 3, "robot": 2, "blanket": 1, "standing-aid": 1}
+FULL_SIZES = {"occlusion": 100, "occlusion-far": 100, "robot": 160, "blanket": 8, "standing-aid": 8}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -228,9 +240,52 @@ def standing_aid_case(index: int, seed: int = 0, attempt: int = 0) -> Case:
                 attempt)
 
 
-CASE_FUNCTIONS = {"occlusion": occlusion_case, "robot": robot_case, "blanket": blanket_case,
-                  "standing-aid": standing_aid_case}
-MAX_ATTEMPTS = {"occlusion": 12, "robot": 3, "blanket": 3, "standing-aid": 3}
+def far_case(index: int, seed: int = 0, attempt: int = 0) -> Case:
+    """Case ``index`` of the far suite (see the module docstring): held-out poses, a random adult,
+    the robot's head camera 2.5-4 m away looking at the pelvis or spine, and (kind "box") a box on
+    the floor 35-65 % of the way to the camera (45-65 % by a bed), a few degrees off the line of
+    sight: low and wide (0.6-1.2 x 0.3-0.6 x 0.6-1.0 m) or tall and narrow (0.25-0.45 x 0.25-0.45
+    x 1.5-2.0 m), shifted sideways by up to 0.25 / 0.35 m."""
+    preset, occluder = FAR_KINDS[index % len(FAR_KINDS)]
+    rng = np.random.default_rng([seed, index, attempt, 202])
+    d = _preset(preset)
+    group = preset
+    d["name"] = f"far-{index:04d}"
+    d["seed"] = _scene_seed(seed, index, attempt)
+    d["human"]["pose"] = "random-test"  # held-out poses only, as the occlusion suite
+    d["human"]["phenotype"] = "paper"
+    d["human"]["yaw_deg"] = float(rng.uniform(-180.0, 180.0)) if group != "lying" else 0.0
+    d["room"]["size"] = list(FAR_ROOM_M)
+    if group == "lying":
+        az = float(rng.uniform(50.0, 130.0)) + (180.0 if rng.random() < 0.5 else 0.0)
+        h = float(rng.uniform(1.15, 1.35))
+    else:
+        az = float(rng.uniform(0.0, 360.0))
+        h = float(rng.uniform(1.0, 1.3))
+    dist = float(rng.uniform(*FAR_DISTANCE_M))
+    look = FAR_LOOK_AT[int(rng.integers(len(FAR_LOOK_AT)))]
+    d["views"] = [{"name": "image", "azimuth_deg": round(az, 3), "height_m": round(h, 4), "distance_m": round(dist, 4),
+                   "look_at": look}]
+    if occluder == "box":
+        tall = bool(rng.random() < 0.5)
+        if tall:
+            size = [rng.uniform(0.25, 0.45), rng.uniform(0.25, 0.45), rng.uniform(1.5, 2.0)]
+            lateral = rng.uniform(-0.35, 0.35)
+        else:
+            size = [rng.uniform(0.6, 1.2), rng.uniform(0.3, 0.6), rng.uniform(0.6, 1.0)]
+            lateral = rng.uniform(-0.25, 0.25)
+        frac = rng.uniform(0.45, 0.65) if group == "lying" else rng.uniform(0.35, 0.65)
+        d["occluders"] = [{"name": "tall" if tall else "low", "azimuth_deg": round(az + float(rng.uniform(-8.0, 8.0)), 3),
+                           "distance_m": round(float(frac * dist), 4), "lateral_m": round(float(lateral), 4),
+                           "size": [round(float(x), 4) for x in size]}]
+    d["robot"]["enabled"] = True
+    spec = parse_scene(d, source=f"occlusion-far case {index}")
+    return Case("occlusion-far", index, f"far{index:04d}", spec, group, "random-test", occluder, None, None, attempt)
+
+
+CASE_FUNCTIONS = {"occlusion": occlusion_case, "occlusion-far": far_case, "robot": robot_case,
+                  "blanket": blanket_case, "standing-aid": standing_aid_case}
+MAX_ATTEMPTS = {"occlusion": 12, "occlusion-far": 12, "robot": 3, "blanket": 3, "standing-aid": 3}
 
 
 def make_case(suite: str, index: int, seed: int = 0, attempt: int = 0, all_starts: bool = False) -> Case:

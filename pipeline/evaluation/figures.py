@@ -7,6 +7,7 @@ import pathlib
 
 import numpy as np
 
+from pipeline.evaluation.cases import IMAGE_SUITES
 from pipeline.evaluation.episodes import ROW_LABELS
 from pipeline.evaluation.tables import COLUMNS
 
@@ -143,7 +144,7 @@ def suite_figures(suite: str, summary: dict, recs: dict, fig_dir) -> list[str]:
             continue
         ok = [r for r in recs.get(det, []) if r.get("status") == "ok"]
         first = next(iter(have))
-        if suite == "occlusion":
+        if suite in IMAGE_SUITES:
             points = [r["calibration"] for r in ok if r.get("calibration")]
             labels = {"camera only": have[first]}
         else:
@@ -153,7 +154,7 @@ def suite_figures(suite: str, summary: dict, recs: dict, fig_dir) -> list[str]:
                                           f"{suite} suite: calibration of the estimates' samples "
                                           f"(pelvis-relative joints), detector: {det}")))
     for det, tab in summary["tables"].items():
-        if suite == "occlusion":
+        if suite in IMAGE_SUITES:
             if tab["table1"] and tab["table1"][0]["mpjpe_mm"]["n"]:
                 out.append(str(error_vs_n(fig_dir / f"error_vs_n_{det}.png", tab["table1"],
                                           f"occlusion suite ({tab['table1'][0]['mpjpe_mm']['n']} cases), detector: {det}")))

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from pipeline.evaluation.cases import IMAGE_SUITES
 from pipeline.evaluation.calibration import calibration_table_lines, summarise_calibration
 from pipeline.evaluation.episodes import ROW_LABELS, ROW_SENSORS, ROWS
 from pipeline.evaluation.occlusion import MEASURED_NS, METHODS
@@ -172,7 +173,7 @@ def summarise(suite: str, recs_by_detector: dict[str, list[dict]], am_rule: str 
     for det, recs in recs_by_detector.items():
         counts[det] = _counts(recs)
         ok = _ok(recs)
-        if suite == "occlusion":
+        if suite in IMAGE_SUITES:
             tables[det] = {"table1": occlusion_table(recs), "by_kind": occlusion_breakdown(recs),
                            "paired": paired_table(recs, MEASURED_NS, am_rule),
                            "rules": rule_means(recs, MEASURED_NS, am_rule)}
@@ -215,7 +216,7 @@ def summarise(suite: str, recs_by_detector: dict[str, list[dict]], am_rule: str 
 def findings(suite: str, tables: dict) -> list[dict]:
     """The paper's findings, checked on our numbers: {claim, holds (bool), detail}."""
     out = []
-    if suite == "occlusion":
+    if suite in IMAGE_SUITES:
         for det, t in tables.items():
             rows = {(r["method"], r["n"]): r for r in t["table1"]}
             if ("AM+SF", MEASURED_NS[0]) not in rows or rows[("AM+SF", MEASURED_NS[0])]["mpjpe_mm"]["n"] == 0:
@@ -338,7 +339,7 @@ def results_markdown(suite: str, results: dict) -> str:
              f"(this invocation {results['time']['this_run_s'] / 60:.1f} min wall).", ""]
     for det, c in results["counts"].items():
         lines.append(f"- {det}: {c['ok']} cases ok, {c['skipped']} skipped (robot could not take the view), {c['failed']} failed")
-    if suite == "occlusion":
+    if suite in IMAGE_SUITES:
         for det, tab in t.items():
             lines += ["", f"## Table I analogue — detector: {det}", "",
                       "MPJPE and PA-MPJPE [mm], mean [95 % bootstrap CI over cases]: ours on the 17 evaluation joints "
@@ -413,7 +414,7 @@ def headline(suite: str, results: dict) -> str:
     t = results["tables"]
     parts = []
     for det, tab in t.items():
-        if suite == "occlusion":
+        if suite in IMAGE_SUITES:
             rows = {(r["method"], r["n"]): r["mpjpe_mm"]["mean"] for r in tab["table1"]}
             parts.append(f"{det}: MPJPE camera {_f(rows.get(('camera', 0)))} -> AM+SF n=30 {_f(rows.get(('AM+SF', 30)))} mm "
                          f"(RM+SF {_f(rows.get(('RM+SF', 30)))}, AM+CS {_f(rows.get(('AM+CS', 30)))})")

@@ -178,6 +178,39 @@ def _room_meshes(spec: SceneSpec, center_xy) -> list[SceneMesh]:
     return out
 
 
+def occluder_box(occ, spec: SceneSpec, root_world: np.ndarray) -> plc.Box:
+    """The box of an :class:`~pipeline.scene.spec.OccluderSpec` in the world: on the floor, its
+    centre ``distance_m`` from the body root along the view convention's azimuth, ``lateral_m`` to
+    the left as seen from the person, its width across that direction."""
+    az = math.radians(spec.human.yaw_deg + occ.azimuth_deg)
+    radial = np.array([math.sin(az), -math.cos(az)])
+    left = np.array([-radial[1], radial[0]])  # radial turned +90° about Z
+    c = np.asarray(root_world[:2], dtype=np.float64) + occ.distance_m * radial + occ.lateral_m * left
+    w, d, hgt = occ.size
+    return plc.Box(f"occluder_{occ.name}", (float(c[0]), float(c[1]), hgt / 2.0), (w, d, hgt), float(az))
+
+
+def _occluder_meshes(spec: SceneSpec, root_world: np.ndarray, body_vertices: np.ndarray, src: str) -> list[SceneMesh]:
+    """The scene's occluder boxes (kind "furniture": the robot's map has them); one that overlaps
+    the person (any body vertex inside it, 1 cm margin) or another piece raises SpecError."""
+    out = []
+    names = [o.name for o in spec.occluders]
+    for i, occ in enumerate(spec.occluders):
+        if names.index(occ.name) != i:
+            raise SpecError(f"{src}: occluders[{i}].name: duplicate occluder name (got {occ.name!r})")
+        box = occluder_box(occ, spec, root_world)
+        T = box.world_from_box()
+        local = (np.asarray(body_vertices, dtype=np.float64) - T[:3, 3]) @ T[:3, :3]
+        inside = (np.abs(local) <= np.asarray(box.size) / 2 + 0.01).all(axis=1)
+        if inside.any():
+            raise SpecError(f"{src}: occluders[{i}]: the box overlaps the person ({int(inside.sum())} body vertices "
+                            f"within 1 cm of it); move it (distance_m, lateral_m) or make it smaller (got "
+                            f"distance_m={occ.distance_m:g}, lateral_m={occ.lateral_m:g}, size={list(occ.size)})")
+        v, f = box.triangles()
+        out.append(SceneMesh(box.name, v, f, "furniture", occ.color))
+    return out
+
+
 def view_eye_target(view: ViewSpec, spec: SceneSpec, root_world: np.ndarray, joints: dict[str, np.ndarray], src: str = "scene") -> tuple[np.ndarray, np.ndarray]:
     """A view's optical centre (3,) and look-at target (3,): on a circle of radius distance_m
     about the body root, at height_m above the floor."""
@@ -260,6 +293,7 @@ def resolve_scene(spec: SceneSpec, body_model: BodyModel | None = None, source: 
             spec.bed.mattress_color if box.name == "bed_mattress" else spec.bed.frame_color
         )
         meshes.append(SceneMesh(box.name, v, f, "furniture", c))
+    meshes.extend(_occluder_meshes(spec, placement.translation, v_world, src))
     meshes.extend(_room_meshes(spec, h.position))
 
     joints = skeleton.joints_by_name(body.joints[0])

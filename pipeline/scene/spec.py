@@ -119,6 +119,23 @@ class ViewSpec:
 
 
 @dataclasses.dataclass(frozen=True)
+class OccluderSpec:
+    """A box standing on the floor near the person (an object occluder, e.g. a counter or a
+    cabinet): its centre ``distance_m`` from the body root along ``azimuth_deg`` (the views'
+    convention: 0 = in front of the person), shifted ``lateral_m`` to the left of that direction as
+    seen from the person; ``size`` = (width across the direction, depth along it, height) [m]; it
+    faces the person. It is mapped furniture for the robot (``pipeline.sensing.segmentation``'s
+    known occluders) and may not overlap the person (:func:`pipeline.scene.resolve.resolve_scene`)."""
+
+    name: str = field("box", name="file")
+    azimuth_deg: float = field(0.0, lo=-720.0, hi=720.0)
+    distance_m: float = field(1.0, positive=True, hi=25.0)
+    lateral_m: float = field(0.0, lo=-10.0, hi=10.0)
+    size: tuple[float, float, float] = field((0.8, 0.4, 0.9), positive=True, hi=5.0, doc="width, depth, height [m]")
+    color: RGB = field((0.55, 0.50, 0.42), lo=0.0, hi=1.0)
+
+
+@dataclasses.dataclass(frozen=True)
 class RenderSpec:
     engine: str = field("cycles", choices=("cycles", "workbench"))
     samples: int = field(16, lo=1, hi=4096)
@@ -209,6 +226,7 @@ class SceneSpec:
     lights: LightSpec = field(factory=LightSpec)
     camera: CameraSpec = field(factory=CameraSpec)
     views: tuple[ViewSpec, ...] = field(factory=lambda: (ViewSpec(),))
+    occluders: tuple[OccluderSpec, ...] = field(factory=tuple, allow_empty=True, doc="object occluders (boxes)")
     render: RenderSpec = field(factory=RenderSpec)
     robot: RobotSpec = field(factory=RobotSpec)
     lidar: LidarSpec = field(factory=LidarSpec)

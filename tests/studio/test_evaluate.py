@@ -34,6 +34,8 @@ OCC_SAMPLES = "16"
 OCC_CASES = {0: (56.2, 29.4), 1: (94.1, 61.7), 2: (229.4, 201.4)}
 # ... and the suite's means (Table I rows at n = 30)
 OCC_SUITE = {("camera", 0): 126.5, ("AM+SF", 30): 97.5, ("RM+SF", 30): 108.2, ("AM+CS", 30): 120.0}
+# occlusion-far --quick --limit 1, S = 16: far0000 (standing, 3.85 m, a tall box hides most of the body)
+FAR_CASE0 = (148.8, 106.2)
 ROWS = ["camera_start", "active_camera", "touch", "lidar", "touch_lidar"]
 # episode suites, S = 64, 3 touches: all-joint error [mm] per row
 ROBOT = {"standing": (55.7, 35.2, 38.4, 28.7, 28.3), "sitting": (285.8, 64.7, 62.4, 64.7, 62.4)}
@@ -388,11 +390,25 @@ def test_compared_rules_are_the_rules_own_rows_and_paired(occlusion_quick):
     assert "### Paired differences AM − RM" in md and "### The AM rules on the same cases" in md
 
 
+def test_far_suite_case(tmp_path):
+    """The far suite (the paper's Table I setting: whole body in frame at 2.5-4 m, a box as the
+    occluder): its first case end to end, numbers pinned, no joint out of frame."""
+    out = tmp_path / "far"
+    assert _evaluate("occlusion-far", "--quick", "--limit", "1", "--num-samples", OCC_SAMPLES, "--no-figures",
+                     "--out", out) == 0
+    rec = json.loads((out / "cases" / "simulated" / "far0000.json").read_text())
+    assert rec["case"]["occluder"] == "box" and rec["image"]["truncation"] == 0.0 and rec["image"]["occlusion"] > 0.5
+    assert 2.5 <= rec["case"]["view"]["distance_m"] <= 4.0
+    assert _mpjpe(rec, "camera") == pytest.approx(FAR_CASE0[0], **BAND)
+    assert _mpjpe(rec, "AM+SF", 30) == pytest.approx(FAR_CASE0[1], **FUSED_BAND)
+    assert "Table I analogue" in (out / "results.md").read_text()
+
+
 def test_rule_and_size_arguments_are_checked(tmp_path, capsys):
     for args, needle in ((("occlusion", "--compare-rules", "argmax,max"), "--compare-rules: unknown rule 'max'"),
                          (("occlusion", "--compare-rules", "information"), "'information' is already --am-rule"),
-                         (("robot", "--compare-rules", "argmax"), "--compare-rules: only the occlusion suite"),
-                         (("robot", "--cases", "400"), "--cases: only the occlusion suite"),
+                         (("robot", "--compare-rules", "argmax"), "--compare-rules: only the occlusion suites"),
+                         (("robot", "--cases", "400"), "--cases: only the occlusion suites"),
                          (("occlusion", "--cases", "0"), "--cases: must be in 1..100000 (got 0)")):
         assert _evaluate(*args, "--out", tmp_path / "x") == 2
         err = capsys.readouterr().err

@@ -85,3 +85,19 @@ def test_wider_ranges(body_model):
 def test_impossible_range_raises(body_model):
     with pytest.raises(RuntimeError, match="accepted after"):
         samplers.sample_phenotype(0, 1, (2.6, 2.7), model=body_model, batch_size=64, max_candidates=128)
+
+
+def test_measuring_in_chunks_returns_what_measuring_the_whole_batch_does(body_model, monkeypatch):
+    """``MEASURE_CHUNK`` is a speed setting: the first accepted candidates in draw order and the
+    generator's state afterwards do not depend on it."""
+    from pipeline.body import samplers
+
+    out = {}
+    for chunk in (256, 16):
+        monkeypatch.setattr(samplers, "MEASURE_CHUNK", chunk)
+        rng = np.random.default_rng(11)
+        ph, h, m = samplers.sample_phenotype(rng, 2, model=body_model, return_measurements=True)
+        out[chunk] = (ph, h, m, rng.random())
+    for a, b in zip(out[256][:3], out[16][:3]):
+        assert torch.equal(a, b)
+    assert out[256][3] == out[16][3]
