@@ -15,6 +15,48 @@ import numpy as np
 from pipeline.scene.spec import RenderSpec
 
 
+GPU_BACKENDS = ("OPTIX", "CUDA", "HIP", "ONEAPI")  # in order of preference
+
+
+def gpu_devices() -> tuple[str, list[str]]:
+    """(backend, device names) of the first Cycles GPU backend with a device, or ("", [])."""
+    prefs = bpy.context.preferences.addons["cycles"].preferences
+    for backend in GPU_BACKENDS:
+        try:
+            prefs.compute_device_type = backend
+        except TypeError:  # a backend this Blender build lacks
+            continue
+        prefs.get_devices()
+        names = [d.name for d in prefs.devices if d.type == backend]
+        if names:
+            return backend, names
+    prefs.compute_device_type = "NONE"
+    return "", []
+
+
+_CHOSEN: dict[str, str] = {}
+
+
+def choose_device(device: str) -> str:
+    """The Cycles device for a ``render.device`` setting: "CPU" or the GPU backend chosen (its
+    devices enabled, the CPU not). "gpu" with no GPU raises RuntimeError naming the backends tried."""
+    if device == "cpu":
+        return "CPU"
+    if device not in _CHOSEN:
+        backend, names = gpu_devices()
+        if not backend:
+            if device == "gpu":
+                raise RuntimeError(f"render.device: gpu: Cycles finds no GPU ({', '.join(GPU_BACKENDS)} tried); "
+                                   f"use cpu or auto (got 'gpu')")
+            _CHOSEN[device] = "CPU"
+        else:
+            prefs = bpy.context.preferences.addons["cycles"].preferences
+            for d in prefs.devices:
+                d.use = d.type == backend
+            _CHOSEN[device] = backend
+    return _CHOSEN[device]
+
+
 def configure(render: RenderSpec, seed: int) -> None:
     scene = bpy.context.scene
     r = scene.render
@@ -30,9 +72,13 @@ def configure(render: RenderSpec, seed: int) -> None:
     if render.engine == "cycles":
         r.engine = "CYCLES"
         c = scene.cycles
-        c.device = "CPU"
+        c.device = "GPU" if choose_device(render.device) != "CPU" else "CPU"
         c.samples = render.samples
-        c.use_adaptive_sampling = False
+        c.use_adaptive_sampling = render.adaptive_threshold > 0.0
+        if c.use_adaptive_sampling:
+            c.adaptive_threshold = render.adaptive_threshold
+            c.adaptive_min_samples = 0  # Cycles' automatic minimum
+        c.use_light_tree = render.light_tree
         c.seed = int(seed) % (2**31)
         c.use_animated_seed = False
         c.max_bounces = 3

@@ -137,9 +137,20 @@ class OccluderSpec:
 
 @dataclasses.dataclass(frozen=True)
 class RenderSpec:
+    """Cycles (path tracing) or Workbench (rasterised, flat) settings of the RGB render.
+
+    device: "cpu"; "gpu" (Cycles on OptiX, else CUDA, else HIP, else oneAPI: an error if none is
+    present); "auto" (a GPU where Cycles finds one, else the CPU; the device used is reported).
+    The same seed gives the same bytes on one device; CPU and GPU renders differ by noise.
+    adaptive_threshold: Cycles' adaptive sampling noise threshold (0: off, every pixel gets
+    ``samples``). light_tree: Cycles' light tree (many-light sampling; Blender's default on)."""
+
     engine: str = field("cycles", choices=("cycles", "workbench"))
     samples: int = field(16, lo=1, hi=4096)
     denoise: bool = field(True)
+    device: str = field("cpu", choices=("cpu", "gpu", "auto"))
+    adaptive_threshold: float = field(0.0, lo=0.0, hi=1.0)
+    light_tree: bool = field(True)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -236,3 +236,25 @@ def test_interrupted_run_resumes(tmp_path):
     snapshot = _files(out)
     assert cli.main(["render", "--scene", "sitting", "--engine", "workbench", "--out", str(out)]) == 2
     assert _files(out) == snapshot
+
+
+def test_render_device_and_sampling_settings(world):
+    """``render.device``: cpu is the CPU; auto falls back to it where Cycles finds no GPU; gpu
+    without one is one clear error. Adaptive sampling and the light tree reach Cycles."""
+    import bpy
+
+    from pipeline.scene.spec import RenderSpec
+    from studio import render
+
+    backend, names = render.gpu_devices()
+    render.configure(RenderSpec(device="cpu", adaptive_threshold=0.05, light_tree=False), 0)
+    c = bpy.context.scene.cycles
+    assert c.device == "CPU" and c.use_adaptive_sampling and c.adaptive_threshold == pytest.approx(0.05)
+    assert not c.use_light_tree
+    render.configure(RenderSpec(device="auto"), 0)
+    assert bpy.context.scene.cycles.device == ("GPU" if backend else "CPU")
+    assert not bpy.context.scene.cycles.use_adaptive_sampling and bpy.context.scene.cycles.use_light_tree
+    if not backend:
+        with pytest.raises(RuntimeError, match="render.device: gpu: Cycles finds no GPU"):
+            render.configure(RenderSpec(device="gpu"), 0)
+    render.configure(load_scene("standing").render, 0)  # as the fixture's scene had it
