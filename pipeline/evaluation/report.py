@@ -85,7 +85,10 @@ def sigma_heatmap(path, vertices_list: list[np.ndarray], sigma_list: list[np.nda
         c = np.sqrt(np.maximum(s, 0)) * 100
         for k, (ax, (a, b), name) in enumerate(zip(axes[r], [(0, 2), (1, 2)], ["front (x–z)", "side (y–z)"])):
             order = np.argsort(v[:, 1] if k == 0 else -v[:, 0])  # paint far points first
-            sc = ax.scatter(v[order, a], v[order, b], c=c[order], s=1.5, cmap="inferno", vmin=0, vmax=vmax)
+            # no marker edges (Agg strokes every edge: half the drawing time); s = 5 pt^2 is the
+            # visible size the edged s = 1.5 markers had (1.2 pt disc + 1 pt edge)
+            sc = ax.scatter(v[order, a], v[order, b], c=c[order], s=5.0, linewidths=0, cmap="inferno",
+                            vmin=0, vmax=vmax)
             ax.set_aspect("equal")
             ax.set_title(f"{t}: {name}", fontsize=9)
             ax.set_xticks([])
