@@ -2,7 +2,8 @@
 of one real episode (standing, start 0, simulated detector, ray casts only: ``SimWorld``).
 
 Isolated components (one torch thread; mean ± std over repeats; CPU time = process time, which a
-loaded machine inflates less than wall time):
+loaded machine inflates less than wall time; the table says whether the CPU time is within its goal
+and, if not, by what factor it misses):
 
 - view scoring: eq. 6 for the loop's 24 candidate cameras (z-buffer visibility + the σ sum), goal 10 ms;
 - σ_mesh (eq. 4-5) at S = 64 (forward of 64 bodies + the positional variance), goal 30 ms;
@@ -150,11 +151,14 @@ def main(argv=None) -> None:
 
     print()
     print(f"torch threads {torch.get_num_threads()}; wall and CPU (process) time; a loaded machine inflates wall time")
-    print("| component | wall [ms] | CPU [ms] | runs | goal [ms] |")
-    print("|---|---|---|---|---|")
+    print("| component | wall [ms] | CPU [ms] | runs | goal [ms] | CPU within goal |")
+    print("|---|---|---|---|---|---|")
     for name, wall, cpu, runs in rows:
-        goal = next((f"{g:g}" for k, g in GOALS_MS.items() if name.startswith(k)), "")
-        print(f"| {name} | {wall} | {cpu} | {runs} | {goal} |")
+        goal = next((g for k, g in GOALS_MS.items() if name.startswith(k)), None)
+        t = cpu if cpu != "-" else wall  # the loop's own timings are wall only
+        within = "" if goal is None else ("yes" if float(t.split(" ")[0]) <= goal else
+                                          f"no ({float(t.split(' ')[0]) / goal:.1f}x)")
+        print(f"| {name} | {wall} | {cpu} | {runs} | {'' if goal is None else f'{goal:g}'} | {within} |")
     if stage_rows:
         print()
         print("| episode part | wall [s] |")

@@ -133,9 +133,23 @@ def _forward(model: BodyModel, params: BodyParams):
         return model(params.to(model.dtype) if hasattr(params, "to") else params)
 
 
+_FORWARDS: list = []  # (model, dist, ml output, samples output) of the last two distributions run
+
+
+def _sample_forward(model, dist):
+    """(ML BodyOutput, samples BodyOutput) of ``dist``: one forward per distribution, shared by a
+    stage's σ_mesh and the rules' ``SampleMeshes`` (the same calls as ``SampleMeshes.from_distribution``)."""
+    for m, d, out, samples in _FORWARDS:
+        if m is model and d is dist:
+            return out, samples
+    out, samples = _forward(model, dist.ml), forward_samples(model, dist.samples)
+    _FORWARDS.append((model, dist, out, samples))
+    del _FORWARDS[:-2]
+    return out, samples
+
+
 def _stage(name, model, dist, info, t0) -> Stage:
-    out = _forward(model, dist.ml)
-    samples = forward_samples(model, dist.samples)  # one forward: σ_mesh and the samples' bodies
+    out, samples = _sample_forward(model, dist)  # one forward: σ_mesh and the samples' bodies
     return Stage(
         name=name, ml=dist.ml,
         joints=out.joints[0].double().numpy(), vertices=out.vertices[0].double().numpy(),
@@ -315,7 +329,10 @@ class ClosedLoop:
         for d, m in cache:
             if d is dist:
                 return m
-        m = am_rules.SampleMeshes.from_distribution(self.model, dist)
+        out, samples = _sample_forward(self.model, dist)  # the stage's forward when it ran on dist
+        v_ml = out.vertices[0].double().numpy()
+        m = am_rules.SampleMeshes(samples.vertices.double().numpy(), samples.joints.double().numpy(), v_ml,
+                                  vertex_normals(v_ml, self.faces), self.faces)
         cache.append((dist, m))
         del cache[:-2]
         return m
