@@ -73,8 +73,10 @@ def demo(out: pathlib.Path) -> dict:
     rows += [(f"    stage {s['name']}", s["seconds"]) for s in metrics["stages"] if s["name"] != "final"]
     if report is not None and loop_end != report:
         rows.append(("the report's RGB renders (Blender workbench)", report - loop_end))
-    if report is not None:
-        rows.append(("the report: figures, metrics, exit", wall - report))
+    done = next((at for at, line in lines if line.startswith("all-joint error")), None)
+    if report is not None and done is not None:
+        rows.append(("the report: figures, metrics", done - report))
+        rows.append(("after the report: interpreter exit (Blender, warp, torch teardown)", wall - done))
     print(f"demo (standing, simulated detector, defaults): wall {wall:.1f} s, CPU {cpu:.1f} s "
           f"(goal {GOALS['demo_wall_s']:g} s wall on an idle machine)")
     print("| part | wall [s] |")
