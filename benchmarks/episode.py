@@ -95,7 +95,7 @@ def suite(name: str, root: pathlib.Path) -> dict:
     out = root / f"{name}-quick"
     wall, cpu, _ = run_child(["evaluate", name, "--quick", "--workers", "1", "--out", str(out)])
     res = json.loads((out / "results.json").read_text())
-    n = len(res["cases"]) if isinstance(res.get("cases"), (list, dict)) else int(res["cases"])
+    n = sum(int(c["ok"]) for c in res["counts"].values())  # cases run, over the detectors
     cases_s = float(res["time"]["cases_total_s"])
     goal = GOALS[f"{name}_cpu_s_per_case"]
     print(f"evaluate {name} --quick, 1 worker: {n} cases, wall {wall:.0f} s, CPU {cpu:.0f} s -> "
