@@ -88,7 +88,7 @@ def peak_rss_mb() -> float:
 def make_sample(task: SampleTask) -> SampleResult:
     """Every file of sample ``task.index`` as bytes, or a failure record; never raises for a
     sample's own errors."""
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     attempts = []
     for attempt in range(task.config.retries.attempts):
         try:
@@ -96,8 +96,8 @@ def make_sample(task: SampleTask) -> SampleResult:
         except Exception as e:  # noqa: BLE001 - a sample's error must not stop the run
             attempts.append({"attempt": attempt, "reason": _reason(e)})
             continue
-        stats = {"seconds": time.perf_counter() - t0, "peak_rss_mb": peak_rss_mb(), "pid": os.getpid(),
-                 "attempt": attempt, **info}
+        stats = {"seconds": time.perf_counter() - t0, "cpu_seconds": time.process_time() - c0,
+                 "peak_rss_mb": peak_rss_mb(), "pid": os.getpid(), "attempt": attempt, **info}
         return SampleResult(task.index, True, files, None, stats)
     failure = {"index": task.index, "seed": task.seed, "kind": "error", "reason": attempts[-1]["reason"],
                "attempts": attempts}
@@ -130,6 +130,7 @@ def _make_attempt(task: SampleTask, attempt: int, earlier: list[dict]) -> tuple[
     from pipeline.visibility import ground_truth as gtm
     from pipeline.body import skeleton
     from pipeline.visibility.raycast import RayCaster
+    from pipeline.scene.ground_truth_sample import amodal_person_mask
     from pipeline.scene.resolve import SceneMesh, resolve_scene
     from pipeline.scene.robot_views import attach_robot
     from pipeline.scene.spec import SpecError
@@ -200,8 +201,8 @@ def _make_attempt(task: SampleTask, attempt: int, earlier: list[dict]) -> tuple[
 
     # amodal person mask: the human alone
     human_only = RayCaster([(resolved.human_vertices, model.faces)])
-    amodal = gtm.render_passes(camera, human_only, [human_id], 0, model.face_parts).instance == human_id
     visible = obs.gt.instance == human_id
+    amodal = amodal_person_mask(camera, human_only, resolved.human_vertices, visible)
     uv_v, z_v = camera.project(resolved.human_vertices)
     truncation = 1.0 - float(np.mean(camera.in_frame(uv_v, z_v)))
     occlusion = 1.0 - float(visible.sum()) / max(float(amodal.sum()), 1.0)
