@@ -62,7 +62,10 @@ class CameraConfig:
     height above the floor), looking at one of ``look_at`` plus a uniform jitter of
     ``look_at_jitter_m`` per axis. The HSR head camera reaches heights 0.97-1.31 m; views the
     robot cannot take (or that see less than ``min_visible_fraction`` of the image as the
-    person) are drawn again, up to ``view_draws`` times."""
+    person) are drawn again, up to ``view_draws`` times. ``views_per_scene``: consecutive samples
+    ``[g k, (g + 1) k)`` share one scene (person, pose, subject, furniture, side table, blanket, all
+    drawn for index ``g k``), each seen from its own drawn view; 1 (the default): a scene per sample.
+    Shared scenes are built once per worker, and a blanket's cloth is simulated once per scene."""
 
     distance_m: RANGE = field((0.4, 1.5), lo=0.1, hi=5.0)
     height_m: RANGE = field((0.97, 1.31), lo=0.1, hi=3.0)
@@ -73,6 +76,7 @@ class CameraConfig:
     hfov_rad: float = field(1.047, lo=0.05, hi=3.0)
     view_draws: int = field(12, lo=1, hi=1000)
     min_visible_fraction: float = field(0.02, lo=0.0, hi=1.0, doc="of the image's pixels showing the person")
+    views_per_scene: int = field(1, lo=1, hi=10000, doc="consecutive samples sharing one scene")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -256,5 +260,7 @@ def config_digest(cfg: GenerateConfig, seed: int) -> str:
     data = config_dict(cfg)
     if data["sensors"].get("rgb") is True:  # the default: the digests of datasets made before the key stay
         del data["sensors"]["rgb"]
+    if data["camera"].get("views_per_scene") == 1:  # the default: likewise
+        del data["camera"]["views_per_scene"]
     blob = json.dumps({"format": CONFIG_FORMAT, "seed": int(seed), "config": data}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()

@@ -20,6 +20,7 @@ without starting Blender.
 """
 from __future__ import annotations
 
+import collections
 import dataclasses
 import os
 import resource
@@ -29,9 +30,13 @@ import time
 import numpy as np
 
 from studio.generate import layout
+from studio.generate.config import config_digest
 from studio.generate.tasks import SampleResult, SampleTask
 
 _STATE: dict = {}
+# scenes shared by several samples (camera.views_per_scene > 1): (config digest, scene index, attempt) -> scene
+_SCENES: collections.OrderedDict = collections.OrderedDict()
+SCENE_CACHE_SIZE = 2
 
 
 class SampleError(RuntimeError):
@@ -128,10 +133,8 @@ def _check_blanket(stats: dict, vertices: np.ndarray, spec, src: str) -> None:
 
 def _make_attempt(task: SampleTask, attempt: int, earlier: list[dict]) -> tuple[dict[str, bytes], dict]:
     from pipeline.visibility import ground_truth as gtm
-    from pipeline.body import skeleton
     from pipeline.visibility.raycast import RayCaster
     from pipeline.scene.ground_truth_sample import amodal_person_mask
-    from pipeline.scene.resolve import SceneMesh, resolve_scene
     from pipeline.scene.robot_views import attach_robot
     from pipeline.scene.spec import SpecError
     from studio.generate import sample as smp
@@ -139,27 +142,26 @@ def _make_attempt(task: SampleTask, attempt: int, earlier: list[dict]) -> tuple[
 
     cfg, index = task.config, task.index
     src = f"sample {layout.sample_name(index)} (attempt {attempt})"
-    draw = smp.draw_sample(cfg, task.seed, index, attempt)
+    per_scene = cfg.camera.views_per_scene
+    scene_index = index - index % per_scene
     model = _model()
+    if per_scene > 1:  # several views of one scene: built once per worker (samples of a scene run in any order)
+        key = (config_digest(cfg, task.seed), scene_index, attempt)
+        if key not in _SCENES:
+            _SCENES[key] = _build_scene(task, scene_index, attempt, model, src)
+            while len(_SCENES) > SCENE_CACHE_SIZE:
+                _SCENES.popitem(last=False)
+        _SCENES.move_to_end(key)
+        draw, resolved, joints, table, blanket_stats = _SCENES[key]
+    else:
+        draw, resolved, joints, table, blanket_stats = _build_scene(task, index, attempt, model, src)
     robot = _robot(draw.spec.robot.description)
-    resolved = resolve_scene(draw.spec, model, src)
-    joints = skeleton.joints_by_name(resolved.body.joints[0])
-
-    table = smp.place_table(draw, cfg, resolved.human_vertices, resolved.placement.translation,
-                            list(resolved.placement.furniture))
-    if table is not None:
-        v, f = table.box.triangles()
-        resolved.meshes.append(SceneMesh("side_table", v, f, "furniture", tuple(cfg.occluders.furniture.color)))
-    blanket_stats = None
-    if draw.spec.blanket.enabled:
-        from studio.scene_build import blanket_mesh
-
-        mesh, blanket_stats = blanket_mesh(resolved, model)
-        _check_blanket(blanket_stats, mesh.vertices, draw.spec.blanket, src)
-        resolved.meshes.append(mesh)
 
     # views: drawn until the robot can take one that sees enough of the person
-    rng_view = draw.rng(smp.STREAM_VIEW)
+    def rng(stream: int) -> np.random.Generator:  # the view, LiDAR and touch draws are the sample's own
+        return smp.sample_rng(task.seed, index, attempt, stream)
+
+    rng_view = rng(smp.STREAM_VIEW)
     human_id = gtm.INSTANCE_IDS["human"]
     last = "no view drawn"
     for k in range(cfg.camera.view_draws):
@@ -207,13 +209,40 @@ def _make_attempt(task: SampleTask, attempt: int, earlier: list[dict]) -> tuple[
     truncation = 1.0 - float(np.mean(camera.in_frame(uv_v, z_v)))
     occlusion = 1.0 - float(visible.sum()) / max(float(amodal.sum()), 1.0)
 
-    scan = world.scan(draw.rng(smp.STREAM_LIDAR), state)
-    touches = _touches(world, resolved, model, state, cfg.sensors.touch_contacts, draw.rng(smp.STREAM_TOUCH)) \
+    scan = world.scan(rng(smp.STREAM_LIDAR), state)
+    touches = _touches(world, resolved, model, state, cfg.sensors.touch_contacts, rng(smp.STREAM_TOUCH)) \
         if cfg.sensors.touch_contacts else None
 
     files = _sample_files(task, draw, resolved, model, obs, rgb, camera, state, amodal, visible, truncation,
                           occlusion, scan, touches, table, blanket_stats, view, look_joint, view_draws, earlier)
     return files, {"render_s": render_s, "view_draws": view_draws}
+
+
+def _build_scene(task: SampleTask, scene_index: int, attempt: int, model, src: str):
+    """The scene of sample ``scene_index`` (attempt ``attempt``): the drawn spec resolved, the side
+    table and the blanket's cloth added. Returns (draw, resolved, joints by name, table, blanket
+    stats or None); the views are attached per sample."""
+    from pipeline.body import skeleton
+    from pipeline.scene.resolve import SceneMesh, resolve_scene
+    from studio.generate import sample as smp
+
+    cfg = task.config
+    draw = smp.draw_sample(cfg, task.seed, scene_index, attempt)
+    resolved = resolve_scene(draw.spec, model, src)
+    joints = skeleton.joints_by_name(resolved.body.joints[0])
+    table = smp.place_table(draw, cfg, resolved.human_vertices, resolved.placement.translation,
+                            list(resolved.placement.furniture))
+    if table is not None:
+        v, f = table.box.triangles()
+        resolved.meshes.append(SceneMesh("side_table", v, f, "furniture", tuple(cfg.occluders.furniture.color)))
+    blanket_stats = None
+    if draw.spec.blanket.enabled:
+        from studio.scene_build import blanket_mesh
+
+        mesh, blanket_stats = blanket_mesh(resolved, model)
+        _check_blanket(blanket_stats, mesh.vertices, draw.spec.blanket, src)
+        resolved.meshes.append(mesh)
+    return draw, resolved, joints, table, blanket_stats
 
 
 def _set_threads(threads: int) -> None:
@@ -330,6 +359,9 @@ def _sample_files(task, draw, resolved, model, obs, rgb, camera, state, amodal, 
         "conventions": "docs/conventions.md: world Z-up metres, OpenCV camera, pixel centres at integer uv; "
                        "depth.npy float32 metres along the optical axis, 0 = no hit",
     }
+    if task.config.camera.views_per_scene > 1:
+        info["scene"] = {"index": index - index % task.config.camera.views_per_scene,
+                         "views_per_scene": task.config.camera.views_per_scene}
     if table is not None:
         b = table.box
         info["side_table"] = {"center": list(b.center), "size": list(b.size), "yaw_rad": b.yaw_rad,
