@@ -1,4 +1,9 @@
-"""Ground truth of one generated sample that is cheaper than a second full-image pass (numpy; no bpy).
+"""The ray-cast ground truth of one generated sample, with what its views share built once (numpy; no bpy).
+
+:class:`StaticScene` holds Embree scenes over a sample's static meshes and over the person alone;
+a robot pose adds only its links (:class:`MergedCaster`), so the drawn views, the LiDAR scan and
+the views of a shared scene (``camera.views_per_scene``) do not rebuild the whole scene's BVH.
+:func:`observe` and :func:`scan` give what ``SimWorld.ground_truth`` and ``SimWorld.scan`` give.
 
 :func:`amodal_person_mask` gives the person's amodal mask (the pixels whose ray hits the person
 when every other object is removed) from the visible mask of the full scene's pass plus rays
@@ -15,10 +20,18 @@ against the person alone, pixel for pixel:
 """
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from pipeline.camera import Camera
-from pipeline.visibility.raycast import RayCaster
+from pipeline.scene.resolve import ResolvedScene
+from pipeline.scene.robot_views import robot_scene_meshes
+from pipeline.scene.sensors import simulate_scan
+from pipeline.scene.sim_world import ground_truth_observation
+from pipeline.sensing.measurements import LidarScan
+from pipeline.sensing.world import Observation
+from pipeline.visibility.raycast import RayCaster, RayHits
 
 BOX_MARGIN_PX = 2
 MIN_DEPTH_M = 0.01
@@ -46,11 +59,98 @@ def amodal_person_mask(camera: Camera, person: RayCaster, vertices: np.ndarray, 
             return out  # the person projects outside the image
     else:
         u0, u1, v0, v1 = 0, w - 1, 0, h - 1
-    box = np.zeros((h, w), dtype=bool)
-    box[v0:v1 + 1, u0:u1 + 1] = True
-    todo = np.flatnonzero((box & ~visible).ravel())
-    if len(todo):
-        origin, dirs = camera.pixel_rays()
-        hits = person.cast(origin, dirs[todo])
-        out.ravel()[todo[hits.hit]] = True
+    todo = ~visible[v0:v1 + 1, u0:u1 + 1]
+    if todo.any():
+        origin, dirs = _box_rays(camera, u0, u1, v0, v1)
+        sel = todo.ravel()
+        hit = np.zeros(sel.shape, dtype=bool)
+        hit[sel] = person.cast(origin, dirs[sel]).hit
+        out[v0:v1 + 1, u0:u1 + 1] |= hit.reshape(todo.shape)
     return out
+
+
+def _box_rays(camera: Camera, u0: int, u1: int, v0: int, v1: int) -> tuple[np.ndarray, np.ndarray]:
+    """:meth:`Camera.pixel_rays` restricted to the pixels u0..u1 x v0..v1 (row-major), by the same
+    arithmetic element by element."""
+    i = camera.intrinsics
+    u, v = np.meshgrid(np.arange(u0, u1 + 1, dtype=np.float64), np.arange(v0, v1 + 1, dtype=np.float64))
+    d_cam = np.stack([(u - i.cx) / i.fx, (v - i.cy) / i.fy, np.ones_like(u)], -1).reshape(-1, 3)
+    return camera.position, d_cam @ camera.world_from_camera[:3, :3].T
+
+
+class MergedCaster:
+    """The first hits of a static scene and a moving part (the robot's links) cast separately,
+    without building one Embree scene over both for every robot pose.
+
+    Mesh indices are those of one caster over ``static``'s meshes followed by ``moving``'s (as
+    :func:`pipeline.scene.robot_views.scene_with_robot` orders them). A ray takes the moving
+    part's hit where it is strictly nearer, else the static one's; each triangle's hit parameter
+    is Embree's for that ray and triangle either way, so the result equals the combined scene's
+    except where a static and a moving triangle are hit at exactly the same parameter.
+    """
+
+    def __init__(self, static: RayCaster, moving: RayCaster | None):
+        self.static, self.moving = static, moving
+        self.num_meshes = static.num_meshes + (moving.num_meshes if moving is not None else 0)
+
+    def cast(self, origins: np.ndarray, directions: np.ndarray, t_min: float = 0.0) -> RayHits:
+        """First hits of rays ``origin + t * direction``, t > t_min (:meth:`RayCaster.cast`)."""
+        a = self.static.cast(origins, directions, t_min)
+        if self.moving is None:
+            return a
+        b = self.moving.cast(origins, directions, t_min)
+        take = b.t < a.t
+        return RayHits(t=np.where(take, b.t, a.t), mesh=np.where(take, b.mesh + self.static.num_meshes, a.mesh),
+                       triangle=np.where(take, b.triangle, a.triangle))
+
+    def triangle(self, mesh: int, tri: int) -> np.ndarray:
+        """(3, 3) float64 corners of triangle ``tri`` of mesh ``mesh`` (merged numbering)."""
+        n = self.static.num_meshes
+        return self.static.triangle(mesh, tri) if mesh < n else self.moving.triangle(mesh - n, tri)
+
+
+@dataclasses.dataclass
+class StaticScene:
+    """What a generated sample's ray casts share across its drawn views (and across the views of a
+    shared scene): Embree scenes over the static meshes (person, furniture, room, side table,
+    blanket; ``resolved.meshes`` in order) and over the person alone.
+
+    caster: the static meshes; instance_ids: (len(meshes),) their instance ids; human_only: the
+    person's mesh alone (mesh 0); num_meshes: len(resolved.meshes) when it was built.
+    """
+
+    caster: RayCaster
+    instance_ids: list[int]
+    human_only: RayCaster
+    num_meshes: int
+
+    @classmethod
+    def build(cls, resolved: ResolvedScene, faces: np.ndarray) -> "StaticScene":
+        meshes = list(resolved.meshes)
+        return cls(RayCaster([(m.vertices, m.faces) for m in meshes]), [m.instance_id for m in meshes],
+                   RayCaster([(resolved.human_vertices, faces)]), len(meshes))
+
+    def with_robot(self, resolved: ResolvedScene, state, exclude_links=()) -> tuple[MergedCaster, list[int]]:
+        """The static scene plus the robot's links at ``state`` (less ``exclude_links``): a caster
+        and the instance id of each of its meshes, in ``scene_with_robot``'s order."""
+        if len(resolved.meshes) != self.num_meshes:
+            raise ValueError(f"StaticScene: built over {self.num_meshes} meshes, the scene now has {len(resolved.meshes)}")
+        links = []
+        if resolved.robot is not None and state is not None:
+            r = resolved.spec.robot
+            links = robot_scene_meshes(resolved.robot, state, r.color, r.accent_color, exclude_links)
+        moving = RayCaster([(m.vertices, m.faces) for m in links]) if links else None
+        return MergedCaster(self.caster, moving), self.instance_ids + [m.instance_id for m in links]
+
+
+def observe(resolved: ResolvedScene, static: StaticScene, state, camera: Camera, face_parts: np.ndarray) -> Observation:
+    """The exact ground truth of ``camera`` with the robot at ``state``: what
+    :meth:`pipeline.scene.sim_world.SimWorld.ground_truth` gives, cast through :class:`MergedCaster`."""
+    caster, ids = static.with_robot(resolved, state)
+    return ground_truth_observation(resolved, camera, caster, ids, face_parts)
+
+
+def scan(resolved: ResolvedScene, static: StaticScene, state, rng: np.random.Generator) -> LidarScan:
+    """The base LiDAR's scan at ``state`` (:meth:`SimWorld.scan`: every surface but the base link)."""
+    caster, ids = static.with_robot(resolved, state, exclude_links=("base_link",))
+    return simulate_scan(caster, ids, resolved.robot.world_from_lidar(state), resolved.spec.lidar, rng)

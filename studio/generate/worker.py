@@ -133,8 +133,7 @@ def _check_blanket(stats: dict, vertices: np.ndarray, spec, src: str) -> None:
 
 def _make_attempt(task: SampleTask, attempt: int, earlier: list[dict]) -> tuple[dict[str, bytes], dict]:
     from pipeline.visibility import ground_truth as gtm
-    from pipeline.visibility.raycast import RayCaster
-    from pipeline.scene.ground_truth_sample import amodal_person_mask
+    from pipeline.scene import ground_truth_sample as gts
     from pipeline.scene.robot_views import attach_robot
     from pipeline.scene.spec import SpecError
     from studio.generate import sample as smp
@@ -152,9 +151,9 @@ def _make_attempt(task: SampleTask, attempt: int, earlier: list[dict]) -> tuple[
             while len(_SCENES) > SCENE_CACHE_SIZE:
                 _SCENES.popitem(last=False)
         _SCENES.move_to_end(key)
-        draw, resolved, joints, table, blanket_stats = _SCENES[key]
+        draw, resolved, joints, table, blanket_stats, static = _SCENES[key]
     else:
-        draw, resolved, joints, table, blanket_stats = _build_scene(task, index, attempt, model, src)
+        draw, resolved, joints, table, blanket_stats, static = _build_scene(task, index, attempt, model, src)
     robot = _robot(draw.spec.robot.description)
 
     # views: drawn until the robot can take one that sees enough of the person
@@ -172,8 +171,7 @@ def _make_attempt(task: SampleTask, attempt: int, earlier: list[dict]) -> tuple[
         except SpecError as e:
             last = str(e)
             continue
-        sim = SimWorld(resolved, model)
-        obs = sim.ground_truth(resolved.cameras["view"])
+        obs = gts.observe(resolved, static, resolved.robot_states["view"], resolved.cameras["view"], model.face_parts)
         frac = float(np.mean(obs.gt.instance == human_id))
         if frac < cfg.camera.min_visible_fraction:
             last = f"{src}: the person covers {100 * frac:.1f} % of the image (< camera.min_visible_fraction " \
@@ -197,19 +195,20 @@ def _make_attempt(task: SampleTask, attempt: int, earlier: list[dict]) -> tuple[
         world.set_robot_state(state)
         blender_scene.set_camera(camera)
         rgb = render.render_rgb()
-    else:  # render-free (sensors.rgb: false): the LiDAR and the touches from the ray-cast world above
-        world, rgb = sim, None
+        scan = world.scan(rng(smp.STREAM_LIDAR), state)
+    else:  # render-free (sensors.rgb: false): the LiDAR by the same ray casts, the touches in the SimWorld
+        rgb = None
+        scan = gts.scan(resolved, static, state, rng(smp.STREAM_LIDAR))
+        world = SimWorld(resolved, model) if cfg.sensors.touch_contacts else None
     render_s = time.perf_counter() - t_r
 
     # amodal person mask: the human alone
-    human_only = RayCaster([(resolved.human_vertices, model.faces)])
     visible = obs.gt.instance == human_id
-    amodal = amodal_person_mask(camera, human_only, resolved.human_vertices, visible)
+    amodal = gts.amodal_person_mask(camera, static.human_only, resolved.human_vertices, visible)
     uv_v, z_v = camera.project(resolved.human_vertices)
     truncation = 1.0 - float(np.mean(camera.in_frame(uv_v, z_v)))
     occlusion = 1.0 - float(visible.sum()) / max(float(amodal.sum()), 1.0)
 
-    scan = world.scan(rng(smp.STREAM_LIDAR), state)
     touches = _touches(world, resolved, model, state, cfg.sensors.touch_contacts, rng(smp.STREAM_TOUCH)) \
         if cfg.sensors.touch_contacts else None
 
@@ -221,9 +220,10 @@ def _make_attempt(task: SampleTask, attempt: int, earlier: list[dict]) -> tuple[
 def _build_scene(task: SampleTask, scene_index: int, attempt: int, model, src: str):
     """The scene of sample ``scene_index`` (attempt ``attempt``): the drawn spec resolved, the side
     table and the blanket's cloth added. Returns (draw, resolved, joints by name, table, blanket
-    stats or None); the views are attached per sample."""
+    stats or None, the :class:`StaticScene` of its ray casts); the views are attached per sample."""
     from pipeline.body import skeleton
     from pipeline.scene.resolve import SceneMesh, resolve_scene
+    from pipeline.scene import ground_truth_sample as gts
     from studio.generate import sample as smp
 
     cfg = task.config
@@ -242,7 +242,7 @@ def _build_scene(task: SampleTask, scene_index: int, attempt: int, model, src: s
         mesh, blanket_stats = blanket_mesh(resolved, model)
         _check_blanket(blanket_stats, mesh.vertices, draw.spec.blanket, src)
         resolved.meshes.append(mesh)
-    return draw, resolved, joints, table, blanket_stats
+    return draw, resolved, joints, table, blanket_stats, gts.StaticScene.build(resolved, model.faces)
 
 
 def _set_threads(threads: int) -> None:
