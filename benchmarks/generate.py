@@ -1,15 +1,23 @@
 """Benchmark: `hmr-studio generate` throughput (samples/s) and peak memory per worker process.
 
     .venv/bin/python benchmarks/generate.py [--num 8] [--workers 1 2] [--settings no-blanket default render-free]
-                                            [--engine local] [--image-size 640 480]
+                                            [--engine local] [--image-size 640 480] [--views-per-scene K]
+
+    .venv/bin/python benchmarks/generate.py --settings render-free render-free-blanket --num 64 --views-per-scene 1 8
 
 Settings: ``default`` is the embedded default config (Cycles 640x480, 16 samples, denoised; a
 blanket on 35 % of the chair and bed scenes); ``no-blanket`` is the same with the blanket
-probability 0; ``blanket`` with probability 1 (every chair and bed scene). Each run makes samples
+probability 0; ``blanket`` with probability 1 (every chair and bed scene); ``render-free`` is
+``no-blanket`` with ``sensors.rgb: false`` (``--no-rgb``), ``render-free-blanket`` the render-free
+default (blankets on 35 % of chair and bed scenes). ``--views-per-scene`` runs each setting with
+``camera.views_per_scene`` K (several views of one built scene). Each run makes samples
 0..num-1 into a fresh folder with an empty blanket cache (so every cloth simulation is timed),
 through the same driver and engine as the command line. samples/s counts the engine's wall time
 (worker start-up included); s/sample is the median time a worker spent per sample; peak MB is the
-largest resident set size of any worker process. Not a test: run it on demand and quote its figures.
+largest resident set size of any worker process. CPU: the workers' CPU seconds per sample, all of
+them (``RUSAGE_CHILDREN`` once the pool has exited: start-up and imports included) and the median
+of each sample's own (``time.process_time`` in the worker); quote these beside the wall figures on
+a loaded machine. Not a test: run it on demand and quote its figures.
 """
 from __future__ import annotations
 
@@ -17,6 +25,7 @@ import argparse
 import dataclasses
 import os
 import pathlib
+import resource
 import statistics
 import sys
 import tempfile
@@ -27,15 +36,20 @@ from studio.generate.config import load_config  # noqa: E402
 from studio.generate.run import GenerateOptions, generate  # noqa: E402
 
 
-def setting_config(name: str, image_size):
+SETTINGS = ("no-blanket", "default", "blanket", "render-free", "render-free-blanket")
+
+
+def setting_config(name: str, image_size, views_per_scene: int = 1):
     cfg = load_config(None)
     if image_size:
         cfg = dataclasses.replace(cfg, camera=dataclasses.replace(cfg.camera, image_size=tuple(image_size)))
-    p = {"default": None, "no-blanket": 0.0, "blanket": 1.0, "render-free": 0.0}[name]
+    if views_per_scene != 1:
+        cfg = dataclasses.replace(cfg, camera=dataclasses.replace(cfg.camera, views_per_scene=views_per_scene))
+    p = {"default": None, "no-blanket": 0.0, "blanket": 1.0, "render-free": 0.0, "render-free-blanket": None}[name]
     if p is not None:
         occ = cfg.occluders
         cfg = dataclasses.replace(cfg, occluders=dataclasses.replace(occ, blanket=dataclasses.replace(occ.blanket, probability=p)))
-    if name == "render-free":
+    if name.startswith("render-free"):
         cfg = dataclasses.replace(cfg, sensors=dataclasses.replace(cfg.sensors, rgb=False))
     return cfg
 
@@ -44,38 +58,50 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--num", type=int, default=8)
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
-    ap.add_argument("--settings", nargs="+", default=["no-blanket", "default"], choices=("no-blanket", "default", "blanket", "render-free"))
+    ap.add_argument("--settings", nargs="+", default=["no-blanket", "default"], choices=SETTINGS)
     ap.add_argument("--engine", default="local", choices=("local", "ray"))
     ap.add_argument("--image-size", type=int, nargs=2, default=None)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--views-per-scene", type=int, nargs="+", default=[1])
     args = ap.parse_args()
 
     rows = []
-    for setting in args.settings:
-        cfg = setting_config(setting, args.image_size)
+    for setting, vps in [(s, v) for s in args.settings for v in args.views_per_scene]:
+        cfg = setting_config(setting, args.image_size, vps)
+        label = setting if vps == 1 else f"{setting} x{vps}"
         for k in args.workers:
             with tempfile.TemporaryDirectory(prefix="hmr_bench_gen_") as tmp:
                 os.environ["HMR_STUDIO_CACHE"] = str(pathlib.Path(tmp) / "cache")
                 opts = GenerateOptions(out=pathlib.Path(tmp) / "ds", num=args.num, config=cfg, seed=args.seed,
                                        workers=k, engine=args.engine, progress=False)
+                load = os.getloadavg()[0]
+                cpu0 = resource.getrusage(resource.RUSAGE_CHILDREN)
                 rep = generate(opts, log=lambda m: None)
+                cpu1 = resource.getrusage(resource.RUSAGE_CHILDREN)
                 blankets = 0
                 import json
 
                 for i in rep.summary.complete:
                     lab = json.loads((opts.out / "samples" / f"{i:08d}" / "labels.json").read_text())
                     blankets += bool(lab["occluders"]["blanket"])
-            per = statistics.median(s["seconds"] for s in rep.stats if s.get("ok")) if rep.made else float("nan")
-            row = (setting, k, rep.made, rep.failed, blankets, rep.engine_seconds, rep.rate, per, rep.peak_rss_mb)
+            ok = [s for s in rep.stats if s.get("ok")]
+            per = statistics.median(s["seconds"] for s in ok) if ok else float("nan")
+            cpu_med = statistics.median(s.get("cpu_seconds", float("nan")) for s in ok) if ok else float("nan")
+            cpu_all = (cpu1.ru_utime + cpu1.ru_stime - cpu0.ru_utime - cpu0.ru_stime) / max(rep.made, 1)
+            row = (label, k, rep.made, rep.failed, blankets, rep.engine_seconds, rep.rate, per, cpu_all, cpu_med,
+                   rep.peak_rss_mb, load)
             rows.append(row)
-            print(f"{setting:10s} workers {k}: {rep.made} made, {rep.failed} failed, {blankets} with a blanket, "
-                  f"{rep.engine_seconds:.1f} s, {rep.rate:.3f} samples/s, {per:.1f} s/sample/worker (median), "
-                  f"peak {rep.peak_rss_mb:.0f} MB per worker", flush=True)
+            print(f"{label:10s} workers {k}: {rep.made} made, {rep.failed} failed, {blankets} with a blanket, "
+                  f"{rep.engine_seconds:.1f} s, {rep.rate:.3f} samples/s, {per:.3f} s/sample/worker (median), "
+                  f"CPU {cpu_all:.3f} s/sample (all, start-up included), {cpu_med:.3f} (median sample), "
+                  f"peak {rep.peak_rss_mb:.0f} MB per worker, load {load:.1f} at the start", flush=True)
     print()
-    print(f"| config | workers | samples (blanket) | samples/s | s/sample/worker (median) | peak MB per worker |")
-    print("| --- | ---: | ---: | ---: | ---: | ---: |")
-    for setting, k, made, failed, bl, secs, rate, per, peak in rows:
-        print(f"| {setting} | {k} | {made} ({bl}) | {rate:.3f} | {per:.1f} | {peak:.0f} |")
+    print("| config | workers | samples (blanket) | samples/s | s/sample/worker (median) | CPU-s/sample (all / median) "
+          "| peak MB per worker | load |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    for label, k, made, failed, bl, secs, rate, per, cpu_all, cpu_med, peak, load in rows:
+        print(f"| {label} | {k} | {made} ({bl}) | {rate:.3f} | {per:.3f} | {cpu_all:.3f} / {cpu_med:.3f} | {peak:.0f} "
+              f"| {load:.1f} |")
     print(f"\n{os.cpu_count()} CPUs; engine {args.engine}; seed {args.seed}; indices 0..{args.num - 1}")
 
 

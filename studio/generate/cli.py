@@ -38,11 +38,13 @@ def add_parser(sub) -> argparse.ArgumentParser:
     g.add_argument("--address", default=None, metavar="ADDR", help="a running Ray cluster (with --engine ray)")
     g.add_argument("--shard", default=None, metavar="I/M", help="make only the indices i with i %% M == I (0 <= I < M)")
     g.add_argument("--max-samples-per-worker", default=None, metavar="N",
-                   help="restart a worker process after N samples (bounds bpy's memory growth; default 25)")
+                   help="restart a worker process after N samples (bounds bpy's memory growth; default 25, "
+                        "500 with --no-rgb)")
     g.add_argument("--merge", action="store_true",
                    help="make nothing: rebuild the dataset files over the sample folders present (after shards)")
     g.add_argument("--no-rgb", action="store_true",
-                   help="render-free: every ground-truth file but no rgb.png (the config's sensors.rgb: false)")
+                   help="render-free: every ground-truth file but no rgb.png, no Blender but a blanket's cloth "
+                        "(the config's sensors.rgb: false; camera.views_per_scene > 1 simulates a cloth once per scene)")
     g.add_argument("--no-progress", action="store_true", help="no progress line")
     g.set_defaults(func=cmd_generate)
     return g
@@ -74,7 +76,7 @@ def parse_shard(text: str | None) -> tuple[int, int]:
 def options_from_args(args):
     """Validated :class:`GenerateOptions` (raises UsageError or SpecError, one line each)."""
     from studio.generate.config import load_config
-    from studio.generate.run import DEFAULT_MAX_SAMPLES_PER_WORKER, GenerateOptions
+    from studio.generate.run import GenerateOptions
 
     num = _int("--num", args.num, 1)
     if num > 10**8:
@@ -88,7 +90,7 @@ def options_from_args(args):
         raise UsageError(f"--engine: must be local or ray (got {args.engine!r})")
     if args.address is not None and args.engine != "ray":
         raise UsageError(f"--address: needs --engine ray (got {args.address!r})")
-    per_worker = DEFAULT_MAX_SAMPLES_PER_WORKER if args.max_samples_per_worker is None else \
+    per_worker = None if args.max_samples_per_worker is None else \
         _int("--max-samples-per-worker", args.max_samples_per_worker, 1)
     cfg = load_config(args.config)
     if getattr(args, "no_rgb", False):

@@ -20,6 +20,14 @@ from studio.generate.progress import Progress
 from studio.generate.tasks import SampleResult, SampleTask
 
 DEFAULT_MAX_SAMPLES_PER_WORKER = 25
+# render-free (sensors.rgb: false): a worker imports Blender only for a blanket's cloth, so bpy's
+# memory growth over long render loops does not apply; a restart (spawn, torch, Anny: ~3 s) is rarer
+DEFAULT_MAX_SAMPLES_PER_WORKER_RENDER_FREE = 500
+
+
+def default_max_samples_per_worker(cfg: GenerateConfig) -> int:
+    """Samples a worker makes before it is replaced when ``--max-samples-per-worker`` is not given."""
+    return DEFAULT_MAX_SAMPLES_PER_WORKER if cfg.sensors.rgb else DEFAULT_MAX_SAMPLES_PER_WORKER_RENDER_FREE
 
 
 @dataclasses.dataclass(frozen=True)
@@ -35,7 +43,7 @@ class GenerateOptions:
     engine: str = "local"
     address: str | None = None
     shard: tuple[int, int] = (0, 1)
-    max_samples_per_worker: int = DEFAULT_MAX_SAMPLES_PER_WORKER
+    max_samples_per_worker: int | None = None  # None: default_max_samples_per_worker(config)
     merge_only: bool = False
     progress: bool = True
 
@@ -71,9 +79,10 @@ def make_engine(opts: GenerateOptions):
     from studio.generate.engines import LocalEngine, RayEngine
 
     retries = opts.config.retries.crash_retries
+    per_worker = opts.max_samples_per_worker or default_max_samples_per_worker(opts.config)
     if opts.engine == "ray":
-        return RayEngine(opts.workers, opts.max_samples_per_worker, retries, opts.address)
-    return LocalEngine(opts.workers or 1, opts.max_samples_per_worker, retries)
+        return RayEngine(opts.workers, per_worker, retries, opts.address)
+    return LocalEngine(opts.workers or 1, per_worker, retries)
 
 
 def plan(opts: GenerateOptions, scan: "layout.SampleScan | None" = None) -> tuple[list[int], int]:
