@@ -17,7 +17,8 @@ through the same driver and engine as the command line. samples/s counts the eng
 largest resident set size of any worker process. CPU: the workers' CPU seconds per sample, all of
 them (``RUSAGE_CHILDREN`` once the pool has exited: start-up and imports included) and the median
 of each sample's own (``time.process_time`` in the worker); quote these beside the wall figures on
-a loaded machine. Not a test: run it on demand and quote its figures.
+a loaded machine; and the driver's own CPU seconds per sample (it writes, hashes and verifies
+every file and rebuilds the dataset files: COCO, labels.npz, the card's figures). Not a test: run it on demand and quote its figures.
 """
 from __future__ import annotations
 
@@ -29,6 +30,7 @@ import resource
 import statistics
 import sys
 import tempfile
+import time
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
@@ -75,9 +77,9 @@ def main() -> None:
                 opts = GenerateOptions(out=pathlib.Path(tmp) / "ds", num=args.num, config=cfg, seed=args.seed,
                                        workers=k, engine=args.engine, progress=False)
                 load = os.getloadavg()[0]
-                cpu0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+                cpu0, drv0 = resource.getrusage(resource.RUSAGE_CHILDREN), time.process_time()
                 rep = generate(opts, log=lambda m: None)
-                cpu1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+                cpu1, drv = resource.getrusage(resource.RUSAGE_CHILDREN), time.process_time() - drv0
                 blankets = 0
                 import json
 
@@ -88,20 +90,22 @@ def main() -> None:
             per = statistics.median(s["seconds"] for s in ok) if ok else float("nan")
             cpu_med = statistics.median(s.get("cpu_seconds", float("nan")) for s in ok) if ok else float("nan")
             cpu_all = (cpu1.ru_utime + cpu1.ru_stime - cpu0.ru_utime - cpu0.ru_stime) / max(rep.made, 1)
+            drv /= max(rep.made, 1)
             row = (label, k, rep.made, rep.failed, blankets, rep.engine_seconds, rep.rate, per, cpu_all, cpu_med,
-                   rep.peak_rss_mb, load)
+                   drv, rep.peak_rss_mb, load)
             rows.append(row)
             print(f"{label:10s} workers {k}: {rep.made} made, {rep.failed} failed, {blankets} with a blanket, "
                   f"{rep.engine_seconds:.1f} s, {rep.rate:.3f} samples/s, {per:.3f} s/sample/worker (median), "
                   f"CPU {cpu_all:.3f} s/sample (all, start-up included), {cpu_med:.3f} (median sample), "
+                  f"driver {drv:.3f} CPU-s/sample (writing, verifying, dataset files), "
                   f"peak {rep.peak_rss_mb:.0f} MB per worker, load {load:.1f} at the start", flush=True)
     print()
-    print("| config | workers | samples (blanket) | samples/s | s/sample/worker (median) | CPU-s/sample (all / median) "
-          "| peak MB per worker | load |")
-    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
-    for label, k, made, failed, bl, secs, rate, per, cpu_all, cpu_med, peak, load in rows:
-        print(f"| {label} | {k} | {made} ({bl}) | {rate:.3f} | {per:.3f} | {cpu_all:.3f} / {cpu_med:.3f} | {peak:.0f} "
-              f"| {load:.1f} |")
+    print("| config | workers | samples (blanket) | samples/s | s/sample/worker (median) | worker CPU-s/sample (all / median) "
+          "| driver CPU-s/sample | peak MB per worker | load |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    for label, k, made, failed, bl, secs, rate, per, cpu_all, cpu_med, drv, peak, load in rows:
+        print(f"| {label} | {k} | {made} ({bl}) | {rate:.3f} | {per:.3f} | {cpu_all:.3f} / {cpu_med:.3f} | {drv:.3f} "
+              f"| {peak:.0f} | {load:.1f} |")
     print(f"\n{os.cpu_count()} CPUs; engine {args.engine}; seed {args.seed}; indices 0..{args.num - 1}")
 
 
