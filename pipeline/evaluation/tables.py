@@ -72,6 +72,39 @@ def _counts(recs: list[dict]) -> dict:
     return out
 
 
+TOUCH_KEYS = ("attempts", "on_person", "on_map", "other", "misses", "ik_failures")
+
+
+def touch_summary(recs: list[dict]) -> dict | None:
+    """The touches of the suite's episodes that ran (``loop.touch_counts`` of each record, see
+    ``pipeline.evaluation.episodes.touch_counts``), summed: attempts, on_person, on_map (floor,
+    furniture), other (the blanket, the robot), misses, ik_failures, ``episodes`` and
+    ``episodes_without_contact`` (none on the person); None without episode records."""
+    tcs = [r["loop"]["touch_counts"] for r in _ok(recs) if (r.get("loop") or {}).get("touch_counts") is not None]
+    if not tcs:
+        return None
+    out = {k: int(sum(int(t.get(k, 0)) for t in tcs)) for k in TOUCH_KEYS}
+    out["episodes"] = len(tcs)
+    out["episodes_without_contact"] = int(sum(int(t.get("on_person", 0)) == 0 for t in tcs))
+    return out
+
+
+def _touch_md(counts: dict) -> list[str]:
+    rows = [(det, c["touch"]) for det, c in counts.items() if c.get("touch")]
+    if not rows:
+        return []
+    lines = ["", "## Touches", "", "What the touches did, summed over the episodes (on the map: the floor or "
+             "furniture, not fused; other: the blanket or the robot, fused).", "",
+             "| detector | episodes | attempts | on the person | on the map | other (blanket) | misses | IK failures "
+             "| share on the person | episodes without a contact on the person |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for det, t in rows:
+        share = f"{100 * t['on_person'] / t['attempts']:.0f} %" if t["attempts"] else "—"
+        lines.append(f"| {det} | {t['episodes']} | " + " | ".join(str(t[k]) for k in TOUCH_KEYS)
+                     + f" | {share} | {t['episodes_without_contact']} |")
+    return lines
+
+
 def _timing(recs: list[dict], keys: dict[str, tuple[str, ...]]) -> dict:
     out = {}
     for name, ks in keys.items():
@@ -168,6 +201,8 @@ def summarise(suite: str, recs_by_detector: dict[str, list[dict]]) -> dict:
     tables, timing, counts, cases, calib = {}, {}, {}, {}, {}
     for det, recs in recs_by_detector.items():
         counts[det] = _counts(recs)
+        if suite != "occlusion" and (touch := touch_summary(recs)) is not None:
+            counts[det]["touch"] = touch
         ok = _ok(recs)
         if suite == "occlusion":
             tables[det] = {"table1": occlusion_table(recs), "by_kind": occlusion_breakdown(recs)}
@@ -352,6 +387,7 @@ def results_markdown(suite: str, results: dict) -> str:
                           f"on the blanket ({sc['blanket_clusters_accepted']} accepted), {sc['accepted_not_human']} accepted "
                           f"clusters not on the person; touch: {sc['contacts_ok']}/{sc['contacts_tried']} contacts "
                           f"({sc['contacts_on_blanket']} felt the blanket); chosen views: {', '.join(sc['chosen_views'])}."]
+    lines += _touch_md(results["counts"])
     lines += _timing_md(results["timing"])
     f = findings(suite, t)
     if f:

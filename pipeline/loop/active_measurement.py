@@ -189,6 +189,33 @@ class TouchChoice:
 
 ReachableFn = Callable[[np.ndarray, np.ndarray], object]
 
+# the guarded move (docs/robot.md "Touch"): margin beyond the samples' 95 % depth interval and the
+# safety caps on the palm's start before the target and on its travel [m]
+GUARD_MARGIN_M = 0.05
+GUARD_MAX_STANDOFF_M = 0.25
+GUARD_MAX_TRAVEL_M = 0.35
+
+
+def guarded_move(sample_points: np.ndarray, point: np.ndarray, approach: np.ndarray, standoff_m: float,
+                 travel_m: float, margin_m: float = GUARD_MARGIN_M, max_standoff_m: float = GUARD_MAX_STANDOFF_M,
+                 max_travel_m: float = GUARD_MAX_TRAVEL_M) -> tuple[float, float]:
+    """(standoff, travel) [m] of a touch at ``point`` (3,) along the unit ``approach`` (3,) that
+    covers where the S samples put the surface: ``sample_points`` (S, 3) (the samples' positions of
+    the target vertex) projected on the approach line give depths (positive = beyond ``point``);
+    with [lo, hi] their 2.5-97.5 % interval the palm starts ``max(standoff_m, -lo + margin_m)``
+    before the point (at most ``max_standoff_m``) and travels ``max(travel_m, standoff + hi +
+    margin_m)`` (at most ``max_travel_m``). Never less than the defaults ``standoff_m``, ``travel_m``."""
+    sp = np.asarray(sample_points, dtype=np.float64).reshape(-1, 3)
+    a = np.asarray(approach, dtype=np.float64).reshape(3)
+    a = a / np.linalg.norm(a)
+    if not len(sp) or not np.isfinite(sp).all():
+        return float(standoff_m), float(travel_m)
+    depth = (sp - np.asarray(point, dtype=np.float64).reshape(3)) @ a
+    lo, hi = np.percentile(depth, [2.5, 97.5])
+    standoff = float(min(max(standoff_m, -lo + margin_m), max(standoff_m, max_standoff_m)))
+    travel = float(min(max(travel_m, standoff + hi + margin_m), max(travel_m, max_travel_m)))
+    return standoff, travel
+
 
 def touch_reachable_fn(
     robot,

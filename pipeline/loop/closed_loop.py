@@ -82,6 +82,7 @@ class LoopConfig:
     localise: bool = True              # nobody in the start view: localise the person by LiDAR legs / the map first
     miss_free_space: bool = True       # a touch that met nothing: its swept palm path is free space in fusion
     palm_radius_m: float = 0.04        # half the HSR palm's width: the radius of that swept volume
+    guarded_move: bool = True          # each touch's standoff and travel cover its samples' depth interval
     am_rule: str = "argmax"            # with selection "am": "argmax" (eq. 6, 8-9), "information", "paper-code"
     seed: int = 0
 
@@ -396,22 +397,26 @@ class ClosedLoop:
             if ep.touch_path is None:
                 choice = self._choose_touch(world, cur, normals, ep.camera_state, free, ep.tried, ep.rng, ep)
             else:
-                choice = self._choose_on_path(world, cur, ep.touch_path, ep.tried)
+                choice = self._choose_on_path(world, cur, ep.touch_path, ep.tried, ep.camera_state, BASE_DOFS + arm)
             ep.timings["active_touch_ms"].append(1000 * (time.perf_counter() - ta))
             if choice is None:
                 self.progress(f"touch {k + 1}: no reachable vertex")
                 break
             touch_free = free if ep.touch_path is None else BASE_DOFS + arm
-            contact, ik = world.touch(choice.point, choice.approach, ep.rng, state=ep.camera_state,
-                                      free_joints=touch_free)
+            standoff, travel, state = self._guarded_move(world, cur, choice, ep.camera_state, touch_free)
+            # the IK starts from the pose the choice solved (the same solution where the world
+            # agrees with the plan), else from the camera step's pose
+            start = state if state is not None else ep.camera_state
+            contact, ik = world.touch(choice.point, choice.approach, ep.rng, state=start,
+                                      free_joints=touch_free, standoff_m=standoff, travel_m=travel)
             ep.tried = np.concatenate([ep.tried, choice.point[None]])
             on_map = bool(contact.success) and self._on_map(world, contact.point)
             ep.contacts.append({"vertex": int(choice.vertex), "target": choice.point.tolist(), "contact": contact,
-                                "on_map": on_map})
+                                "on_map": on_map, "standoff_m": standoff, "travel_m": travel})
             self.progress(f"touch {k + 1}: vertex {choice.vertex}: {contact.reason}"
                           + (" on the map (floor or furniture): not the person, not fused" if on_map else ""))
             if not contact.success:
-                capsule = self._miss_capsule(world, choice, contact)
+                capsule = self._miss_capsule(world, choice, contact, standoff)
                 if capsule is not None:  # the palm moved and met nothing: the estimate must not lie there
                     ep.free_space.append(capsule)
                     ep.dist = self._fuse(ep.image_dist, ep.measurements, ep.timings, ep.free_space)
@@ -454,11 +459,8 @@ class ClosedLoop:
 
     def _choose_touch(self, world, cur: Stage, normals, start_state, free, tried: np.ndarray, rng, ep=None):
         cfg = self.config
-        map_obs, clear_obs = self._map_obstacles(world)
-        # the person as the robot believes it is (the ML mesh) is an obstacle too
-        person = Obstacles.from_meshes([("person_estimate", cur.vertices, self.faces)], floor_name=None)
-        obstacles = Obstacles(map_obs.names + person.names, np.concatenate([map_obs.points, person.points]),
-                              np.concatenate([map_obs.labels, person.labels + len(map_obs.names)]), map_obs.floor_z)
+        _, clear_obs = self._map_obstacles(world)
+        obstacles = self._touch_obstacles(world, cur)
         # a body point lying on the floor or on furniture cannot be told apart by touch (the hand
         # would feel the support): only vertices clear of the map are candidates
         clear = np.ones(len(cur.vertices), dtype=bool)
@@ -488,25 +490,45 @@ class ClosedLoop:
                                         measured_points=measured, max_evaluations=cfg.touch_candidates)
         return None if choice.vertex < 0 else choice
 
-    def _choose_on_path(self, world, cur: Stage, touch_path, tried: np.ndarray):
-        """The untried waypoint whose palm ray meets the estimated body at the most uncertain vertex."""
+    def _touch_obstacles(self, world, cur: Stage) -> Obstacles:
+        """The touch IK's obstacles in the choice: the robot's map and the person as the robot
+        believes it is (the ML mesh)."""
+        map_obs, _ = self._map_obstacles(world)
+        person = Obstacles.from_meshes([("person_estimate", cur.vertices, self.faces)], floor_name=None)
+        return Obstacles(map_obs.names + person.names, np.concatenate([map_obs.points, person.points]),
+                         np.concatenate([map_obs.labels, person.labels + len(map_obs.names)]), map_obs.floor_z)
+
+    def _choose_on_path(self, world, cur: Stage, touch_path, tried: np.ndarray, start_state=None, free=None):
+        """The untried waypoint whose palm ray meets the estimated body at the most uncertain vertex,
+        among those the touch IK reaches (from ``start_state`` moving ``free``, against the map and
+        the estimated person: what the touch will be asked to do); None if the IK reaches none."""
         waypoints, approach = touch_path
         a = np.asarray(approach, dtype=np.float64)
         a = a / np.linalg.norm(a)
         standoff = world.touch_standoff_m
-        best, best_score = None, -np.inf
+        cands = []
         for w in np.asarray(waypoints, dtype=np.float64):
             target = w + standoff * a
             if len(tried) and (np.linalg.norm(tried - target, axis=1) < 1e-6).any():
                 continue
             i = _ray_hits(cur.vertices, w, a, standoff + world.touch_travel_m)
-            score = cur.sigma[i] if i >= 0 else -1.0
-            if score > best_score:
-                best, best_score = (i, target), score
-        if best is None:
+            cands.append((cur.sigma[i] if i >= 0 else -1.0, i, target))
+        if not cands:
             return None
-        return am.TouchChoice(vertex=best[0], point=best[1], approach=a, score=float(best_score),
-                           reason="waypoint of the task trajectory", evaluated=len(waypoints))
+        # decreasing score, ties by waypoint order (stable sort)
+        order = sorted(range(len(cands)), key=lambda k: -cands[k][0])
+        state = None
+        if start_state is not None:
+            pts = np.stack([cands[k][2] for k in order])
+            ok, states = touch_reachability(world.robot, start_state, pts, np.repeat(a[None], len(pts), 0),
+                                            self._touch_obstacles(world, cur), standoff, free)
+            hit = np.flatnonzero(ok)
+            if not len(hit):
+                return None
+            order, state = [order[int(hit[0])]], states[int(hit[0])]
+        score, i, target = cands[order[0]]
+        return am.TouchChoice(vertex=i, point=target, approach=a, score=float(score),
+                              reason="reachable waypoint of the task trajectory", evaluated=len(cands), state=state)
 
     def _path_clear(self, world, vertices: np.ndarray, normals: np.ndarray, clear_obs) -> np.ndarray:
         """(V,) bool: the palm's guarded move past the target (along -normal, as far as the touch
@@ -546,17 +568,47 @@ class ClosedLoop:
             self._map_key = key
         return self._map_cache
 
-    def _miss_capsule(self, world, choice, contact) -> FreeSpaceCapsule | None:
-        """The swept volume of a touch that met nothing (the palm from its start, ``touch_standoff_m``
-        before the target, along the approach for the distance it moved), or None where the palm
-        did not move (an IK failure) or the option is off."""
+    def _guarded_move(self, world, cur: Stage, choice, start_state, free) -> tuple[float, float, object]:
+        """(standoff_m, travel_m, IK state) of the touch at ``choice``: the guarded move covers
+        where the current samples put the target's surface along the approach. The S samples'
+        positions of the chosen vertex, projected on the approach line through the target, give
+        the 2.5-97.5 % depth interval [lo, hi] (positive = beyond the target); the palm starts
+        ``max(touch_standoff_m, -lo + GUARD_MARGIN_M)`` before the target (at most
+        ``GUARD_MAX_STANDOFF_M``) and travels ``max(touch_travel_m, standoff + hi + GUARD_MARGIN_M)``
+        (at most ``GUARD_MAX_TRAVEL_M``; :func:`active_measurement.guarded_move`, docs/robot.md). A longer standoff is used only if
+        the touch IK reaches it (from ``start_state`` moving ``free``, against the map and the
+        estimated person); the state is the IK's solution for the standoff used (the choice's
+        where the default is kept)."""
+        s0, t0 = float(world.touch_standoff_m), float(world.touch_travel_m)
+        sv = cur.sample_vertices
+        if sv is None or int(choice.vertex) < 0 or not self.config.guarded_move:
+            return s0, t0, choice.state
+        a = np.asarray(choice.approach, dtype=np.float64)
+        a = a / np.linalg.norm(a)
+        standoff, travel = am.guarded_move(sv[:, int(choice.vertex)], choice.point, a, s0, t0)
+        state = choice.state
+        if standoff > s0 + 1e-9:
+            ok, states = touch_reachability(world.robot, start_state, choice.point[None], a[None],
+                                            self._touch_obstacles(world, cur), standoff, free)
+            if ok[0]:
+                state = states[0]
+            else:  # the longer standoff is out of reach: the default, its travel as the interval asks
+                standoff, travel = am.guarded_move(sv[:, int(choice.vertex)], choice.point, a, s0, t0,
+                                                   max_standoff_m=s0)
+        return standoff, travel, state
+
+    def _miss_capsule(self, world, choice, contact, standoff_m: float | None = None) -> FreeSpaceCapsule | None:
+        """The swept volume of a touch that met nothing (the palm from its start, ``standoff_m``
+        (default ``touch_standoff_m``) before the target, along the approach for the distance it
+        moved), or None where the palm did not move (an IK failure) or the option is off."""
         if not self.config.miss_free_space or str(contact.reason).startswith("IK"):
             return None
         travel = float(contact.travel_m)
         a = np.asarray(contact.approach, dtype=np.float64)
         if not (np.isfinite(travel) and travel > 0 and np.isfinite(a).all()):
             return None
-        start = np.asarray(choice.point, dtype=np.float64) - world.touch_standoff_m * a
+        standoff = world.touch_standoff_m if standoff_m is None else float(standoff_m)
+        start = np.asarray(choice.point, dtype=np.float64) - standoff * a
         return FreeSpaceCapsule(start, start + travel * a, self.config.palm_radius_m)
 
     def _fuse(self, image_dist, measurements: SurfacePoints, timings, free_space=None):

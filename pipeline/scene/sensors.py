@@ -81,6 +81,24 @@ def _triangle_normal(caster: RayCaster, mesh: int, tri: int) -> np.ndarray:
     return n / np.linalg.norm(n)
 
 
+PALM_RADIUS_M = 0.04   # half the HSR palm's width (~8 cm across)
+PALM_RAYS = 6          # rays on the palm's rim, beside the centre ray
+
+
+def palm_offsets(approach: np.ndarray, radius_m: float = PALM_RADIUS_M, rim_rays: int = PALM_RAYS) -> np.ndarray:
+    """(1 + rim_rays, 3) offsets from the palm centre over its disc, perpendicular to the unit
+    ``approach``: the centre, then ``rim_rays`` evenly on the circle of ``radius_m`` (the first
+    along ``approach`` x world Z, or x world X where the approach is vertical). Deterministic."""
+    a = np.asarray(approach, dtype=np.float64).reshape(3)
+    ref = np.array([0.0, 0.0, 1.0]) if abs(a[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    e1 = np.cross(a, ref)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(a, e1)
+    ang = 2.0 * np.pi * np.arange(rim_rays) / max(rim_rays, 1)
+    rim = radius_m * (np.cos(ang)[:, None] * e1 + np.sin(ang)[:, None] * e2)
+    return np.concatenate([np.zeros((1, 3)), rim]) if radius_m > 0 and rim_rays > 0 else np.zeros((1, 3))
+
+
 def simulate_touch(
     caster: RayCaster,
     mesh_instance_ids: Sequence[int],
@@ -88,34 +106,49 @@ def simulate_touch(
     approach: np.ndarray,
     spec: TouchSpec,
     rng: np.random.Generator,
+    max_travel_m: float | None = None,
+    palm_radius_m: float = PALM_RADIUS_M,
 ) -> TouchContact:
-    """Move the palm (a point) from ``palm_start`` along the unit ``approach`` for at most
-    ``spec.max_travel_m``; the first surface on the way is what the hand feels (through a blanket
-    it feels the blanket, not the skin). The caller passes a caster without the robot's own hand.
+    """Move the palm, a disc of ``palm_radius_m`` perpendicular to the unit ``approach``, from
+    ``palm_start`` (its centre) along ``approach`` for at most ``max_travel_m`` (default
+    ``spec.max_travel_m``); the first surface any part of the disc meets is what the hand feels
+    (through a blanket it feels the blanket, not the skin). The disc is cast as its centre plus
+    ``PALM_RAYS`` parallel rays on its rim (:func:`palm_offsets`); the contact is where the first
+    of them met the surface. ``palm_radius_m`` 0: one ray from the centre. The caller passes a
+    caster without the robot's own hand.
 
     Contact: the point measured with isotropic Gaussian noise ``spec.noise_sigma_m`` (the exact point
-    kept as ``point_true``), the hit triangle's unit normal turned to face the palm. When nothing
-    lies within reach: ``success=False`` with the reason; no random draws are made then."""
+    kept as ``point_true``), the hit triangle's unit normal turned to face the palm, ``travel_m``
+    how far the palm moved. When nothing lies within reach: ``success=False`` with the reason; no
+    random draws are made then."""
     if len(mesh_instance_ids) != caster.num_meshes:
         raise ValueError(f"mesh_instance_ids has {len(mesh_instance_ids)} entries, the caster {caster.num_meshes} meshes")
+    travel = float(spec.max_travel_m if max_travel_m is None else max_travel_m)
+    if not (np.isfinite(travel) and travel > 0):
+        raise ValueError(f"max_travel_m must be a positive number of metres (got {max_travel_m!r})")
+    if not (np.isfinite(palm_radius_m) and palm_radius_m >= 0):
+        raise ValueError(f"palm_radius_m must be >= 0 (got {palm_radius_m!r})")
     p0 = np.asarray(palm_start, dtype=np.float64).reshape(3)
     a = np.asarray(approach, dtype=np.float64).reshape(3)
     norm = np.linalg.norm(a)
     if not norm > 0:
         raise ValueError(f"approach must be a non-zero vector (got {a.tolist()})")
     a = a / norm
-    hits = caster.cast(p0, a[None])
-    t = float(hits.t[0])
-    if not hits.hit[0] or t > spec.max_travel_m:
+    origins = p0[None] + palm_offsets(a, palm_radius_m)
+    hits = caster.cast(origins, np.repeat(a[None], len(origins), 0))
+    t_all = np.where(hits.hit, hits.t, np.inf)
+    k = int(np.argmin(t_all))  # the first ray to meet a surface (ties: the centre first)
+    t = float(t_all[k])
+    if not np.isfinite(t) or t > travel:
         nan3 = np.full(3, np.nan)
         return TouchContact(
             success=False,
-            reason=f"nothing within reach along the approach ({spec.max_travel_m:.2f} m)",
-            point=nan3, normal=nan3.copy(), approach=a, travel_m=float(spec.max_travel_m),
+            reason=f"nothing within reach along the approach ({travel:.2f} m)",
+            point=nan3, normal=nan3.copy(), approach=a, travel_m=travel,
             point_true=None, hit_instance=-1,
         )
-    mesh, tri = int(hits.mesh[0]), int(hits.triangle[0])
-    p_true = p0 + t * a
+    mesh, tri = int(hits.mesh[k]), int(hits.triangle[k])
+    p_true = origins[k] + t * a
     n = _triangle_normal(caster, mesh, tri)
     if n @ a > 0:
         n = -n

@@ -101,21 +101,27 @@ class SimWorld:
         geo = scene_with_robot(self.resolved, state, exclude_links=("base_link",))
         return simulate_scan(geo.caster, geo.instance_ids, self.robot.world_from_lidar(state), self.resolved.spec.lidar, rng)
 
-    def touch(self, point: np.ndarray, approach: np.ndarray, rng: np.random.Generator, state=None, free_joints=None):
+    def touch(self, point: np.ndarray, approach: np.ndarray, rng: np.random.Generator, state=None, free_joints=None,
+              standoff_m: float | None = None, travel_m: float | None = None):
         """Drive the palm to ``point`` along ``approach`` (unit, into the surface) from ``state``.
 
         The touch IK may move only ``free_joints`` (default: the arm; the base stays where the camera
-        step put it). Returns (TouchContact, IKResult); the robot is left posed at the touch."""
+        step put it). The guarded move starts ``standoff_m`` before the point (default
+        ``touch.standoff_m``) and travels at most ``travel_m`` (default ``touch.max_travel_m``); the
+        palm is a disc of ``pipeline.scene.sensors.PALM_RADIUS_M``. Returns (TouchContact,
+        IKResult); the robot is left posed at the touch."""
         from pipeline.sensing.measurements import TouchContact
         from pipeline.robot.ik import touch_ik
         from pipeline.scene.sensors import simulate_touch
 
         state = state or self.robot_state
         spec = self.resolved.spec.touch
+        standoff = spec.standoff_m if standoff_m is None else _positive("standoff_m", standoff_m)
+        travel = spec.max_travel_m if travel_m is None else _positive("travel_m", travel_m)
         approach = np.asarray(approach, dtype=np.float64)
         approach = approach / np.linalg.norm(approach)
         kwargs = {} if free_joints is None else {"free_joints": tuple(free_joints)}
-        ik = touch_ik(self.robot, np.asarray(point, dtype=np.float64), approach, standoff_m=spec.standoff_m,
+        ik = touch_ik(self.robot, np.asarray(point, dtype=np.float64), approach, standoff_m=standoff,
                       obstacles=self.obstacles(), start=state, **kwargs)
         if not ik.success:
             nan = np.full(3, np.nan)
@@ -125,7 +131,7 @@ class SimWorld:
         # the palm moves along its own approach axis (within the IK's approach cone of the request)
         axis = self.robot.palm_approach(ik.state)
         geo = scene_with_robot(self.resolved, ik.state, exclude_links=self.robot.hand_links)
-        return simulate_touch(geo.caster, geo.instance_ids, palm, axis, spec, rng), ik
+        return simulate_touch(geo.caster, geo.instance_ids, palm, axis, spec, rng, max_travel_m=travel), ik
 
     def observe(self, camera: Camera) -> Observation:
         """Ground truth only (black RGB): what the simulated detector and segmenter read."""
@@ -158,3 +164,10 @@ def ground_truth_observation(resolved: ResolvedScene, camera: Camera, caster: Ra
         rgb=np.zeros((h, w, 3), np.uint8), camera=camera, gt=images,
         vertex_visibility=vis, joints=joints, keypoints=kps,
     )
+
+
+def _positive(key: str, value) -> float:
+    v = float(value)
+    if not (np.isfinite(v) and v > 0):
+        raise ValueError(f"touch: {key} must be a positive number of metres (got {value!r})")
+    return v

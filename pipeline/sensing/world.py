@@ -52,8 +52,9 @@ class World(Protocol):
 
     robot:            the robot's description and kinematics (FK, cameras, limits, touch joints)
     robot_state:      where the robot is now
-    touch_standoff_m: the palm starts its guarded move this far before a touch target [m]
-    touch_travel_m:   and moves at most this far along its approach [m]
+    touch_standoff_m: the palm starts its guarded move this far before a touch target [m] (default)
+    touch_travel_m:   and moves at most this far along its approach [m] (default; a touch may ask
+                      for its own standoff and travel)
     """
 
     robot: Robot
@@ -71,10 +72,13 @@ class World(Protocol):
         """A 2D LiDAR scan from the base at ``state`` (default: the current state)."""
 
     def touch(self, point: np.ndarray, approach: np.ndarray, rng: np.random.Generator,
-              state: RobotState | None = None, free_joints: tuple[str, ...] | None = None
+              state: RobotState | None = None, free_joints: tuple[str, ...] | None = None,
+              standoff_m: float | None = None, travel_m: float | None = None,
               ) -> tuple[TouchContact, IKResult]:
         """Drive the palm to ``point`` (3,) along the unit ``approach`` (3,) from ``state``, moving only
-        ``free_joints`` (default: the arm); the contact felt and the IK result."""
+        ``free_joints`` (default: the arm): the palm goes to ``standoff_m`` [m] before the point
+        (default ``touch_standoff_m``), then a guarded move of at most ``travel_m`` [m] (default
+        ``touch_travel_m``) along its approach axis; the contact felt and the IK result."""
 
     def obstacles(self) -> Obstacles:
         """The IK's collision obstacles: the map and the person as the world knows them."""

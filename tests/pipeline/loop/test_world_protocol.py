@@ -54,9 +54,10 @@ class ProtocolOnlyWorld:
         self._count("scan")
         return self._sim.scan(rng, state)
 
-    def touch(self, point, approach, rng, state=None, free_joints=None):
+    def touch(self, point, approach, rng, state=None, free_joints=None, standoff_m=None, travel_m=None):
         self._count("touch")
-        return self._sim.touch(point, approach, rng, state=state, free_joints=free_joints)
+        return self._sim.touch(point, approach, rng, state=state, free_joints=free_joints,
+                               standoff_m=standoff_m, travel_m=travel_m)
 
     def obstacles(self):
         self._count("obstacles")

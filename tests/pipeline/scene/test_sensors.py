@@ -159,7 +159,8 @@ def test_touch_contact_lies_on_the_surface_with_an_opposing_normal():
     approach = np.array([0.3, 0.1, -1.0])
     approach /= np.linalg.norm(approach)
     start = np.array([0.0, 0.2, 0.7]) - 0.1 * approach
-    c = simulate_touch(caster, [HUMAN], start, approach, TouchSpec(noise_sigma_m=0.0), np.random.default_rng(0))
+    c = simulate_touch(caster, [HUMAN], start, approach, TouchSpec(noise_sigma_m=0.0), np.random.default_rng(0),
+                       palm_radius_m=0.0)  # one ray from the palm centre
     assert c.success and c.reason == "contact" and c.hit_instance == HUMAN
     assert abs(c.point[2] - 0.7) < 1e-6 and np.allclose(c.point, c.point_true)
     assert abs(c.travel_m - 0.1) < 1e-6
@@ -168,7 +169,8 @@ def test_touch_contact_lies_on_the_surface_with_an_opposing_normal():
     side = simulate_touch(caster, [HUMAN], np.array([0.35, 0.0, 0.6]), np.array([-1.0, 0, 0]), TouchSpec(noise_sigma_m=0.0), np.random.default_rng(0))
     assert side.success and abs(side.point[0] - 0.2) < 1e-6 and np.allclose(side.normal, [1, 0, 0])
     # noise: isotropic, the exact point kept
-    pts = np.array([simulate_touch(caster, [HUMAN], start, approach, TouchSpec(noise_sigma_m=0.02), np.random.default_rng(s)).point for s in range(400)])
+    pts = np.array([simulate_touch(caster, [HUMAN], start, approach, TouchSpec(noise_sigma_m=0.02), np.random.default_rng(s),
+                                   palm_radius_m=0.0).point for s in range(400)])
     assert np.allclose(pts.mean(0), c.point_true, atol=0.004) and np.allclose(pts.std(0), 0.02, atol=0.003)
     d = json.loads(json.dumps(c.to_dict()))
     r = TouchContact.from_dict(d)
@@ -180,7 +182,7 @@ def test_touch_feels_the_blanket_before_the_body():
     caster = RayCaster([body, sheet])
     c = simulate_touch(caster, [HUMAN, BLANKET], np.array([0.0, 0.0, 0.9]), np.array([0.0, 0.0, -1.0]), TouchSpec(noise_sigma_m=0.0), np.random.default_rng(0))
     assert c.success and c.hit_instance == BLANKET
-    assert abs(c.point[2] - 0.76) < 1e-6 and abs(c.travel_m - 0.14) < 1e-6
+    assert abs(c.point[2] - 0.76) < 0.01 and abs(c.travel_m - (0.9 - c.point[2])) < 1e-6  # the disc: where the tilted sheet is first met
     n = np.array([0.0, -0.02, 2.0])
     assert np.allclose(c.normal, n / np.linalg.norm(n))  # the sheet's tilt, facing the palm
 
@@ -213,3 +215,36 @@ def test_sensor_measurements_combine_leg_returns_and_touches():
     assert np.allclose(sp.sigma_m, 0.02) and set(sp.codes.tolist()) == {0, 1}
     r = SurfacePoints.from_npz_dict(sp.to_npz_dict())
     assert np.array_equal(r.source, sp.source) and np.allclose(r.points, sp.points)
+
+
+def test_the_disc_palm_meets_a_thin_limb_the_centre_ray_misses():
+    """The palm is a disc (radius PALM_RADIUS_M = 4 cm): a 3 cm thick limb 3 cm beside the palm's
+    axis is felt, where the palm's centre ray alone passes it by; the contact lies on the limb."""
+    from pipeline.scene.sensors import PALM_RADIUS_M, palm_offsets
+
+    limb = cylinder((0.03, 0.0), 0.015, height=1.0, n=64)  # vertical, axis 3 cm beside the palm's
+    caster = RayCaster([limb])
+    start, approach = np.array([0.0, -0.15, 0.5]), np.array([0.0, 1.0, 0.0])
+    spec = TouchSpec(noise_sigma_m=0.0)
+    ray = simulate_touch(caster, [HUMAN], start, approach, spec, np.random.default_rng(0), palm_radius_m=0.0)
+    assert not ray.success
+    disc = simulate_touch(caster, [HUMAN], start, approach, spec, np.random.default_rng(0))
+    assert PALM_RADIUS_M == 0.04 and disc.success and disc.hit_instance == HUMAN
+    assert abs(np.hypot(disc.point_true[0] - 0.03, disc.point_true[1]) - 0.015) < 2e-3  # on the limb's surface
+    assert abs(disc.travel_m - (disc.point_true[1] - start[1])) < 1e-6
+    # the disc's rays: centre + 6 on the rim, perpendicular to the approach
+    off = palm_offsets(approach)
+    assert off.shape == (7, 3) and np.allclose(off[0], 0) and np.allclose(np.linalg.norm(off[1:], axis=1), 0.04)
+    assert np.allclose(off @ approach, 0)
+
+
+def test_the_guarded_move_travel_can_be_set_per_touch():
+    body, _ = body_and_blanket()
+    caster = RayCaster([body])
+    spec = TouchSpec(noise_sigma_m=0.0, max_travel_m=0.20)
+    start, down = np.array([0.0, 0.0, 0.95]), np.array([0.0, 0.0, -1.0])  # the body 0.25 m away
+    assert not simulate_touch(caster, [HUMAN], start, down, spec, np.random.default_rng(0)).success
+    c = simulate_touch(caster, [HUMAN], start, down, spec, np.random.default_rng(0), max_travel_m=0.30)
+    assert c.success and abs(c.travel_m - 0.25) < 1e-6
+    with pytest.raises(ValueError, match="max_travel_m"):
+        simulate_touch(caster, [HUMAN], start, down, spec, np.random.default_rng(0), max_travel_m=-1.0)

@@ -1,0 +1,98 @@
+"""The touch's choice and guarded move (issue 12, item 2): no attempt is an unreached IK, the
+guarded move covers the samples' depth interval (capped), the miss's free space starts where the
+palm did."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline.loop import active_measurement as am
+from pipeline.loop.closed_loop import BASE_DOFS, ClosedLoop, Stage
+from pipeline.loop.episode import episode_spec
+from pipeline.robot.ik import touch_reachability
+from pipeline.scene.placement import Box
+from pipeline.scene.resolve import resolve_scene
+from pipeline.scene.robot_views import assist_trajectory, attach_robot
+from pipeline.scene.sensors import simulate_touch
+from pipeline.scene.sim_world import SimWorld
+from pipeline.scene.spec import TouchSpec, load_scene
+from pipeline.visibility.ground_truth import INSTANCE_IDS
+from pipeline.visibility.raycast import RayCaster
+
+
+def test_the_guarded_move_finds_a_surface_15_cm_behind_the_estimate():
+    """The estimate puts the target at z = 0.70 (a palm coming down); the samples say the surface
+    is 15 cm lower (0.15 +- 0.01 m beyond). The default move (0.10 m standoff, 0.20 m travel)
+    ends 0.10 m beyond the target and misses; the guarded move over the samples' interval
+    (plus the 5 cm margin) reaches the body."""
+    body = Box("body", (0.0, 0.0, 0.45), (0.4, 0.4, 0.2)).triangles()  # top at z = 0.55
+    caster = RayCaster([body])
+    point, down = np.array([0.0, 0.0, 0.70]), np.array([0.0, 0.0, -1.0])
+    rng = np.random.default_rng(3)
+    samples = point + np.c_[rng.normal(0, 0.01, (64, 2)), -0.15 + rng.normal(0, 0.01, 64)]
+    spec = TouchSpec(noise_sigma_m=0.0)
+    start = point - spec.standoff_m * down
+    assert not simulate_touch(caster, [INSTANCE_IDS["human"]], start, down, spec, np.random.default_rng(0)).success
+    standoff, travel = am.guarded_move(samples, point, down, spec.standoff_m, spec.max_travel_m)
+    assert standoff == spec.standoff_m  # no sample in front of the target: the default standoff
+    assert 0.10 + 0.15 + 0.05 < travel < 0.10 + 0.15 + 0.05 + 0.03
+    c = simulate_touch(caster, [INSTANCE_IDS["human"]], point - standoff * down, down, spec,
+                       np.random.default_rng(0), max_travel_m=travel)
+    assert c.success and abs(c.point_true[2] - 0.55) < 1e-6
+
+
+def test_the_guarded_move_is_capped_and_never_shorter_than_the_default():
+    point, a = np.zeros(3), np.array([1.0, 0.0, 0.0])
+    near = np.c_[np.linspace(-0.01, 0.01, 40), np.zeros((40, 2))]
+    assert am.guarded_move(near, point, a, 0.10, 0.20) == (0.10, 0.20)
+    # samples 0.3 m in front and 0.5 m behind the target: both caps hold
+    wide = np.c_[np.linspace(-0.3, 0.5, 40), np.zeros((40, 2))]
+    s, t = am.guarded_move(wide, point, a, 0.10, 0.20)
+    assert s == am.GUARD_MAX_STANDOFF_M == 0.25 and t == am.GUARD_MAX_TRAVEL_M == 0.35
+    # in front by 0.12 m: the palm starts farther out, the travel covers the rest
+    front = np.c_[np.linspace(-0.12, 0.0, 40), np.zeros((40, 2))]
+    s, t = am.guarded_move(front, point, a, 0.10, 0.20)
+    lo, hi = -0.12 * 0.975, -0.12 * 0.025  # the 2.5 and 97.5 % points of the depths
+    assert s == pytest.approx(-lo + 0.05) and t == pytest.approx(max(0.20, s + hi + 0.05))
+
+
+@pytest.fixture(scope="module")
+def aid(body_model):
+    spec = episode_spec(load_scene("standing-aid"), start=0)
+    return attach_robot(resolve_scene(spec, body_model))
+
+
+def test_a_waypoint_is_only_chosen_where_the_touch_ik_reaches(aid, body_model):
+    """Standing aid: the task path's waypoints ranked by sigma, the first the touch IK reaches from
+    the camera step's pose (free base + arm, against the map and the estimated person) is chosen,
+    with its IK state; every waypoint ranked above it is out of reach, and the world's touch from
+    the choice's state is not an IK failure."""
+    world = SimWorld(aid, body_model)
+    loop = ClosedLoop(body_model, estimator=None)
+    verts = aid.human_vertices
+    rng = np.random.default_rng(0)
+    sigma = rng.random(len(verts))
+    cur = Stage("tmp", None, np.zeros((17, 3)), verts, sigma)
+    path = assist_trajectory(aid)
+    start = aid.robot_states[aid.spec.views[0].name]
+    free = BASE_DOFS + tuple(world.robot.config.touch_free_joints)
+    choice = loop._choose_on_path(world, cur, path, np.zeros((0, 3)), start, free)
+    assert choice is not None and choice.state is not None
+    waypoints, a = path
+    targets = np.asarray(waypoints) + world.touch_standoff_m * a
+    k = int(np.argmin(np.linalg.norm(targets - choice.point, axis=1)))
+    # the scores of the waypoints (as the choice computes them), those ranked above the choice
+    from pipeline.loop.closed_loop import _ray_hits
+
+    scores = []
+    for w in np.asarray(waypoints):
+        i = _ray_hits(verts, w, a, world.touch_standoff_m + world.touch_travel_m)
+        scores.append(sigma[i] if i >= 0 else -1.0)
+    above = [j for j in range(len(targets)) if scores[j] > scores[k]]
+    if above:
+        ok, _ = touch_reachability(world.robot, start, targets[above], np.repeat(a[None], len(above), 0),
+                                   loop._touch_obstacles(world, cur), world.touch_standoff_m, free)
+        assert not ok.any()
+    contact, ik = world.touch(choice.point, choice.approach, np.random.default_rng(0), state=choice.state,
+                              free_joints=free)
+    assert ik.success and not contact.reason.startswith("IK")
