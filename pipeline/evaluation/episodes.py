@@ -83,8 +83,11 @@ def touch_counts(contacts: list) -> dict:
     world), ik_failures (the touch IK refused the target), misses (the palm met nothing within its
     travel), on_map (felt the floor or furniture: not fused), on_person (felt the person, by the
     ground truth's ``hit_instance`` where the world gives it, else any fused contact), other (felt
-    something else, e.g. the blanket or the robot, and was fused)."""
-    out = {"attempts": len(contacts), "ik_failures": 0, "misses": 0, "on_map": 0, "on_person": 0, "other": 0}
+    something else, e.g. the blanket or the robot, and was fused); backed_off: attempts whose
+    pre-touch pose the world's IK refused and that were tried once more from the longest standoff
+    (counted once, by the outcome of the second try)."""
+    out = {"attempts": len(contacts), "ik_failures": 0, "misses": 0, "on_map": 0, "on_person": 0, "other": 0,
+           "backed_off": int(sum(bool(c.get("backed_off")) for c in contacts))}
     for c in contacts:
         t = c["contact"]
         if not t.success:

@@ -72,7 +72,7 @@ def _counts(recs: list[dict]) -> dict:
     return out
 
 
-TOUCH_KEYS = ("attempts", "on_person", "on_map", "other", "misses", "ik_failures")
+TOUCH_KEYS = ("attempts", "on_person", "on_map", "other", "misses", "ik_failures", "backed_off")
 
 
 def touch_summary(recs: list[dict]) -> dict | None:
@@ -94,10 +94,11 @@ def _touch_md(counts: dict) -> list[str]:
     if not rows:
         return []
     lines = ["", "## Touches", "", "What the touches did, summed over the episodes (on the map: the floor or "
-             "furniture, not fused; other: the blanket or the robot, fused).", "",
+             "furniture, not fused; other: the blanket or the robot, fused; backed off: the pre-touch pose was refused, "
+             "tried once more from the longest standoff, counted by that try's outcome).", "",
              "| detector | episodes | attempts | on the person | on the map | other (blanket) | misses | IK failures "
-             "| share on the person | episodes without a contact on the person |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "| backed off | share on the person | episodes without a contact on the person |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for det, t in rows:
         share = f"{100 * t['on_person'] / t['attempts']:.0f} %" if t["attempts"] else "—"
         lines.append(f"| {det} | {t['episodes']} | " + " | ".join(str(t[k]) for k in TOUCH_KEYS)

@@ -203,8 +203,9 @@ def guarded_move(sample_points: np.ndarray, point: np.ndarray, approach: np.ndar
     covers where the S samples put the surface: ``sample_points`` (S, 3) (the samples' positions of
     the target vertex) projected on the approach line give depths (positive = beyond ``point``);
     with [lo, hi] their 2.5-97.5 % interval the palm starts ``max(standoff_m, -lo + margin_m)``
-    before the point (at most ``max_standoff_m``) and travels ``max(travel_m, standoff + hi +
-    margin_m)`` (at most ``max_travel_m``). Never less than the defaults ``standoff_m``, ``travel_m``."""
+    before the point (at most ``max_standoff_m``) and travels ``max(travel_m + standoff - standoff_m,
+    standoff + hi + margin_m)`` (at most ``max_travel_m``): never less than the defaults, and a
+    longer standoff does not shorten the reach past the point."""
     sp = np.asarray(sample_points, dtype=np.float64).reshape(-1, 3)
     a = np.asarray(approach, dtype=np.float64).reshape(3)
     a = a / np.linalg.norm(a)
@@ -213,7 +214,7 @@ def guarded_move(sample_points: np.ndarray, point: np.ndarray, approach: np.ndar
     depth = (sp - np.asarray(point, dtype=np.float64).reshape(3)) @ a
     lo, hi = np.percentile(depth, [2.5, 97.5])
     standoff = float(min(max(standoff_m, -lo + margin_m), max(standoff_m, max_standoff_m)))
-    travel = float(min(max(travel_m, standoff + hi + margin_m), max(travel_m, max_travel_m)))
+    travel = float(min(max(travel_m + standoff - standoff_m, standoff + hi + margin_m), max(travel_m, max_travel_m)))
     return standoff, travel
 
 

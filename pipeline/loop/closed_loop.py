@@ -83,6 +83,7 @@ class LoopConfig:
     miss_free_space: bool = True       # a touch that met nothing: its swept palm path is free space in fusion
     palm_radius_m: float = 0.04        # half the HSR palm's width: the radius of that swept volume
     guarded_move: bool = True          # each touch's standoff and travel cover its samples' depth interval
+    back_off: bool = True              # a pre-touch pose the world's IK refuses: once more from the longest standoff
     am_rule: str = "argmax"            # with selection "am": "argmax" (eq. 6, 8-9), "information", "paper-code"
     seed: int = 0
 
@@ -409,10 +410,23 @@ class ClosedLoop:
             start = state if state is not None else ep.camera_state
             contact, ik = world.touch(choice.point, choice.approach, ep.rng, state=start,
                                       free_joints=touch_free, standoff_m=standoff, travel_m=travel)
+            backed_off = None
+            if str(contact.reason).startswith("IK") and cfg.back_off and standoff < am.GUARD_MAX_STANDOFF_M - 1e-9:
+                # the pre-touch pose was refused: back off along the approach to the longest standoff
+                # (if the choice's IK reaches it) and try the same target once more
+                s2 = am.GUARD_MAX_STANDOFF_M
+                ok, states = touch_reachability(world.robot, ep.camera_state, choice.point[None],
+                                                np.asarray(choice.approach, dtype=np.float64)[None],
+                                                self._touch_obstacles(world, cur), s2, touch_free)
+                if ok[0]:
+                    backed_off = str(contact.reason)
+                    standoff, travel = s2, min(travel + s2 - standoff, max(travel, am.GUARD_MAX_TRAVEL_M))
+                    contact, ik = world.touch(choice.point, choice.approach, ep.rng, state=states[0],
+                                              free_joints=touch_free, standoff_m=standoff, travel_m=travel)
             ep.tried = np.concatenate([ep.tried, choice.point[None]])
             on_map = bool(contact.success) and self._on_map(world, contact.point)
             ep.contacts.append({"vertex": int(choice.vertex), "target": choice.point.tolist(), "contact": contact,
-                                "on_map": on_map, "standoff_m": standoff, "travel_m": travel})
+                                "on_map": on_map, "standoff_m": standoff, "travel_m": travel, "backed_off": backed_off})
             self.progress(f"touch {k + 1}: vertex {choice.vertex}: {contact.reason}"
                           + (" on the map (floor or furniture): not the person, not fused" if on_map else ""))
             if not contact.success:
@@ -574,7 +588,7 @@ class ClosedLoop:
         positions of the chosen vertex, projected on the approach line through the target, give
         the 2.5-97.5 % depth interval [lo, hi] (positive = beyond the target); the palm starts
         ``max(touch_standoff_m, -lo + GUARD_MARGIN_M)`` before the target (at most
-        ``GUARD_MAX_STANDOFF_M``) and travels ``max(touch_travel_m, standoff + hi + GUARD_MARGIN_M)``
+        ``GUARD_MAX_STANDOFF_M``) and travels ``max(touch_travel_m + standoff - touch_standoff_m, standoff + hi + GUARD_MARGIN_M)``
         (at most ``GUARD_MAX_TRAVEL_M``; :func:`active_measurement.guarded_move`, docs/robot.md). A longer standoff is used only if
         the touch IK reaches it (from ``start_state`` moving ``free``, against the map and the
         estimated person); the state is the IK's solution for the standoff used (the choice's

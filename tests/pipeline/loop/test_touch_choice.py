@@ -53,7 +53,8 @@ def test_the_guarded_move_is_capped_and_never_shorter_than_the_default():
     front = np.c_[np.linspace(-0.12, 0.0, 40), np.zeros((40, 2))]
     s, t = am.guarded_move(front, point, a, 0.10, 0.20)
     lo, hi = -0.12 * 0.975, -0.12 * 0.025  # the 2.5 and 97.5 % points of the depths
-    assert s == pytest.approx(-lo + 0.05) and t == pytest.approx(max(0.20, s + hi + 0.05))
+    assert s == pytest.approx(-lo + 0.05) and t == pytest.approx(0.20 + (s - 0.10))  # the reach past the point kept
+    assert t > s + hi + 0.05
 
 
 @pytest.fixture(scope="module")
