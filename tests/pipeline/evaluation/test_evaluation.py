@@ -191,6 +191,18 @@ def test_touch_counts_sort_every_attempt():
     contacts = [c(False, "IK: out of reach"), c(False, "nothing within reach along the approach (0.20 m)"),
                 c(True, "contact", INSTANCE_IDS["human"]), c(True, "contact", INSTANCE_IDS["furniture"], on_map=True),
                 c(True, "contact", INSTANCE_IDS["blanket"]), c(True, "contact", None)]
+    contacts[2]["backed_off"] = "IK: collision: hand_palm_link with human"  # refused, then felt the person
     assert touch_counts(contacts) == {"attempts": 6, "ik_failures": 1, "misses": 1, "on_map": 1, "on_person": 2,
-                                      "other": 1}
-    assert touch_counts([]) == {"attempts": 0, "ik_failures": 0, "misses": 0, "on_map": 0, "on_person": 0, "other": 0}
+                                      "other": 1, "backed_off": 1}
+    assert touch_counts([]) == {"attempts": 0, "ik_failures": 0, "misses": 0, "on_map": 0, "on_person": 0, "other": 0,
+                                "backed_off": 0}
+    # the suite's sums and its results.md table
+    from pipeline.evaluation import tables
+
+    recs = [{"status": "ok", "loop": {"touch_counts": touch_counts(contacts)}},
+            {"status": "ok", "loop": {"touch_counts": touch_counts(contacts[:2])}}, {"status": "failed"}]
+    t = tables.touch_summary(recs)
+    assert t == {"attempts": 8, "on_person": 2, "on_map": 1, "other": 1, "misses": 2, "ik_failures": 2,
+                 "backed_off": 1, "episodes": 2, "episodes_without_contact": 1}
+    md = "\n".join(tables._touch_md({"simulated": {"touch": t}}))
+    assert "| simulated | 2 | 8 | 2 | 1 | 1 | 2 | 2 | 1 | 25 % | 1 |" in md
