@@ -214,7 +214,7 @@ def guarded_move(sample_points: np.ndarray, point: np.ndarray, approach: np.ndar
     depth = (sp - np.asarray(point, dtype=np.float64).reshape(3)) @ a
     lo, hi = np.percentile(depth, [2.5, 97.5])
     standoff = float(min(max(standoff_m, -lo + margin_m), max(standoff_m, max_standoff_m)))
-    travel = float(min(max(travel_m + standoff - standoff_m, standoff + hi + margin_m), max(travel_m, max_travel_m)))
+    travel = float(min(max(travel_m + (standoff - standoff_m), standoff + hi + margin_m), max(travel_m, max_travel_m)))
     return standoff, travel
 
 

@@ -56,7 +56,9 @@ def _run(setup, detector, **cfg):
 STAGES = ["initial", "camera", "touch", "lidar", "final"]
 # the fit reads the simulated segmenter's degraded mask (never the ground truth's): its start view at
 # 0.7 m is 135 mm off (26 mm with the exact mask before); the chosen view brings it to ~21 mm
-SIMULATED_ALL = (134.77, 20.63, 19.81, 17.48, 17.48)
+# touches (session 6): the guarded move over the samples' depth interval and the 4 cm palm disc: touch row
+# 19.81 -> 17.86 mm
+SIMULATED_ALL = (134.77, 20.63, 17.86, 17.48, 17.48)
 # nobody found: the loop localises the person by the LiDAR's legs first (1.3 m off without)
 # (its touch misses: the swept palm paths are free space, fused: +12 mm at the touch row here)
 NOBODY_ALL = (120.74, 120.74, 132.44, 121.74, 121.74)
