@@ -38,7 +38,9 @@ ROWS = ["camera_start", "active_camera", "touch", "lidar", "touch_lidar"]
 # episode suites, S = 64, 3 touches: all-joint error [mm] per row
 ROBOT = {"standing": (55.7, 35.2, 38.4, 28.7, 28.3), "sitting": (285.8, 64.7, 62.4, 64.7, 62.4)}
 STANDING_AID = (97.7, 77.8, 77.8, 77.8, 77.8)
-BLANKET = (377.0, 71.0, 69.7, 71.0, 69.7)
+# blanket touch rows 69.7 -> 80.9 (session 6): the 4 cm palm disc meets the blanket's folds first (centre ray
+# alone: 69.5), and a blanket contact is fused as a body point
+BLANKET = (377.0, 71.0, 80.9, 71.0, 80.9)
 # occlusion --quick --detector blazepose --limit 1, S = 16: occ0000 (BlazePose finds nobody at 0.6 m;
 # the selfie segmenter's mask is all the estimator has)
 BLAZEPOSE_OCC0 = {("camera", 0): 298.0, ("AM+SF", 30): 281.5, ("RM+SF", 30): 276.1, ("AM+CS", 30): 278.1}
