@@ -19,7 +19,8 @@ STAGES = ["initial", "camera", "touch", "lidar", "final"]
 # the defaults (learned estimator, information rule) on honest masks: the simulated segmenter's
 # degraded mask, mediapipe's selfie segmentation for BlazePose (with the exact mask, session 4:
 # 25.9 -> 11.7 and 1301.8 -> 52.4)
-DEMO_SIMULATED = (54.87, 47.76, 48.69, 31.73, 31.73)
+# session 6 touches (guarded move, palm disc): the simulated demo's touch row 48.69 -> 47.21
+DEMO_SIMULATED = (54.87, 47.76, 47.21, 31.73, 31.73)
 DEMO_BLAZEPOSE = (120.74, 287.07, 287.07, 266.50, 266.50)
 FIGURES = {"errors.png", "lidar.png", "sigma.png", "skeletons.png", "view_scores.png", "views.png"}
 SMALL = ["--engine", "workbench", "--num-samples", "16", "--touches", "1"]
