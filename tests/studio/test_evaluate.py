@@ -151,7 +151,8 @@ def test_rerun_skips_finished_cases_and_gives_identical_numbers(occlusion_quick,
     out = occlusion_quick
     before = json.loads((out / "results.json").read_text())
     capsys.readouterr()
-    assert _evaluate("occlusion", "--quick", "--num-samples", OCC_SAMPLES, "--out", out, "--no-figures") == 0
+    assert _evaluate("occlusion", "--quick", "--num-samples", OCC_SAMPLES, "--compare-rules", "paper-code",
+                     "--out", out, "--no-figures") == 0
     assert "3 cases already done, 0 to run" in capsys.readouterr().out
     after = json.loads((out / "results.json").read_text())
     assert after["tables"] == before["tables"] and after["cases"] == before["cases"]
@@ -304,8 +305,12 @@ def test_bad_arguments(args, needle, tmp_path, capsys):
 
 
 def test_directory_of_another_run_is_refused(occlusion_quick, capsys):
-    assert _evaluate("occlusion", "--quick", "--num-samples", OCC_SAMPLES, "--out", occlusion_quick, "--seed", "3") == 2
+    assert _evaluate("occlusion", "--quick", "--num-samples", OCC_SAMPLES, "--compare-rules", "paper-code",
+                     "--out", occlusion_quick, "--seed", "3") == 2
     assert "seed was 0, now 3" in capsys.readouterr().err
+    # without the run's compared rules, that is the first setting named
+    assert _evaluate("occlusion", "--quick", "--num-samples", OCC_SAMPLES, "--out", occlusion_quick) == 2
+    assert "compare_rules was ['paper-code'], now []" in capsys.readouterr().err
 
 
 def test_image_stats_by_hand():

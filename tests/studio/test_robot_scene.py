@@ -178,11 +178,14 @@ def test_standing_aid_touches_along_the_lifting_trajectory(tmp_path):
     assert len(felt) >= 6, [t["contact"]["reason"] for t in touches]
     for t in felt:
         assert t["contact"]["hit_instance"] == INSTANCE_IDS["human"]
-        # the contact lies on the palm's path from its waypoint (within the IK's approach cone)
+        # the contact lies on the palm's swept path from its waypoint (within the IK's approach
+        # cone, widened by the palm's disc: a rim ray may meet the body first)
+        from pipeline.scene.sensors import PALM_RADIUS_M
+
         p = np.array(t["contact"]["point_true"]) - np.array(t["palm_target"])
         along = float(np.dot(p, approach))
         assert 0.0 < along <= 0.2 + 1e-6
-        assert np.linalg.norm(p - along * approach) < along * np.tan(0.61) + 0.005
+        assert np.linalg.norm(p - along * approach) < along * np.tan(0.61) + PALM_RADIUS_M + 0.005
 
 
 def test_blanket_scene_rejects_every_leg(blanket_render):
