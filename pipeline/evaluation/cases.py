@@ -150,6 +150,19 @@ def subjects() -> tuple[dict, ...]:
     return tuple(data["subjects"])
 
 
+def _subject_and_view_direction(d: dict, rng: np.random.Generator, group: str) -> tuple[float, float]:
+    """The draws the image suites share, in this order: a held-out pose and a random adult (set in
+    the scene dict ``d``), the person's heading (lying: the bed's), then the view's azimuth (lying:
+    from one of the bed's sides) and height. Returns (azimuth_deg, height_m)."""
+    d["human"]["pose"] = "random-test"  # held-out poses only: no estimator or prior trains on them
+    d["human"]["phenotype"] = "paper"
+    d["human"]["yaw_deg"] = float(rng.uniform(-180.0, 180.0)) if group != "lying" else 0.0
+    if group == "lying":  # from the bed's sides
+        az = float(rng.uniform(50.0, 130.0)) + (180.0 if rng.random() < 0.5 else 0.0)
+        return az, float(rng.uniform(1.15, 1.35))
+    return float(rng.uniform(0.0, 360.0)), float(rng.uniform(1.0, 1.3))
+
+
 def occlusion_case(index: int, seed: int = 0, attempt: int = 0) -> Case:
     """Case ``index`` of the occlusion suite (see the module docstring)."""
     preset, occluder = OCCLUSION_KINDS[index % len(OCCLUSION_KINDS)]
@@ -158,17 +171,8 @@ def occlusion_case(index: int, seed: int = 0, attempt: int = 0) -> Case:
     group = {"standing": "standing", "sitting": "sitting", "lying": "lying", "blanket": "lying"}[preset]
     d["name"] = f"occlusion-{index:04d}"
     d["seed"] = _scene_seed(seed, index, attempt)
-    d["human"]["pose"] = "random-test"  # held-out poses only: no estimator or prior trains on them
-    d["human"]["phenotype"] = "paper"
-    d["human"]["yaw_deg"] = float(rng.uniform(-180.0, 180.0)) if group != "lying" else 0.0
-    if group == "lying":  # from the bed's sides
-        az = float(rng.uniform(50.0, 130.0)) + (180.0 if rng.random() < 0.5 else 0.0)
-        h = float(rng.uniform(1.15, 1.35))
-        dist = float(rng.uniform(0.55, 1.5))
-    else:
-        az = float(rng.uniform(0.0, 360.0))
-        h = float(rng.uniform(1.0, 1.3))
-        dist = float(rng.uniform(*OCCLUSION_DISTANCE_M))
+    az, h = _subject_and_view_direction(d, rng, group)
+    dist = float(rng.uniform(0.55, 1.5)) if group == "lying" else float(rng.uniform(*OCCLUSION_DISTANCE_M))
     look = OCCLUSION_LOOK_AT[int(rng.integers(len(OCCLUSION_LOOK_AT)))]
     if preset == "blanket":
         d["blanket"]["cover"] = ("lower_body", "full", "legs")[int(rng.integers(3))]
@@ -252,16 +256,8 @@ def far_case(index: int, seed: int = 0, attempt: int = 0) -> Case:
     group = preset
     d["name"] = f"far-{index:04d}"
     d["seed"] = _scene_seed(seed, index, attempt)
-    d["human"]["pose"] = "random-test"  # held-out poses only, as the occlusion suite
-    d["human"]["phenotype"] = "paper"
-    d["human"]["yaw_deg"] = float(rng.uniform(-180.0, 180.0)) if group != "lying" else 0.0
     d["room"]["size"] = list(FAR_ROOM_M)
-    if group == "lying":
-        az = float(rng.uniform(50.0, 130.0)) + (180.0 if rng.random() < 0.5 else 0.0)
-        h = float(rng.uniform(1.15, 1.35))
-    else:
-        az = float(rng.uniform(0.0, 360.0))
-        h = float(rng.uniform(1.0, 1.3))
+    az, h = _subject_and_view_direction(d, rng, group)
     dist = float(rng.uniform(*FAR_DISTANCE_M))
     look = FAR_LOOK_AT[int(rng.integers(len(FAR_LOOK_AT)))]
     d["views"] = [{"name": "image", "azimuth_deg": round(az, 3), "height_m": round(h, 4), "distance_m": round(dist, 4),
