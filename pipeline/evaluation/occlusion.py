@@ -181,7 +181,7 @@ def evaluate_case(model: BodyModel, dist, gt_vertices: np.ndarray, gt_joints: np
         tm = timings if k == 0 else {"active_ms": [], "fusion_ms": [], "cs_ms": [], "sigma_ms": []}
         args = (model, dist, ns, seed, person_found, record, lambda i: cs(i, tm), lambda i: sf(i, tm), tm)
         if rule == "argmax":
-            am = _am_argmax(*args, vertices_out=sample_out.vertices if k == 0 else None)
+            am = _am_argmax(*args, vertices_out=sample_out.vertices)  # the same samples whatever the rule
         else:
             am = _am_at_once(rule, *args)
         if k == 0:

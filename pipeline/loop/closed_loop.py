@@ -523,11 +523,17 @@ class ClosedLoop:
 
     def _touch_obstacles(self, world, cur: Stage) -> Obstacles:
         """The touch IK's obstacles in the choice: the robot's map and the person as the robot
-        believes it is (the ML mesh)."""
+        believes it is (the ML mesh). Built once per (world, stage): the choice, the guarded move and
+        the back-off of one touch ask for the same set."""
+        cached = self.__dict__.get("_touch_obstacles_cache")
+        if cached is not None and cached[0] is world and cached[1] is cur:
+            return cached[2]
         map_obs, _ = self._map_obstacles(world)
         person = Obstacles.from_meshes([("person_estimate", cur.vertices, self.faces)], floor_name=None)
-        return Obstacles(map_obs.names + person.names, np.concatenate([map_obs.points, person.points]),
-                         np.concatenate([map_obs.labels, person.labels + len(map_obs.names)]), map_obs.floor_z)
+        obs = Obstacles(map_obs.names + person.names, np.concatenate([map_obs.points, person.points]),
+                        np.concatenate([map_obs.labels, person.labels + len(map_obs.names)]), map_obs.floor_z)
+        self._touch_obstacles_cache = (world, cur, obs)
+        return obs
 
     def _choose_on_path(self, world, cur: Stage, touch_path, tried: np.ndarray, start_state=None, free=None):
         """The untried waypoint whose palm ray meets the estimated body at the most uncertain vertex,
