@@ -29,6 +29,15 @@ def add_parser(sub) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--detector-model", choices=("simulated",), default="simulated",
                    help="the detector model the training data go through")
+    p.add_argument("--mask-grid", default="16x12",
+                   help="COLSxROWS of the coarse person mask the flow sees, or 'none' (keypoints and camera only; "
+                        "the first committed model)")
+    p.add_argument("--data-workers", type=int, default=1,
+                   help="processes drawing the next batches while a step trains (0: draw in the training process); "
+                        "the weights do not depend on it")
+    p.add_argument("--keypoint-samples", type=int, default=0,
+                   help="flow draws per body that get the 2D/3D keypoint losses besides the mode (the first "
+                        "committed model: 2)")
     p.set_defaults(func=cmd_train_estimator)
 
 
@@ -48,8 +57,17 @@ def cmd_train_estimator(args) -> int:
         return _fail(f"--seed: must be >= 0 (got {args.seed})")
     if args.hours is not None and not args.hours > 0:
         return _fail(f"--hours: must be > 0 (got {args.hours})")
-    cfg = TrainingConfig(seed=args.seed, steps=args.steps)
-    data_cfg = default_data_config()
+    if args.keypoint_samples < 0:
+        return _fail(f"--keypoint-samples: must be >= 0 (got {args.keypoint_samples})")
+    try:
+        grid = parse_mask_grid(args.mask_grid)
+    except ValueError as e:
+        return _fail(str(e))
+    from pipeline.estimation.flow import FlowConfig
+
+    cfg = TrainingConfig(seed=args.seed, steps=args.steps, keypoint_samples=args.keypoint_samples,
+                         flow=FlowConfig(mask_grid=grid))
+    data_cfg = default_data_config(grid)
     settings = {"training": cfg.to_dict(), "data": repr(data_cfg), "detector_model": args.detector_model}
     text = json.dumps(settings, indent=1, sort_keys=True)
     try:  # the marker first (a folder holding another training is refused), the lock for the run
@@ -58,10 +76,18 @@ def cmd_train_estimator(args) -> int:
         return _fail(str(e))
     out = claim.path
     files.atomic_write_text(out / "config.json", text)
+    if args.data_workers < 0:
+        return _fail(f"--data-workers: must be >= 0 (got {args.data_workers})")
     gen = TrainingDataGenerator(data_cfg)
     with claim:
-        trainer = Trainer(out, cfg, lambda k: gen.generate(_seed(args.seed, k)))
-        res = trainer.run(None if args.hours is None else 3600.0 * args.hours)
+        draw = (lambda k: gen.generate(_seed(args.seed, k))) if args.data_workers == 0 else \
+            PrefetchedBatches(data_cfg, args.seed, args.data_workers)
+        try:
+            trainer = Trainer(out, cfg, draw)
+            res = trainer.run(None if args.hours is None else 3600.0 * args.hours)
+        finally:
+            if isinstance(draw, PrefetchedBatches):
+                draw.close()
         _write_curves(out, trainer.history)
         if res["done"]:
             from pipeline.estimation.training import smoke_metrics
@@ -77,14 +103,76 @@ def cmd_train_estimator(args) -> int:
     return 0
 
 
-def default_data_config():
+def parse_mask_grid(text: str) -> tuple[int, int] | None:
+    """'16x12' -> (16, 12); 'none' -> None; anything else: one ValueError naming the value."""
+    if str(text).lower() == "none":
+        return None
+    parts = str(text).lower().split("x")
+    try:
+        cols, rows = (int(v) for v in parts)
+    except ValueError:
+        raise ValueError(f"--mask-grid: expected COLSxROWS (e.g. 16x12) or 'none', got {text!r}") from None
+    if cols < 1 or rows < 1 or cols * rows > 4096:
+        raise ValueError(f"--mask-grid: cols and rows must be >= 1 and cols*rows <= 4096, got {text!r}")
+    return cols, rows
+
+
+def default_data_config(mask_grid: tuple[int, int] | None = (16, 12)):
     """The training data: every pose source but the held-out test poses
     (``blend_assets/pose_split.yaml``), a quarter of the upper-body joints redrawn within their
-    limits (the training library is small: 7 poses), the suites' views and occluders."""
+    limits (the training library is small: 7 poses), the suites' views and occluders, the coarse
+    person mask on ``mask_grid`` (None: none)."""
     from pipeline.body.pose_library import held_out_poses
     from pipeline.estimation.training_data import PoseSource, TrainingDataConfig
 
-    return TrainingDataConfig(poses=PoseSource(exclude=held_out_poses(), uniform_probability=0.25))
+    return TrainingDataConfig(poses=PoseSource(exclude=held_out_poses(), uniform_probability=0.25), mask_grid=mask_grid)
+
+
+_WORKER_GEN = None
+
+
+def _worker_init(data_cfg) -> None:
+    global _WORKER_GEN
+    import torch
+
+    from pipeline.estimation.training_data import TrainingDataGenerator
+
+    torch.set_num_threads(1)
+    _WORKER_GEN = TrainingDataGenerator(data_cfg)
+
+
+def _worker_generate(seed: int):
+    return _WORKER_GEN.generate(seed)
+
+
+class PrefetchedBatches:
+    """``draw(step)`` as the trainer calls it, with the next ``workers`` batches drawn ahead in
+    other processes. A batch is a pure function of its seed, so the weights do not depend on this."""
+
+    def __init__(self, data_cfg, seed: int, workers: int = 1):
+        import concurrent.futures
+        import multiprocessing
+
+        self.seed = int(seed)
+        self.workers = int(workers)
+        self.pool = concurrent.futures.ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
+                                                           initializer=_worker_init, initargs=(data_cfg,))
+        self.pending: dict = {}
+
+    def _submit(self, step: int) -> None:
+        if step not in self.pending:
+            self.pending[step] = self.pool.submit(_worker_generate, _seed(self.seed, step))
+
+    def __call__(self, step: int):
+        for k in [s for s in self.pending if s < step]:  # a resumed or skipped step's stale futures
+            self.pending.pop(k).cancel()
+        self._submit(step)
+        for k in range(step + 1, step + 1 + self.workers):
+            self._submit(k)
+        return self.pending.pop(step).result()
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=False, cancel_futures=True)
 
 
 def _seed(seed: int, step: int) -> int:

@@ -21,7 +21,10 @@ root                    3    the body root's image position (x/z, y/z, normalise
 ======================  ===  =================================================================
 
 Feature vector (``FEATURE_DIM`` = 71): per keypoint (x, y, detected, confidence), 0 for an
-undetected keypoint, then camera height [m] - 1, pitch and roll [rad].
+undetected keypoint, then camera height [m] - 1, pitch and roll [rad]. A flow made with
+``FlowConfig.mask_grid = (cols, rows)`` also sees a coarse person mask: the segmenter's mask read at
+the centres of a cols x rows grid of image cells (1 person, 0 not; row-major from the top left),
+``cols * rows`` more features (:func:`mask_cells`, :func:`mask_cell_centres`).
 """
 from __future__ import annotations
 
@@ -124,14 +127,42 @@ class TargetCodec:
 
 
 def features(keypoints: torch.Tensor, detected: torch.Tensor, confidence: torch.Tensor,
-             camera_height: torch.Tensor, camera_pitch: torch.Tensor, camera_roll: torch.Tensor) -> torch.Tensor:
+             camera_height: torch.Tensor, camera_pitch: torch.Tensor, camera_roll: torch.Tensor,
+             mask: torch.Tensor | None = None) -> torch.Tensor:
     """The flow's conditioning (B, 71) from keypoints (B, 17, 2) in normalised camera coordinates,
-    detected (B, 17) bool, confidence (B, 17), and the camera's height, pitch, roll (B,)."""
+    detected (B, 17) bool, confidence (B, 17), and the camera's height, pitch, roll (B,); with
+    ``mask`` (B, C) (the coarse person mask's cells, :func:`mask_cells`) (B, 71 + C)."""
     det = detected.float()
     kp = keypoints.float() * det[..., None]
     per_kp = torch.cat([kp, det[..., None], confidence.float()[..., None] * det[..., None]], -1)
     cam = torch.stack([camera_height.float() - 1.0, camera_pitch.float(), camera_roll.float()], -1)
-    return torch.cat([per_kp.reshape(per_kp.shape[0], -1), cam], -1)
+    parts = [per_kp.reshape(per_kp.shape[0], -1), cam]
+    if mask is not None:
+        parts.append(mask.float().reshape(mask.shape[0], -1))
+    return torch.cat(parts, -1)
+
+
+def mask_cell_centres(width: int, height: int, grid: tuple[int, int]) -> np.ndarray:
+    """(rows * cols, 2) pixel (u, v) centres of a cols x rows grid over a width x height image,
+    row-major from the top left (pixel centres at integers: cell (i, j) centre
+    ((i + 0.5) W / cols - 0.5, (j + 0.5) H / rows - 0.5))."""
+    cols, rows = int(grid[0]), int(grid[1])
+    u = (np.arange(cols) + 0.5) * width / cols - 0.5
+    v = (np.arange(rows) + 0.5) * height / rows - 0.5
+    uu, vv = np.meshgrid(u, v)
+    return np.stack([uu.ravel(), vv.ravel()], -1)
+
+
+def mask_cells(mask: np.ndarray | None, grid: tuple[int, int]) -> np.ndarray:
+    """(rows * cols,) float32: a (H, W) bool person mask read at the grid's cell centres (nearest
+    pixel); a missing mask (None: no segmenter ran, or it found nobody) is all 0."""
+    cols, rows = int(grid[0]), int(grid[1])
+    if mask is None:
+        return np.zeros(cols * rows, np.float32)
+    m = np.asarray(mask, bool)
+    h, w = m.shape
+    c = np.rint(mask_cell_centres(w, h, grid)).astype(int)
+    return m[np.clip(c[:, 1], 0, h - 1), np.clip(c[:, 0], 0, w - 1)].astype(np.float32)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -139,18 +170,30 @@ class FlowConfig:
     """The conditional flow's architecture (zuko).
 
     transforms: coupling steps; hidden: hidden widths of each step's network; context_hidden: the
-    width of the MLP that embeds the 71 features into ``context`` dimensions; kind: "nsf"
-    (rational-quadratic spline coupling) or "realnvp" (affine coupling)."""
+    width of the MLP that embeds the features into ``context`` dimensions; kind: "nsf"
+    (rational-quadratic spline coupling) or "realnvp" (affine coupling); mask_grid: (cols, rows)
+    of the coarse person mask it sees (None: keypoints and camera only, the 71 features)."""
 
     transforms: int = 8
     hidden: tuple[int, ...] = (256, 256)
     context: int = 128
     context_hidden: int = 256
     kind: str = "realnvp"
+    mask_grid: tuple[int, int] | None = None
 
     def __post_init__(self):
         if self.kind not in ("nsf", "realnvp"):
             raise ValueError(f"FlowConfig.kind: expected 'nsf' or 'realnvp' (got {self.kind!r})")
+        if self.mask_grid is not None:
+            g = tuple(int(v) for v in self.mask_grid)
+            if len(g) != 2 or min(g) < 1:
+                raise ValueError(f"FlowConfig.mask_grid: expected (cols, rows) >= 1 (got {self.mask_grid!r})")
+            object.__setattr__(self, "mask_grid", g)
+
+    @property
+    def feature_dim(self) -> int:
+        """The conditioning's length: 71, plus cols * rows with a mask grid."""
+        return FEATURE_DIM + (0 if self.mask_grid is None else self.mask_grid[0] * self.mask_grid[1])
 
 
 class ConditionalFlow(torch.nn.Module):
@@ -162,7 +205,7 @@ class ConditionalFlow(torch.nn.Module):
 
         self.config = config
         self.embed = torch.nn.Sequential(
-            torch.nn.Linear(FEATURE_DIM, config.context_hidden), torch.nn.SiLU(),
+            torch.nn.Linear(config.feature_dim, config.context_hidden), torch.nn.SiLU(),
             torch.nn.Linear(config.context_hidden, config.context_hidden), torch.nn.SiLU(),
             torch.nn.Linear(config.context_hidden, config.context),
         )

@@ -32,12 +32,36 @@ from pipeline.paths import ASSETS_DIR
 from pipeline.rotations import axis_angle_to_matrix, matrix_to_axis_angle_stable
 from pipeline.sensing.detections import Evidence
 
-DEFAULT_WEIGHTS = ASSETS_DIR / "estimators" / "learned-simulated.pt"
+V1_WEIGHTS = ASSETS_DIR / "estimators" / "learned-simulated.pt"  # the first model (keypoints only)
+DEFAULT_WEIGHTS = V1_WEIGHTS
+SPREADS = ("laplace", "flow")
+DEFAULT_SPREAD = "laplace"
 
 
-def evidence_features(ev: Evidence) -> torch.Tensor:
+def carry_samples(samples: BodyParams, frm: BodyParams, to: BodyParams) -> BodyParams:
+    """Samples (S) of a distribution whose mode is ``frm`` (1) moved so that the mode lands on ``to``
+    (1), each by the same change: each orientation keeps its rotation relative to the mode in the
+    world frame (``R_s R_frm^T = R_s' R_to^T``: a spread about the camera's or the world's axes
+    stays one), the translation, pose and phenotype by their differences (pose clamped to the joint
+    limits, phenotype to [0, 1]). The samples' spread about their mode is kept."""
+    from pipeline.body.joint_limits import default_joint_limits
+
+    R = axis_angle_to_matrix(samples.global_orient.double())
+    corr = axis_angle_to_matrix(frm.global_orient.double()).transpose(1, 2) @ axis_angle_to_matrix(to.global_orient.double())
+    orient = matrix_to_axis_angle_stable((R @ corr).float())
+    transl = samples.transl.double() + (to.transl.double() - frm.transl.double())
+    pose = default_joint_limits().clamp(samples.pose.double() + (to.pose.double() - frm.pose.double()))
+    phen = (samples.phenotype.double() + (to.phenotype.double() - frm.phenotype.double())).clamp(0.0, 1.0)
+    return BodyParams(pose.float(), orient.float(), transl.float(), phen.float())
+
+
+def evidence_features(ev: Evidence, mask_grid: tuple[int, int] | None = None) -> torch.Tensor:
     """(1, 71) flow features of one view: keypoints in normalised camera coordinates, detected,
-    confidence, and the camera's height, pitch and roll (its pose, which the robot knows)."""
+    confidence, and the camera's height, pitch and roll (its pose, which the robot knows); with
+    ``mask_grid`` (1, 71 + cols * rows): the segmenter's mask (``ev.silhouette``; none: all 0) read
+    at the grid's cell centres (``pipeline.estimation.flow.mask_cells``)."""
+    from pipeline.estimation.flow import mask_cells
+
     det = ev.detection
     K = ev.camera.intrinsics.K
     uv = np.asarray(det.keypoints_uv, dtype=np.float64)
@@ -45,8 +69,9 @@ def evidence_features(ev: Evidence) -> torch.Tensor:
     detected = np.asarray(det.confidence) > 0
     h, p, r = camera_attitude(ev.camera.world_from_camera)
     t = torch.as_tensor
+    mask = None if mask_grid is None else t(mask_cells(ev.silhouette, mask_grid)[None])
     return features(t(xy[None]), t(detected[None]), t(np.asarray(det.confidence, dtype=np.float64)[None]),
-                    t(np.array([h])), t(np.array([p])), t(np.array([r])))
+                    t(np.array([h])), t(np.array([p])), t(np.array([r])), mask)
 
 
 def to_world(params_cam: BodyParams, world_from_camera: np.ndarray) -> BodyParams:
@@ -55,6 +80,12 @@ def to_world(params_cam: BodyParams, world_from_camera: np.ndarray) -> BodyParam
     R = T[:3, :3] @ axis_angle_to_matrix(params_cam.global_orient.float())
     t = params_cam.transl.float() @ T[:3, :3].T + T[:3, 3]
     return BodyParams(params_cam.pose.float(), matrix_to_axis_angle_stable(R), t, params_cam.phenotype.float())
+
+
+def _root_spread(samples: BodyParams) -> float:
+    """RMS distance of the samples' roots from their mean [m]."""
+    t = samples.transl.double()
+    return float(((t - t.mean(0)) ** 2).sum(-1).mean().sqrt())
 
 
 class FlowDistributionBuilder:
@@ -71,7 +102,7 @@ class FlowDistributionBuilder:
                  samples: BodyParams | None = None, ml: BodyParams | None = None):
         from pipeline.estimation.flow_distribution import flow_distribution
 
-        return flow_distribution(self.flow64, evidence_features(ev), ev.camera.world_from_camera, num_samples, seed,
+        return flow_distribution(self.flow64, evidence_features(ev, self.flow64.config.mask_grid), ev.camera.world_from_camera, num_samples, seed,
                                  ev.detection.detector, diagnostics, samples=samples, ml=ml)
 
 
@@ -81,7 +112,7 @@ class LearnedEstimator:
     name = "learned"
 
     def __init__(self, model: BodyModel, weights: str | pathlib.Path = DEFAULT_WEIGHTS, refine_views=None,
-                 refine_single_view: bool = True):
+                 refine_single_view: bool = True, spread: str = "laplace"):
         from pipeline.estimation.training import load_weights
 
         path = pathlib.Path(weights)
@@ -94,13 +125,19 @@ class LearnedEstimator:
         self.limits = default_joint_limits()
         self.refine_views = refine_views  # a CameraEstimator (or None: the flow's samples only)
         self.refine_single_view = bool(refine_single_view)  # refine one view's mode too (where a person was found)
+        if spread not in SPREADS:
+            raise ValueError(f"LearnedEstimator: spread must be one of {SPREADS}, got {spread!r}")
+        # after a refinement: "laplace" returns the fit's Laplace posterior at the refined mode;
+        # "flow" the flow's own samples carried to the refined mode (carry_samples), as a Gaussian
+        # of their moments about it (fusion then works in parameter space, as for ``fit``)
+        self.spread = spread
         self._build = None  # FlowDistributionBuilder, made on first use
 
     @torch.no_grad()
     def _flow_params(self, ev: Evidence, num_samples: int, seed: int) -> tuple[BodyParams, BodyParams]:
         from pipeline.estimation.training import camera_frame_params
 
-        f = evidence_features(ev)
+        f = evidence_features(ev, self.flow.config.mask_grid)
         g = torch.Generator().manual_seed(int(seed))
         ys = self.flow.sample(f, num_samples, g)[:, 0]
         y0 = self.flow.mode(f)
@@ -118,6 +155,16 @@ class LearnedEstimator:
             dist = self.refine_views.fit(evs, init=ml if init is None else init, support_hint=support_hint,
                                          num_samples=num_samples, seed=seed)
             dist.diagnostics["estimator"] = "learned+refined"
+            if self.spread == "flow":
+                # the narrowest view's flow (in root position: what the views pin down least)
+                best = (samples, ml)
+                for k, ev in enumerate(evs[1:], start=1):
+                    if not ev.detection.person_found:
+                        continue
+                    s_k, m_k = self._flow_params(ev, num_samples, seed + k)
+                    if _root_spread(s_k) < _root_spread(best[0]):
+                        best = (s_k, m_k)
+                return self._with_flow_spread(dist, *best)
             return dist
         if not det.person_found and init is not None and self.refine_views is not None:
             # nobody seen, but the caller knows where the person is (e.g. the LiDAR's legs): the
@@ -146,7 +193,21 @@ class LearnedEstimator:
         dist.diagnostics.update(estimator="learned+refined", person_found=True,
                                 flow_mode_transl=[float(v) for v in flow_t],
                                 transl_shift_m=[float(v) for v in (dist.ml.transl.float()[0] - flow_t)])
+        if self.spread == "flow":
+            samples, _ = self._flow_params(ev, num_samples, seed)
+            return self._with_flow_spread(dist, samples, ml)
         return dist
+
+    def _with_flow_spread(self, dist: PoseDistributionBase, samples: BodyParams, ml: BodyParams) -> PoseDistributionBase:
+        """The refinement's mode with the flow's spread: ``samples`` (about the flow's mode ``ml``)
+        carried to ``dist.ml``, as the Gaussian of their moments about it."""
+        from pipeline.estimation.distribution import moment_matched
+
+        carried = carry_samples(samples, ml, dist.ml)
+        diag = dict(dist.diagnostics, spread="flow", laplace_root_spread_m=_root_spread(dist.samples))
+        out = moment_matched(dist.with_samples(carried, dist.ml.to(torch.float32), diag))
+        out.diagnostics["estimator"] = str(dist.diagnostics.get("estimator", "learned")) + "+flow-spread"
+        return out
 
     def _flow_distribution(self, ev: Evidence, num_samples: int, seed: int, samples: BodyParams,
                            ml: BodyParams) -> PoseDistributionBase:

@@ -39,7 +39,10 @@ class TrainingConfig:
     """seed: weights and data; steps: optimiser steps; lr: peak learning rate (cosine decay to
     ``lr_final``, ``warmup`` steps of linear warm-up); keypoint_bodies: how many of a batch's
     bodies get the keypoint losses (each costs an Anny forward); keypoint_samples: flow draws per
-    such body; weights of the 2D and 3D keypoint losses; checkpoint_every: steps."""
+    such body that get them too (default 0: the mode only, as ProHMR's released configuration, whose
+    losses on the samples weigh 0; with 2 draws at weight 10 the first model's samples collapsed onto
+    the truth, ~50x too narrow: docs/estimator.md); weights of the 2D and 3D keypoint losses;
+    checkpoint_every: steps; flow: the architecture (default: with a 16 x 12 coarse person mask)."""
 
     seed: int = 0
     steps: int = 20000
@@ -49,22 +52,26 @@ class TrainingConfig:
     weight_decay: float = 1e-5
     grad_clip: float = 5.0
     keypoint_bodies: int = 32
-    keypoint_samples: int = 2
+    keypoint_samples: int = 0
     weight_2d: float = 10.0
     weight_3d: float = 10.0
     checkpoint_every: int = 200
-    flow: FlowConfig = FlowConfig()
+    flow: FlowConfig = FlowConfig(mask_grid=(16, 12))
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
 
-def batch_tensors(batch, codec: TargetCodec) -> dict[str, torch.Tensor]:
-    """A ``TrainingBatch`` as the tensors training needs: features (N, 71), targets y (N, 72), the
-    true keypoints (N, 17, 2), in-frame (N, 17), joints in the camera frame (N, 17, 3)."""
+def batch_tensors(batch, codec: TargetCodec, mask: bool = False) -> dict[str, torch.Tensor]:
+    """A ``TrainingBatch`` as the tensors training needs: features (N, 71), or (N, 71 + C) with
+    ``mask`` (the batch's coarse person mask, C cells), targets y (N, 72), the true keypoints
+    (N, 17, 2), in-frame (N, 17), joints in the camera frame (N, 17, 3)."""
     t = torch.from_numpy
+    if mask and batch.mask is None:
+        raise ValueError("batch_tensors: the flow sees a person mask but the batch has none "
+                         "(TrainingDataConfig.mask_grid is None)")
     feats = features(t(batch.keypoints), t(batch.detected), t(batch.confidence), t(batch.camera_height),
-                     t(batch.camera_pitch), t(batch.camera_roll))
+                     t(batch.camera_pitch), t(batch.camera_roll), t(batch.mask) if mask else None)
     targets = Targets(t(batch.pose).float(), t(batch.orient_cam_matrix).float(), t(batch.phenotype).float(),
                       t(batch.root_cam).float())
     return {"features": feats, "y": codec.encode(targets), "kp_true": t(batch.keypoints_true).float(),
@@ -158,7 +165,7 @@ class Trainer:
 
     def train_step(self, batch) -> dict:
         cfg = self.config
-        tb = batch_tensors(batch, self.codec)
+        tb = batch_tensors(batch, self.codec, mask=cfg.flow.mask_grid is not None)
         for g in self.opt.param_groups:
             g["lr"] = _lr(cfg, self.step)
         nll = -self.flow.log_prob(tb["y"], tb["features"]).mean() / tb["y"].shape[1]
@@ -239,7 +246,7 @@ def load_weights(path: str | pathlib.Path) -> ConditionalFlow:
 def smoke_metrics(flow: ConditionalFlow, codec: TargetCodec, batch, num_samples: int = 16, seed: int = 0) -> dict:
     """Quick held-out numbers on one batch: NLL per dim, and the mode's and the best-of-S root
     depth and pose errors (radians, mean over joints) — for the training log, not the suites."""
-    tb = batch_tensors(batch, codec)
+    tb = batch_tensors(batch, codec, mask=flow.config.mask_grid is not None)
     with torch.no_grad():
         nll = float(-flow.log_prob(tb["y"], tb["features"]).mean() / tb["y"].shape[1])
         mode = codec.decode(flow.mode(tb["features"]))

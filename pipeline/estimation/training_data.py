@@ -70,6 +70,7 @@ UPPER_BODY_JOINTS: tuple[str, ...] = tuple(
 # one independent generator per kind of choice: numpy.random.default_rng([seed, stream])
 _STREAM_SUPPORT, _STREAM_POSE, _STREAM_PHENOTYPE, _STREAM_VIEW = 1, 2, 3, 4
 _STREAM_ARM, _STREAM_BOX, _STREAM_BLANKET, _STREAM_DETECTOR = 5, 6, 7, 8
+_STREAM_MASK = 9
 _POOL_FORMAT = 1
 
 
@@ -191,6 +192,15 @@ class TrainingDataConfig:
     blanket_probability: a blanket over a person on a bed (``blanket_heightfield``), cover drawn from
                         ``blanket_cover``, size (across, along) uniform in the ranges (the suite's)
     detector:           the :class:`DetectorModel` (default: the simulated detector's)
+    mask_grid:          (cols, rows) of the coarse person mask (``pipeline.estimation.flow.mask_cells``:
+                        the mask read at cell centres), cast here as a segmenter would see it: the
+                        first surface along each cell-centre ray is the person (None: no mask). The
+                        segmenter's errors (``pipeline.sensing.segmentation.SimulatedSegmenter``) at
+                        this scale: the ray grid shifted per view by U(+-``mask_shift_px``) and each
+                        ray by N(0, ``mask_wobble_px``) (its contour growth and wobble), with
+                        probability ``mask_bleed_probability`` blanket cells next to the person taken
+                        for the person, and with ``mask_missing_probability`` no mask at all (the
+                        segmenter found nobody, or none ran)
     ray_backend:        "auto" (refit Embree scenes when the Embree library can be loaded, else
                         ``RayCaster``), "refit" or "raycaster" (one ``RayCaster`` per body; slow to build)
     """
@@ -231,6 +241,11 @@ class TrainingDataConfig:
     blanket_along_m: tuple[float, float] = (1.1, 1.6)
     blanket_resolution: int = 40
     detector: "DetectorModel | None" = None
+    mask_grid: tuple[int, int] | None = (16, 12)
+    mask_shift_px: float = 6.0
+    mask_wobble_px: float = 4.0
+    mask_bleed_probability: float = 0.3
+    mask_missing_probability: float = 0.05
     ray_backend: str = "auto"
 
     def __post_init__(self):
@@ -284,6 +299,8 @@ class TrainingBatch:
       distance (N,) [m], azimuth (N,) [rad] of the eye about the root; lift (N,) [m]
       blanket, arm, box (N,) bool  which occluders the view has
     seed, intrinsics (shared), timings (ms per stage for this batch).
+    mask (N, cols * rows) bool, or None: the coarse person mask as the segmenter would give it
+                               (``TrainingDataConfig.mask_grid``; conditioning).
     """
 
     pose: np.ndarray
@@ -320,6 +337,7 @@ class TrainingBatch:
     pose_keys: tuple[str, ...]
     look_at_names: tuple[str, ...]
     timings: dict = dataclasses.field(default_factory=dict)
+    mask: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.pose.shape[0])
@@ -629,6 +647,54 @@ def visibility_flags(world_from_camera: np.ndarray, intrinsics: Intrinsics, poin
     verts = np.asarray(body_vertices, np.float64)
     caster = _Casters(backend).caster("visibility_flags", [(verts, body_faces), *static_meshes])
     return _flags_from_hits(caster, wfc, intrinsics, pts, _under_skin(pts, verts), boxes, margin_m)
+
+
+def coarse_masks(caster, world_from_camera: np.ndarray, intr: Intrinsics, boxes: Sequence[Sequence[OrientedBox]] | None,
+                 grid: tuple[int, int], rng: np.random.Generator, shift_px: float = 0.0, wobble_px: float = 0.0,
+                 bleed_mesh: int | None = None, bleed_probability: float = 0.0,
+                 missing_probability: float = 0.0) -> np.ndarray:
+    """(V, rows * cols) bool coarse person masks of V views: the first surface on the ray through
+    each cell centre (``pipeline.estimation.flow.mask_cell_centres``, shifted per view by
+    U(+-shift_px) and per ray by N(0, wobble_px)) is the person (mesh 0), not a box of ``boxes[v]``
+    nor another mesh. With ``bleed_probability`` per view, cells whose first surface is mesh
+    ``bleed_mesh`` (the blanket) and that touch a person cell (8-neighbourhood) count as person;
+    with ``missing_probability`` a view's mask is empty. All draws come first, in a fixed order."""
+    from pipeline.estimation.flow import mask_cell_centres
+
+    wfc = np.asarray(world_from_camera, np.float64).reshape(-1, 4, 4)
+    V = len(wfc)
+    cols, rows = int(grid[0]), int(grid[1])
+    cen = mask_cell_centres(intr.width, intr.height, (cols, rows))
+    C = len(cen)
+    shift = rng.uniform(-shift_px, shift_px, (V, 1, 2))
+    wobble = rng.standard_normal((V, C, 2)) * wobble_px
+    bleed = rng.random(V) < bleed_probability
+    missing = rng.random(V) < missing_probability
+    uv = cen[None] + shift + wobble
+    ray_cam = np.concatenate([(uv[..., :1] - intr.cx) / intr.fx, (uv[..., 1:] - intr.cy) / intr.fy, np.ones((V, C, 1))], -1)
+    d = np.einsum("vij,vpj->vpi", wfc[:, :3, :3], ray_cam)
+    eyes = wfc[:, :3, 3]
+    hits = caster.cast(np.repeat(eyes, C, axis=0), d.reshape(-1, 3))
+    t = np.asarray(hits.t, np.float64).reshape(V, C)
+    mesh = np.asarray(hits.mesh).reshape(V, C)
+    if boxes is not None and any(len(b) for b in boxes):
+        owner = np.array([i for i, bs in enumerate(boxes) for _ in bs])
+        flat = [b for bs in boxes for b in bs]
+        tb = ray_box_hits(eyes[owner], d[owner], np.stack([b.center for b in flat]), np.stack([b.axes for b in flat]),
+                          np.stack([b.half for b in flat]))
+        t_box = np.full((V, C), np.inf)
+        np.minimum.at(t_box, owner, tb)
+        mesh = np.where(np.isfinite(t) & (t <= t_box), mesh, -1)
+    person = np.isfinite(t) & (mesh == 0)
+    if bleed_mesh is not None and bleed.any():
+        from scipy import ndimage
+
+        grid_p = person.reshape(V, rows, cols)
+        near = ndimage.binary_dilation(grid_p, structure=np.ones((1, 3, 3), bool))
+        other = (np.isfinite(t) & (mesh == bleed_mesh)).reshape(V, rows, cols)
+        person = person | (bleed[:, None] & (near & other).reshape(V, C))
+    person[missing] = False
+    return person
 
 
 # ============================================================================== phenotype pool
@@ -1055,6 +1121,7 @@ class TrainingDataGenerator:
         rng_a = np.random.default_rng([seed, _STREAM_ARM])
         rng_b = np.random.default_rng([seed, _STREAM_BOX])
         rng_bl = np.random.default_rng([seed, _STREAM_BLANKET])
+        rng_m = np.random.default_rng([seed, _STREAM_MASK])
         intr = self.intrinsics
         per_body = []
         for bi, body in enumerate(bodies):
@@ -1084,7 +1151,13 @@ class TrainingDataGenerator:
             with timer("casts"):
                 flags = _flags_from_hits(caster, views["wfc"], intr, body.keypoints, body.under_skin, boxes,
                                          JOINT_OCCLUSION_MARGIN_M)
-            per_body.append((bi, body, views, flags, arm, box, blanket is not None))
+            mask = None
+            if cfg.mask_grid is not None:
+                with timer("mask casts"):
+                    mask = coarse_masks(caster, views["wfc"], intr, boxes, cfg.mask_grid, rng_m, cfg.mask_shift_px,
+                                        cfg.mask_wobble_px, len(meshes) - 1 if blanket is not None else None,
+                                        cfg.mask_bleed_probability, cfg.mask_missing_probability)
+            per_body.append((bi, body, views, flags, arm, box, blanket is not None, mask))
         with timer("detector model"):
             uv_true = np.concatenate([p[3].uv for p in per_body])
             vis = np.concatenate([p[3].visible for p in per_body])
@@ -1109,7 +1182,7 @@ class TrainingDataGenerator:
             "support", "pose_key", "look", "dist", "az", "lift", "blanket", "arm", "box", "uv", "in_frame", "visible",
             "depth")}
         key_index = {k: i for i, k in enumerate(self.pose_keys)}
-        for bi, body, views, flags, arm, box, blanket in per_body:
+        for bi, body, views, flags, arm, box, blanket, _mask in per_body:
             wfc = views["wfc"]
             n = len(wfc)
             Rwc = wfc[:, :3, :3]
@@ -1159,4 +1232,5 @@ class TrainingDataGenerator:
             lift=a["lift"].astype(f32), blanket=a["blanket"].astype(bool), arm=a["arm"].astype(bool),
             box=a["box"].astype(bool), seed=seed, intrinsics=intr, pose_keys=self.pose_keys,
             look_at_names=tuple(self.config.look_at),
+            mask=None if self.config.mask_grid is None else np.concatenate([p[7] for p in per_body]).astype(bool),
         )

@@ -133,16 +133,36 @@ def _fit_estimator(model, support: str):
     return CameraEstimator(model, prior=default_pose_prior(SUPPORT_GROUP[support]))
 
 
-def _learned_estimator(model, support: str):
+def _learned_estimator(model, support: str, weights=None, spread: str | None = None, refine_single_view: bool = True):
     from pipeline.estimation.estimator import CameraEstimator
-    from pipeline.estimation.learned import LearnedEstimator
+    from pipeline.estimation.learned import DEFAULT_SPREAD, DEFAULT_WEIGHTS, LearnedEstimator
     from pipeline.estimation.prior import default_pose_prior
     from pipeline.scene.resolve import SUPPORT_GROUP
 
     try:
-        return LearnedEstimator(model, refine_views=CameraEstimator(model, prior=default_pose_prior(SUPPORT_GROUP[support])))
+        return LearnedEstimator(model, weights=DEFAULT_WEIGHTS if weights is None else weights,
+                                refine_views=CameraEstimator(model, prior=default_pose_prior(SUPPORT_GROUP[support])),
+                                refine_single_view=refine_single_view, spread=spread or DEFAULT_SPREAD)
     except FileNotFoundError as e:
         raise RegistryError(str(e)) from None
+
+
+def _learned_v1(model, support: str):
+    from pipeline.estimation.learned import V1_WEIGHTS
+
+    return _learned_estimator(model, support, weights=V1_WEIGHTS, spread="laplace")
+
+
+def _learned_laplace(model, support: str):
+    return _learned_estimator(model, support, spread="laplace")
+
+
+def _learned_flow_spread(model, support: str):
+    return _learned_estimator(model, support, spread="flow")
+
+
+def _learned_flow(model, support: str):
+    return _learned_estimator(model, support, refine_single_view=False)
 
 
 DETECTORS = Registry("detector", "hmr_studio.detectors")
@@ -173,4 +193,17 @@ ESTIMATORS.register("fit", _fit_estimator, shared=True,
                     description="Anny fitted to keypoints and silhouette, Laplace posterior")
 ESTIMATORS.register("learned", _learned_estimator, shared=True,
                     description="conditional normalising flow trained on the studio's data (needs its weights)",
+                    unavailable=_learned_unavailable)
+ESTIMATORS.register("learned-laplace", _learned_laplace, shared=True,
+                    description="the learned flow's mode refined by fit, the refinement's Laplace posterior",
+                    unavailable=_learned_unavailable)
+ESTIMATORS.register("learned-flow-spread", _learned_flow_spread, shared=True,
+                    description="the learned flow's mode refined by fit, the flow's samples carried to it",
+                    unavailable=_learned_unavailable)
+ESTIMATORS.register("learned-flow", _learned_flow, shared=True,
+                    description="the learned flow's own distribution for one view (no refinement)",
+                    unavailable=_learned_unavailable)
+ESTIMATORS.register("learned-v1", _learned_v1, shared=True,
+                    description="the first learned flow (keypoints only, 3,000 steps), refined, Laplace posterior: "
+                                "the default of sessions 5-6, for comparisons",
                     unavailable=_learned_unavailable)

@@ -78,3 +78,24 @@ def test_same_seed_same_weights_and_resume_is_exact(tmp_path, body_model, genera
     flow = load_weights(tmp_path / "a" / "weights.pt")
     f = torch.randn(2, FEATURE_DIM)
     assert torch.allclose(flow.mode(f), a.flow.eval().mode(f), atol=1e-2)  # weights stored as float16
+
+
+def test_the_mask_features():
+    from pipeline.estimation.flow import features, mask_cell_centres, mask_cells
+
+    c = mask_cell_centres(640, 480, (16, 12))
+    assert c.shape == (192, 2) and c[0].tolist() == [19.5, 19.5] and c[-1].tolist() == [619.5, 459.5]
+    m = np.zeros((480, 640), bool)
+    m[:, :320] = True  # the left half
+    cells = mask_cells(m, (16, 12)).reshape(12, 16)
+    assert cells[:, :8].all() and not cells[:, 8:].any()
+    assert not mask_cells(None, (16, 12)).any()
+    B = 3
+    f = features(torch.zeros(B, 17, 2), torch.zeros(B, 17, dtype=torch.bool), torch.zeros(B, 17), torch.ones(B),
+                 torch.zeros(B), torch.zeros(B), torch.ones(B, 192))
+    cfg = FlowConfig(transforms=2, hidden=(32,), context=16, context_hidden=32, mask_grid=[16, 12])
+    assert cfg.mask_grid == (16, 12) and cfg.feature_dim == f.shape[1] == FEATURE_DIM + 192
+    flow = ConditionalFlow(cfg)
+    assert flow.log_prob(torch.zeros(B, TARGET_DIM), f).shape == (B,)
+    with pytest.raises(ValueError, match="mask_grid"):
+        FlowConfig(mask_grid=(0, 12))

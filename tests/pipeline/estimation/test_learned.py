@@ -42,3 +42,42 @@ def test_single_view_refinement_improves_the_mode_and_moves_the_samples(body_mod
     shift = np.array(refined.diagnostics["transl_shift_m"])
     np.testing.assert_allclose(refined.ml.transl[0].numpy() - flow_only.ml.transl[0].numpy(), shift, atol=1e-5)
     assert refined.precision.shape == (69, 69)
+
+
+def test_carry_samples_keeps_the_spread_about_the_mode():
+    from pipeline.body.model import BodyParams
+    from pipeline.estimation.learned import carry_samples
+    from pipeline.rotations import axis_angle_to_matrix
+
+    g = torch.Generator().manual_seed(0)
+    S = 8
+    frm = BodyParams(torch.zeros(1, 19, 3), torch.tensor([[0.0, 0.0, 0.3]]), torch.tensor([[1.0, 2.0, 0.9]]),
+                     torch.full((1, 6), 0.5))
+    to = BodyParams(torch.full((1, 19, 3), 0.05), torch.tensor([[0.0, 0.0, 1.1]]), torch.tensor([[1.2, 1.7, 0.95]]),
+                    torch.full((1, 6), 0.55))
+    smp = BodyParams(0.02 * torch.randn(S, 19, 3, generator=g), torch.tensor([[0.0, 0.0, 0.3]]) + 0.1 * torch.randn(S, 3, generator=g),
+                     frm.transl + 0.05 * torch.randn(S, 3, generator=g), (0.5 + 0.05 * torch.randn(S, 6, generator=g)).clamp(0, 1))
+    out = carry_samples(smp, frm, to)
+    # the mode itself lands on the target; translations keep their offsets
+    m = carry_samples(frm, frm, to)
+    assert torch.allclose(axis_angle_to_matrix(m.global_orient), axis_angle_to_matrix(to.global_orient), atol=1e-5)
+    assert torch.allclose(m.transl, to.transl, atol=1e-6) and torch.allclose(m.phenotype, to.phenotype, atol=1e-6)
+    assert torch.allclose(out.transl - to.transl, smp.transl - frm.transl, atol=1e-6)
+    # relative rotations about the mode are kept: R_s R_frm^T = R_s' R_to^T
+    rel = lambda p, mode: axis_angle_to_matrix(p.global_orient) @ axis_angle_to_matrix(mode.global_orient).transpose(1, 2)
+    assert torch.allclose(rel(smp, frm), rel(out, to), atol=1e-5)
+
+
+def test_flow_spread_returns_the_refined_mode_with_the_flows_samples(body_model, views):
+    evs, _ = views
+    kw = dict(support_hint="floor", num_samples=16, seed=0)
+    lap = LearnedEstimator(body_model, refine_views=_refiner(body_model)).fit(evs[0], **kw)
+    fs = LearnedEstimator(body_model, refine_views=_refiner(body_model), spread="flow").fit(evs[0], **kw)
+    assert fs.diagnostics["estimator"] == "learned+refined+flow-spread"
+    for a, b in zip(lap.ml.tensors(), fs.ml.tensors()):
+        assert torch.allclose(a.float(), b.float(), atol=1e-6)  # the same refined mode
+    assert fs.num_samples == 16 and not torch.allclose(fs.samples.transl, lap.samples.transl)
+    two = LearnedEstimator(body_model, refine_views=_refiner(body_model), spread="flow").fit(evs[:2], **kw)
+    assert two.diagnostics["estimator"] == "learned+refined+flow-spread" and two.num_samples == 16
+    with pytest.raises(ValueError, match="spread"):
+        LearnedEstimator(body_model, spread="wide")

@@ -280,3 +280,44 @@ def test_phenotype_pool_is_cached(tmp_path, monkeypatch, body_model):
     assert a.shape == (3, 6) and len(files) == 1
     np.testing.assert_array_equal(np.load(files[0]), a)
     np.testing.assert_array_equal(td.phenotype_pool(src), a)
+
+
+def test_coarse_mask_is_the_instance_pass_at_cell_centres(standing):
+    """Without the segmenter's errors the coarse mask is the person's pixels of the ground-truth
+    instance pass read at the cell centres; with them it is that mask with its contour moved."""
+    from pipeline.estimation.flow import mask_cells
+
+    r = standing
+    intr = r.cameras["front"].intrinsics
+    wfc = np.stack([r.cameras[v].world_from_camera for v in ("front", "front_left")])
+    caster = RayCaster([(m.vertices, m.faces) for m in r.meshes])
+    exact = td.coarse_masks(caster, wfc, intr, None, (16, 12), np.random.default_rng(0))
+    noisy = td.coarse_masks(caster, wfc, intr, None, (16, 12), np.random.default_rng(0), shift_px=6.0, wobble_px=4.0)
+    for v, T in enumerate(wfc):
+        origin, dirs = Camera(intr, T).pixel_rays()
+        person = (caster.cast(origin, dirs).mesh == r.human_index).reshape(intr.height, intr.width)
+        ref = mask_cells(person, (16, 12)).astype(bool)
+        assert ref.sum() >= 20
+        assert (exact[v] == ref).mean() >= 0.98
+        assert 0.85 <= (noisy[v] == ref).mean() < 1.0 or (noisy[v] == ref).all()
+    missing = td.coarse_masks(caster, wfc, intr, None, (16, 12), np.random.default_rng(0), missing_probability=1.0)
+    assert not missing.any()
+
+
+def test_generated_masks_follow_the_visible_keypoints(body_model):
+    from pipeline.estimation.flow import mask_cell_centres
+
+    b = td.TrainingDataGenerator(small(mask_missing_probability=0.0), body_model).generate(5)
+    assert b.mask.shape == (len(b), 192) and b.mask.dtype == bool
+    seen = b.visible.sum(1) >= 3
+    assert (b.mask[seen].sum(1) > 0).mean() >= 0.9
+    # a visible keypoint lies within a cell of a person cell
+    cen = mask_cell_centres(b.intrinsics.width, b.intrinsics.height, (16, 12))
+    uv = b.uv_pixels(b.keypoints_true)
+    near = []
+    for i, k in zip(*np.nonzero(b.visible)):
+        cells = cen[b.mask[i]]
+        if len(cells):
+            near.append(np.abs(cells - uv[i, k]).max(1).min() <= 45.0)
+    assert np.mean(near) >= 0.9
+    assert td.TrainingDataGenerator(small(mask_grid=None), body_model).generate(5).mask is None
