@@ -7,7 +7,10 @@ suites' supports 4 : 3 : 3, their distances, occluders and the simulated detecto
 per body. Each view's ``Evidence`` is what a robot has: a ``Detection2D`` from the batch's
 simulated detections and the ``Camera`` (intrinsics, and a ``world_from_camera`` with the view's
 height, pitch and roll from the kinematics; its yaw and floor position are arbitrary, so the
-world frame is the camera's own, rotated to be level). No mask, no ground truth. The estimator is
+world frame is the camera's own, rotated to be level). No mask (with ``--mask``: the batch's coarse
+person mask, as the training data give it — the segmenter's errors at 16 x 12 cells — drawn as an
+image of 40 x 40 px blocks, which a flow with a mask input reads back exactly; a silhouette fit then
+sees blocks: use it for ``learned-flow``), no ground truth. The estimator is
 the registry's (``pipeline.loop.registry.ESTIMATORS``, ``make_estimator`` with the view's support,
 as the suites do), ``fit(evidence, support_hint="floor" on the floor, num_samples=S, seed=i)``.
 The truth's body is rebuilt from the batch's targets (pose, camera_from_body, root, phenotype).
@@ -47,7 +50,16 @@ def level_camera(height: float, pitch: float, roll: float) -> np.ndarray:
     return T
 
 
-def draw_views(num: int, seed: int, model):
+def blocky_mask(cells: np.ndarray, width: int, height: int, grid=(16, 12)) -> np.ndarray:
+    """(H, W) bool image of a coarse mask's cells (row-major cols x rows) as blocks."""
+    cols, rows = grid
+    g = np.asarray(cells, bool).reshape(rows, cols)
+    v = np.minimum((np.arange(height) * rows) // height, rows - 1)
+    u = np.minimum((np.arange(width) * cols) // width, cols - 1)
+    return g[v[:, None], u[None, :]]
+
+
+def draw_views(num: int, seed: int, model, mask: bool = False):
     """``num`` held-out views (one per body): a list of dicts with the evidence, the support and the
     truth (joints (17, 3), vertices (V, 3), world frame), drawn from batches of ``seed``, seed + 1, ..."""
     import torch
@@ -79,7 +91,8 @@ def draw_views(num: int, seed: int, model):
             found = bool((conf > 0).any())
             det = Detection2D("simulated", b.uv_pixels(b.keypoints[i]), conf, found, "ok" if found else "no person found",
                               (W, H))
-            ev = Evidence(det, Camera(b.intrinsics, T))
+            sil = blocky_mask(b.mask[i], W, H) if mask and b.mask is not None else None
+            ev = Evidence(det, Camera(b.intrinsics, T), silhouette=sil)
             R_wc = torch.as_tensor(T[:3, :3])
             R = R_wc @ torch.as_tensor(b.orient_cam_matrix[i], dtype=torch.float64)
             t = R_wc @ torch.as_tensor(b.root_cam[i], dtype=torch.float64) + torch.as_tensor(T[:3, 3])
@@ -137,6 +150,7 @@ def main(argv=None) -> int:
     ap.add_argument("--cases", type=int, default=30, help="held-out views (one per body)")
     ap.add_argument("--seed", type=int, default=0, help="first batch seed")
     ap.add_argument("--num-samples", type=int, default=64, help="samples S per estimate")
+    ap.add_argument("--mask", action="store_true", help="give the views the batches' coarse person masks (as blocks)")
     ap.add_argument("--json", type=pathlib.Path, default=None, help="also write the numbers to this NEW file")
     args = ap.parse_args(argv)
     if args.cases < 3:
@@ -159,7 +173,7 @@ def main(argv=None) -> int:
     torch.set_num_threads(1)
     model = BodyModel()
     t0 = time.perf_counter()
-    views = draw_views(args.cases, args.seed, model)
+    views = draw_views(args.cases, args.seed, model, mask=args.mask)
     sup = {s: sum(v["support"] == s for v in views) for s in ("floor", "chair", "bed")}
     print(f"{len(views)} held-out views (seed {args.seed}) in {time.perf_counter() - t0:.1f} s: {sup}; "
           f"mean truncation {np.mean([v['truncation'] for v in views]):.2f}, "

@@ -55,6 +55,7 @@ class RunConfig:
     am_rule: str = "information"
     compare_rules: tuple[str, ...] = ()  # occlusion: further AM rules on the same camera posterior
     cases: int | None = None  # occlusion: the suite's size (default FULL_SIZES; case i is the same in any size)
+    estimator_model: str | None = None  # the estimator's trained weights (file@sha256 prefix), where it has any
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -319,7 +320,7 @@ RUN_FILE = "run.json"
 
 
 # settings added after runs were committed, and the value those runs had
-_ADDED_LATER = {"estimator": "fit", "am_rule": "argmax", "compare_rules": [], "cases": None}
+_ADDED_LATER = {"estimator": "fit", "am_rule": "argmax", "compare_rules": [], "cases": None, "estimator_model": None}
 # settings that only select cases (case i is the same whatever they are): a run may grow or shrink
 _SELECTS_CASES = ("limit", "cases")
 
@@ -601,8 +602,10 @@ def main_evaluate(args) -> int:
         if compare and args.suite not in IMAGE_SUITES:
             raise RunError(f"--compare-rules: only the occlusion suites compare rules on the same posterior; run "
                            f"the episode suites once per --am-rule (got {args.compare_rules!r} for {args.suite!r})")
+        from pipeline.loop.registry import estimator_model_id
+
         cfg = RunConfig(args.suite, args.quick, dets, args.seed, args.num_samples, args.touches, args.all_starts,
-                        args.limit, args.estimator, am_rule, compare, cases)
+                        args.limit, args.estimator, am_rule, compare, cases, estimator_model_id(args.estimator))
         check_out_dir(args.out, cfg)
     except (RunError, OutputDirError) as e:
         print(f"hmr-studio: error: {e}", file=sys.stderr)

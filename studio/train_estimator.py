@@ -129,6 +129,7 @@ def default_data_config(mask_grid: tuple[int, int] | None = (16, 12)):
 
 
 _WORKER_GEN = None
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 def _worker_init(data_cfg) -> None:
@@ -153,10 +154,16 @@ class PrefetchedBatches:
         import concurrent.futures
         import multiprocessing
 
+        import os
+
         self.seed = int(seed)
         self.workers = int(workers)
-        self.pool = concurrent.futures.ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
-                                                           initializer=_worker_init, initargs=(data_cfg,))
+        # one thread per worker: numpy's BLAS reads these when a spawned process loads it (this
+        # process's libraries are loaded already); restored by close()
+        self._saved_env = {k: os.environ.get(k) for k in _THREAD_VARS}
+        os.environ.update({k: "1" for k in _THREAD_VARS})
+        self.pool = concurrent.futures.ProcessPoolExecutor(
+            self.workers, mp_context=multiprocessing.get_context("spawn"), initializer=_worker_init, initargs=(data_cfg,))
         self.pending: dict = {}
 
     def _submit(self, step: int) -> None:
@@ -172,7 +179,14 @@ class PrefetchedBatches:
         return self.pending.pop(step).result()
 
     def close(self) -> None:
+        import os
+
         self.pool.shutdown(wait=False, cancel_futures=True)
+        for k, v in self._saved_env.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def _seed(seed: int, step: int) -> int:

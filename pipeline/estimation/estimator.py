@@ -406,8 +406,8 @@ class CameraEstimator:
         """(Hyp, 69) initial parameter vectors."""
         from pipeline.estimation.distribution import params_to_vector
 
-        if init is not None:
-            return params_to_vector(init.to(_DT)).detach()[:1]
+        if init is not None:  # every row is a start (stage 1 places each, the best one goes on)
+            return params_to_vector(init.to(_DT)).detach()
         pose = self.prior.mean_pose.to(_DT)
         phen = self.phenotype_prior.mean.to(_DT)
         local = BodyParams(pose[None], torch.zeros(1, 3, dtype=_DT), torch.zeros(1, 3, dtype=_DT), phen[None])
@@ -428,8 +428,9 @@ class CameraEstimator:
             person, each with its own camera, detection, silhouette and occluders): every view's
             keypoint, silhouette and coverage terms are summed (and all enter the Gauss-Newton
             Hessian); the priors and the floor term count once. One view = exactly the one-Evidence fit.
-        init: start from these parameters (batch 1) instead of the prior mean in front of the camera
-            (the camera of the first evidence in which a person was found).
+        init: start from these parameters instead of the prior mean in front of the camera (the
+            camera of the first evidence in which a person was found); a batch of B > 1 is B starts:
+            each is placed (stage 1) and the one with the lowest loss is refined.
         support_hint: None, or "floor" (a standing person's feet are on the plane z = 0).
         num_samples, seed: of the returned samples (default: the config's).
         """

@@ -32,8 +32,8 @@ from pipeline.paths import ASSETS_DIR
 from pipeline.rotations import axis_angle_to_matrix, matrix_to_axis_angle_stable
 from pipeline.sensing.detections import Evidence
 
-V1_WEIGHTS = ASSETS_DIR / "estimators" / "learned-simulated.pt"  # the first model (keypoints only)
-DEFAULT_WEIGHTS = V1_WEIGHTS
+DEFAULT_WEIGHTS = ASSETS_DIR / "estimators" / "learned-simulated.pt"  # the first model (keypoints only)
+MASK_WEIGHTS = ASSETS_DIR / "estimators" / "learned-simulated-mask.pt"  # the second: with the coarse person mask
 SPREADS = ("laplace", "flow")
 DEFAULT_SPREAD = "laplace"
 
@@ -112,7 +112,7 @@ class LearnedEstimator:
     name = "learned"
 
     def __init__(self, model: BodyModel, weights: str | pathlib.Path = DEFAULT_WEIGHTS, refine_views=None,
-                 refine_single_view: bool = True, spread: str = "laplace"):
+                 refine_single_view: bool = True, spread: str = "laplace", starts: int = 1):
         from pipeline.estimation.training import load_weights
 
         path = pathlib.Path(weights)
@@ -131,6 +131,10 @@ class LearnedEstimator:
         # "flow" the flow's own samples carried to the refined mode (carry_samples), as a Gaussian
         # of their moments about it (fusion then works in parameter space, as for ``fit``)
         self.spread = spread
+        if int(starts) < 1:
+            raise ValueError(f"LearnedEstimator: starts must be >= 1, got {starts!r}")
+        # refinement starts: the flow's mode and the (starts - 1) of its samples it finds likeliest
+        self.starts = int(starts)
         self._build = None  # FlowDistributionBuilder, made on first use
 
     @torch.no_grad()
@@ -146,13 +150,25 @@ class LearnedEstimator:
         ml = to_world(camera_frame_params(self.codec.decode(y0)), T)
         return samples, ml
 
+    @torch.no_grad()
+    def _start(self, ev: Evidence, samples: BodyParams, ml: BodyParams, num_samples: int, seed: int) -> BodyParams:
+        """The refinement's start(s): the flow's mode, then the ``starts - 1`` of ``samples`` (the
+        flow's draws for ``ev`` with ``seed``) that the flow finds likeliest."""
+        if self.starts == 1:
+            return ml
+        f = evidence_features(ev, self.flow.config.mask_grid)
+        ys = self.flow.sample(f, num_samples, torch.Generator().manual_seed(int(seed)))[:, 0]
+        order = torch.argsort(self.flow.log_prob(ys, f.expand(len(ys), -1)), descending=True)[: self.starts - 1]
+        return BodyParams(*(torch.cat([a.float(), b[order].float()]) for a, b in zip(ml.tensors(), samples.tensors())))
+
     def fit(self, evidence: Evidence | Sequence[Evidence], *, init: BodyParams | None = None,
             support_hint: str | None = None, num_samples: int = 64, seed: int = 0) -> PoseDistributionBase:
         evs = [evidence] if isinstance(evidence, Evidence) else list(evidence)
         samples, ml = self._flow_params(evs[0], num_samples, seed)  # the float32 codec path's
         det = evs[0].detection
         if self.refine_views is not None and len(evs) > 1:
-            dist = self.refine_views.fit(evs, init=ml if init is None else init, support_hint=support_hint,
+            start = self._start(evs[0], samples, ml, num_samples, seed) if init is None else init
+            dist = self.refine_views.fit(evs, init=start, support_hint=support_hint,
                                          num_samples=num_samples, seed=seed)
             dist.diagnostics["estimator"] = "learned+refined"
             if self.spread == "flow":
@@ -174,11 +190,11 @@ class LearnedEstimator:
             dist.diagnostics.update(estimator="learned+placed", person_found=False)
             return dist
         if self.refine_views is not None and self.refine_single_view and det.person_found:
-            return self._refine_single_view(evs[0], ml, init, support_hint, num_samples, seed)
+            return self._refine_single_view(evs[0], ml, init, support_hint, num_samples, seed, samples)
         return self._flow_distribution(evs[0], num_samples, seed, samples, ml)
 
     def _refine_single_view(self, ev: Evidence, ml: BodyParams, init, support_hint, num_samples: int,
-                            seed: int) -> PoseDistributionBase:
+                            seed: int, samples: BodyParams) -> PoseDistributionBase:
         """The flow's mode refined by the camera estimator's fit against this view's keypoints and
         mask (and the support: the floor under a standing person's feet), one start instead of the
         fit's fixed yaw guesses; returns the fit's Laplace posterior at the refined mode.
@@ -187,14 +203,13 @@ class LearnedEstimator:
         of root spread where its root error is tens of cm; its training's keypoint losses on the
         samples collapse their spread, docs/estimator.md); the Laplace posterior at the refined
         mode is the better calibrated of the two (measured: benchmarks/calibration.py)."""
-        start = ml if init is None else init
+        start = self._start(ev, samples, ml, num_samples, seed) if init is None else init
         dist = self.refine_views.fit(ev, init=start, support_hint=support_hint, num_samples=num_samples, seed=seed)
         flow_t = ml.transl.float()[0]
         dist.diagnostics.update(estimator="learned+refined", person_found=True,
                                 flow_mode_transl=[float(v) for v in flow_t],
                                 transl_shift_m=[float(v) for v in (dist.ml.transl.float()[0] - flow_t)])
         if self.spread == "flow":
-            samples, _ = self._flow_params(ev, num_samples, seed)
             return self._with_flow_spread(dist, samples, ml)
         return dist
 

@@ -133,7 +133,8 @@ def _fit_estimator(model, support: str):
     return CameraEstimator(model, prior=default_pose_prior(SUPPORT_GROUP[support]))
 
 
-def _learned_estimator(model, support: str, weights=None, spread: str | None = None, refine_single_view: bool = True):
+def _learned_estimator(model, support: str, weights=None, spread: str | None = None, refine_single_view: bool = True,
+                       starts: int = 1):
     from pipeline.estimation.estimator import CameraEstimator
     from pipeline.estimation.learned import DEFAULT_SPREAD, DEFAULT_WEIGHTS, LearnedEstimator
     from pipeline.estimation.prior import default_pose_prior
@@ -142,27 +143,44 @@ def _learned_estimator(model, support: str, weights=None, spread: str | None = N
     try:
         return LearnedEstimator(model, weights=DEFAULT_WEIGHTS if weights is None else weights,
                                 refine_views=CameraEstimator(model, prior=default_pose_prior(SUPPORT_GROUP[support])),
-                                refine_single_view=refine_single_view, spread=spread or DEFAULT_SPREAD)
+                                refine_single_view=refine_single_view, spread=spread or DEFAULT_SPREAD, starts=starts)
     except FileNotFoundError as e:
         raise RegistryError(str(e)) from None
 
 
-def _learned_v1(model, support: str):
-    from pipeline.estimation.learned import V1_WEIGHTS
+def _learned_mask(model, support: str, **kw):
+    from pipeline.estimation.learned import MASK_WEIGHTS
 
-    return _learned_estimator(model, support, weights=V1_WEIGHTS, spread="laplace")
-
-
-def _learned_laplace(model, support: str):
-    return _learned_estimator(model, support, spread="laplace")
+    return _learned_estimator(model, support, weights=MASK_WEIGHTS, **kw)
 
 
-def _learned_flow_spread(model, support: str):
-    return _learned_estimator(model, support, spread="flow")
+def _learned_mask_spread(model, support: str):
+    return _learned_mask(model, support, spread="flow", starts=4)
 
 
-def _learned_flow(model, support: str):
-    return _learned_estimator(model, support, refine_single_view=False)
+def _learned_mask_laplace(model, support: str):
+    return _learned_mask(model, support, spread="laplace")
+
+
+def _learned_mask_flow(model, support: str):
+    return _learned_mask(model, support, refine_single_view=False)
+
+
+def estimator_model_id(name: str) -> str | None:
+    """'FILE@SHA256[:12]' of the trained weights a built-in learned estimator ``name`` loads (what a
+    run folder records: a run made with other weights under the same name is another run); None for
+    an estimator without weights, a plug-in, or weights that are not there."""
+    import hashlib
+
+    from pipeline.estimation import learned
+
+    path = {"learned": learned.DEFAULT_WEIGHTS}.get(name, learned.MASK_WEIGHTS if name in LEARNED_MASK else None)
+    if path is None or not path.is_file():
+        return None
+    return f"{path.name}@{hashlib.sha256(path.read_bytes()).hexdigest()[:12]}"
+
+
+LEARNED_MASK = ("learned-mask", "learned-mask-laplace", "learned-mask-flow")
 
 
 DETECTORS = Registry("detector", "hmr_studio.detectors")
@@ -185,6 +203,14 @@ def _learned_unavailable() -> str | None:
     return None
 
 
+def _mask_unavailable() -> str | None:
+    from pipeline.estimation.learned import MASK_WEIGHTS
+
+    if not MASK_WEIGHTS.is_file():
+        return f"no trained weights at {MASK_WEIGHTS}; train them with `hmr-studio train-estimator --out DIR`"
+    return None
+
+
 DETECTORS.register("blazepose", _blazepose_detector, shared=True,
                    description="mediapipe's pretrained BlazePose (optional extra)", unavailable=_blazepose_unavailable)
 
@@ -194,16 +220,13 @@ ESTIMATORS.register("fit", _fit_estimator, shared=True,
 ESTIMATORS.register("learned", _learned_estimator, shared=True,
                     description="conditional normalising flow trained on the studio's data (needs its weights)",
                     unavailable=_learned_unavailable)
-ESTIMATORS.register("learned-laplace", _learned_laplace, shared=True,
-                    description="the learned flow's mode refined by fit, the refinement's Laplace posterior",
-                    unavailable=_learned_unavailable)
-ESTIMATORS.register("learned-flow-spread", _learned_flow_spread, shared=True,
-                    description="the learned flow's mode refined by fit, the flow's samples carried to it",
-                    unavailable=_learned_unavailable)
-ESTIMATORS.register("learned-flow", _learned_flow, shared=True,
-                    description="the learned flow's own distribution for one view (no refinement)",
-                    unavailable=_learned_unavailable)
-ESTIMATORS.register("learned-v1", _learned_v1, shared=True,
-                    description="the first learned flow (keypoints only, 3,000 steps), refined, Laplace posterior: "
-                                "the default of sessions 5-6, for comparisons",
-                    unavailable=_learned_unavailable)
+ESTIMATORS.register("learned-mask", _learned_mask_spread, shared=True,
+                    description="the second flow (with the coarse person mask): its mode and 3 likeliest samples "
+                                "refined by fit, the flow's samples carried to the refined mode",
+                    unavailable=_mask_unavailable)
+ESTIMATORS.register("learned-mask-laplace", _learned_mask_laplace, shared=True,
+                    description="the second flow's mode refined by fit, the refinement's Laplace posterior",
+                    unavailable=_mask_unavailable)
+ESTIMATORS.register("learned-mask-flow", _learned_mask_flow, shared=True,
+                    description="the second flow's own distribution for one view (no refinement)",
+                    unavailable=_mask_unavailable)

@@ -442,3 +442,20 @@ def test_am_rule_argument_is_checked(capsys):
     with pytest.raises(SystemExit):
         _evaluate("occlusion", "--out", "X", "--am-rule", "max")
     assert "invalid choice: 'max'" in capsys.readouterr().err
+
+
+def test_a_run_records_the_estimators_weights(tmp_path):
+    """A learned estimator's run records its weights (file@hash): the same name with other weights
+    is another run (a run made before the key existed had none)."""
+    from pipeline.loop.registry import estimator_model_id
+    from studio.evaluate import RunConfig, RunError, check_out_dir, claim_out_dir
+
+    assert estimator_model_id("fit") is None
+    v1 = estimator_model_id("learned")
+    assert v1 is not None and v1.startswith("learned-simulated.pt@") and len(v1.split("@")[1]) == 12
+    out = tmp_path / "run"
+    with claim_out_dir(out, RunConfig("occlusion", estimator="learned", estimator_model="a.pt@000000000000")):
+        pass
+    check_out_dir(out, RunConfig("occlusion", estimator="learned", estimator_model="a.pt@000000000000"))
+    with pytest.raises(RunError, match="estimator_model was 'a.pt@000000000000'"):
+        check_out_dir(out, RunConfig("occlusion", estimator="learned", estimator_model="b.pt@111111111111"))

@@ -81,3 +81,25 @@ def test_flow_spread_returns_the_refined_mode_with_the_flows_samples(body_model,
     assert two.diagnostics["estimator"] == "learned+refined+flow-spread" and two.num_samples == 16
     with pytest.raises(ValueError, match="spread"):
         LearnedEstimator(body_model, spread="wide")
+
+
+def test_the_mask_model_reads_the_segmenters_mask_and_starts_from_several_samples(body_model, views):
+    """The second committed flow sees the coarse person mask: the same keypoints with and without
+    the mask give other samples; its refinement starts from the mode and the likeliest samples."""
+    from pipeline.estimation.learned import MASK_WEIGHTS, evidence_features
+
+    evs, _ = views
+    est = LearnedEstimator(body_model, weights=MASK_WEIGHTS, refine_views=_refiner(body_model), spread="flow", starts=3)
+    assert est.flow.config.mask_grid == (16, 12)
+    f = evidence_features(evs[0], est.flow.config.mask_grid)
+    assert evs[0].silhouette is not None and f.shape == (1, 71 + 192) and f[0, 71:].sum() > 5
+    import dataclasses
+
+    bare = dataclasses.replace(evs[0], silhouette=None)
+    s_mask, _ = est._flow_params(evs[0], 8, 0)
+    s_bare, ml = est._flow_params(bare, 8, 0)
+    assert not torch.allclose(s_mask.transl, s_bare.transl)
+    start = est._start(bare, s_bare, ml, 8, 0)
+    assert start.batch_size == 3 and torch.allclose(start.transl[:1], ml.transl.float())
+    dist = est.fit(evs[0], support_hint="floor", num_samples=8, seed=0)
+    assert dist.diagnostics["estimator"] == "learned+refined+flow-spread" and dist.num_samples == 8
