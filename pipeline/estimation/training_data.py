@@ -604,6 +604,20 @@ def _under_skin(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
     return d.min(-1).values.numpy()
 
 
+def _box_hits_per_view(eyes: np.ndarray, d: np.ndarray, boxes: Sequence[Sequence[OrientedBox]] | None) -> np.ndarray | None:
+    """(V, P) ray parameter of the first hit of ``eyes[v] + t d[v, p]`` with view v's boxes
+    (inf: none); None when no view has a box."""
+    if boxes is None or not any(len(b) for b in boxes):
+        return None
+    owner = np.array([i for i, bs in enumerate(boxes) for _ in bs])
+    flat = [b for bs in boxes for b in bs]
+    tb = ray_box_hits(eyes[owner], d[owner], np.stack([b.center for b in flat]), np.stack([b.axes for b in flat]),
+                      np.stack([b.half for b in flat]))
+    t_box = np.full(d.shape[:2], np.inf)
+    np.minimum.at(t_box, owner, tb)
+    return t_box
+
+
 def _flags_from_hits(caster, world_from_camera: np.ndarray, intr: Intrinsics, points: np.ndarray,
                      under_skin: np.ndarray, boxes: Sequence[Sequence[OrientedBox]] | None,
                      margin_m: float) -> ViewFlags:
@@ -615,13 +629,8 @@ def _flags_from_hits(caster, world_from_camera: np.ndarray, intr: Intrinsics, po
     hits = caster.cast(np.repeat(eyes, P, axis=0), d.reshape(-1, 3))
     t = hits.t.reshape(V, P)
     human = (hits.mesh == 0).reshape(V, P)
-    if boxes is not None and any(len(b) for b in boxes):
-        owner = np.array([i for i, bs in enumerate(boxes) for _ in bs])
-        flat = [b for bs in boxes for b in bs]
-        tb = ray_box_hits(eyes[owner], d[owner], np.stack([b.center for b in flat]), np.stack([b.axes for b in flat]),
-                          np.stack([b.half for b in flat]))
-        t_box = np.full((V, P), np.inf)
-        np.minimum.at(t_box, owner, tb)
+    t_box = _box_hits_per_view(eyes, d, boxes)
+    if t_box is not None:
         human = human & (t <= t_box)
         t = np.minimum(t, t_box)
     hit = np.isfinite(t)
@@ -677,13 +686,8 @@ def coarse_masks(caster, world_from_camera: np.ndarray, intr: Intrinsics, boxes:
     hits = caster.cast(np.repeat(eyes, C, axis=0), d.reshape(-1, 3))
     t = np.asarray(hits.t, np.float64).reshape(V, C)
     mesh = np.asarray(hits.mesh).reshape(V, C)
-    if boxes is not None and any(len(b) for b in boxes):
-        owner = np.array([i for i, bs in enumerate(boxes) for _ in bs])
-        flat = [b for bs in boxes for b in bs]
-        tb = ray_box_hits(eyes[owner], d[owner], np.stack([b.center for b in flat]), np.stack([b.axes for b in flat]),
-                          np.stack([b.half for b in flat]))
-        t_box = np.full((V, C), np.inf)
-        np.minimum.at(t_box, owner, tb)
+    t_box = _box_hits_per_view(eyes, d, boxes)
+    if t_box is not None:
         mesh = np.where(np.isfinite(t) & (t <= t_box), mesh, -1)
     person = np.isfinite(t) & (mesh == 0)
     if bleed_mesh is not None and bleed.any():
