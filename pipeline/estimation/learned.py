@@ -138,7 +138,9 @@ class LearnedEstimator:
         self._build = None  # FlowDistributionBuilder, made on first use
 
     @torch.no_grad()
-    def _flow_params(self, ev: Evidence, num_samples: int, seed: int) -> tuple[BodyParams, BodyParams]:
+    def _flow_draws(self, ev: Evidence, num_samples: int, seed: int) -> tuple[BodyParams, BodyParams, torch.Tensor]:
+        """The flow's ``num_samples`` draws (world BodyParams), its mode (1) and the draws'
+        log-densities (S,) for ``ev``."""
         from pipeline.estimation.training import camera_frame_params
 
         f = evidence_features(ev, self.flow.config.mask_grid)
@@ -148,26 +150,26 @@ class LearnedEstimator:
         T = ev.camera.world_from_camera
         samples = to_world(camera_frame_params(self.codec.decode(ys)), T)
         ml = to_world(camera_frame_params(self.codec.decode(y0)), T)
-        return samples, ml
+        return samples, ml, self.flow.log_prob(ys, f.expand(len(ys), -1))
 
-    @torch.no_grad()
-    def _start(self, ev: Evidence, samples: BodyParams, ml: BodyParams, num_samples: int, seed: int) -> BodyParams:
-        """The refinement's start(s): the flow's mode, then the ``starts - 1`` of ``samples`` (the
-        flow's draws for ``ev`` with ``seed``) that the flow finds likeliest."""
+    def _flow_params(self, ev: Evidence, num_samples: int, seed: int) -> tuple[BodyParams, BodyParams]:
+        return self._flow_draws(ev, num_samples, seed)[:2]
+
+    def _start(self, samples: BodyParams, ml: BodyParams, log_prob: torch.Tensor) -> BodyParams:
+        """The refinement's start(s): the flow's mode, then the ``starts - 1`` of ``samples`` with
+        the highest ``log_prob`` (S,)."""
         if self.starts == 1:
             return ml
-        f = evidence_features(ev, self.flow.config.mask_grid)
-        ys = self.flow.sample(f, num_samples, torch.Generator().manual_seed(int(seed)))[:, 0]
-        order = torch.argsort(self.flow.log_prob(ys, f.expand(len(ys), -1)), descending=True)[: self.starts - 1]
+        order = torch.argsort(log_prob, descending=True)[: self.starts - 1]
         return BodyParams(*(torch.cat([a.float(), b[order].float()]) for a, b in zip(ml.tensors(), samples.tensors())))
 
     def fit(self, evidence: Evidence | Sequence[Evidence], *, init: BodyParams | None = None,
             support_hint: str | None = None, num_samples: int = 64, seed: int = 0) -> PoseDistributionBase:
         evs = [evidence] if isinstance(evidence, Evidence) else list(evidence)
-        samples, ml = self._flow_params(evs[0], num_samples, seed)  # the float32 codec path's
+        samples, ml, log_prob = self._flow_draws(evs[0], num_samples, seed)  # the float32 codec path's
         det = evs[0].detection
         if self.refine_views is not None and len(evs) > 1:
-            start = self._start(evs[0], samples, ml, num_samples, seed) if init is None else init
+            start = self._start(samples, ml, log_prob) if init is None else init
             dist = self.refine_views.fit(evs, init=start, support_hint=support_hint,
                                          num_samples=num_samples, seed=seed)
             dist.diagnostics["estimator"] = "learned+refined"
@@ -190,11 +192,11 @@ class LearnedEstimator:
             dist.diagnostics.update(estimator="learned+placed", person_found=False)
             return dist
         if self.refine_views is not None and self.refine_single_view and det.person_found:
-            return self._refine_single_view(evs[0], ml, init, support_hint, num_samples, seed, samples)
+            return self._refine_single_view(evs[0], ml, init, support_hint, num_samples, seed, samples, log_prob)
         return self._flow_distribution(evs[0], num_samples, seed, samples, ml)
 
     def _refine_single_view(self, ev: Evidence, ml: BodyParams, init, support_hint, num_samples: int,
-                            seed: int, samples: BodyParams) -> PoseDistributionBase:
+                            seed: int, samples: BodyParams, log_prob: torch.Tensor) -> PoseDistributionBase:
         """The flow's mode refined by the camera estimator's fit against this view's keypoints and
         mask (and the support: the floor under a standing person's feet), one start instead of the
         fit's fixed yaw guesses; returns the fit's Laplace posterior at the refined mode.
@@ -203,7 +205,7 @@ class LearnedEstimator:
         of root spread where its root error is tens of cm; its training's keypoint losses on the
         samples collapse their spread, docs/estimator.md); the Laplace posterior at the refined
         mode is the better calibrated of the two (measured: benchmarks/calibration.py)."""
-        start = self._start(ev, samples, ml, num_samples, seed) if init is None else init
+        start = self._start(samples, ml, log_prob) if init is None else init
         dist = self.refine_views.fit(ev, init=start, support_hint=support_hint, num_samples=num_samples, seed=seed)
         flow_t = ml.transl.float()[0]
         dist.diagnostics.update(estimator="learned+refined", person_found=True,

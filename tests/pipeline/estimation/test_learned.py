@@ -97,9 +97,9 @@ def test_the_mask_model_reads_the_segmenters_mask_and_starts_from_several_sample
 
     bare = dataclasses.replace(evs[0], silhouette=None)
     s_mask, _ = est._flow_params(evs[0], 8, 0)
-    s_bare, ml = est._flow_params(bare, 8, 0)
+    s_bare, ml, lp = est._flow_draws(bare, 8, 0)
     assert not torch.allclose(s_mask.transl, s_bare.transl)
-    start = est._start(bare, s_bare, ml, 8, 0)
+    start = est._start(s_bare, ml, lp)
     assert start.batch_size == 3 and torch.allclose(start.transl[:1], ml.transl.float())
     dist = est.fit(evs[0], support_hint="floor", num_samples=8, seed=0)
     assert dist.diagnostics["estimator"] == "learned+refined+flow-spread" and dist.num_samples == 8
