@@ -418,7 +418,8 @@ def cmd_demo(args) -> int:
             except RegistryError as e:
                 raise UsageError(f"{flag} {name}: {e}") from None
         options = EpisodeOptions(detector=args.detector, estimator=args.estimator, num_samples=args.num_samples,
-                                 touches=args.touches, touch_base=args.touch_base, am_rule=args.am_rule)
+                                 touches=args.touches, touch_base=args.touch_base, am_rule=args.am_rule,
+                                 support=args.support)
         from pipeline.body.model import BodyModel
 
         model = BodyModel()
@@ -460,6 +461,7 @@ def cmd_demo(args) -> int:
         meta = {"scene": resolved.spec.name, "seed": resolved.spec.seed, "detector": args.detector, "start": args.start,
                 "start_height_m": args.start_height, "touches": args.touches, "num_samples": args.num_samples,
                 "touch_base": args.touch_base, "estimator": args.estimator, "am_rule": args.am_rule,
+                "support": args.support,
                 "command": "hmr-studio " + " ".join(sys.argv[1:])}
         metrics = write_episode_report(out, episode, resolved.body.joints[0].double().numpy(), resolved.human_vertices,
                                        meta, time.perf_counter() - t_start)
@@ -514,6 +516,13 @@ def _am_rule_arg(p) -> None:
                         "softmax)")
 
 
+def _support_arg(p) -> None:
+    p.add_argument("--support", choices=("map", "floor"), default="map",
+                   help="what the estimator is told about the person's support: map (the floor under a standing "
+                        "person, the seat's or mattress's height from the map under a sitting or lying one; "
+                        "the default) or floor (only the floor: the runs before session 8)")
+
+
 def _registry_names(kind: str) -> list[str]:
     from pipeline.loop.registry import DETECTORS, ESTIMATORS
 
@@ -559,6 +568,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--touch-base", choices=("fixed", "free"), default="free",
                    help="free: the base may drive for a touch once the image is taken; fixed: the arm only")
     _am_rule_arg(d)
+    _support_arg(d)
     d.set_defaults(func=cmd_demo)
     e = sub.add_parser("evaluate", help="run an evaluation suite (the paper's tables on exact ground truth)")
     e.add_argument("suite", help="occlusion | robot | blanket | standing-aid")
@@ -584,6 +594,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="local worker processes (default) or Ray tasks (the same records)")
     e.add_argument("--address", default=None, metavar="ADDR", help="a running Ray cluster (with --engine ray)")
     _am_rule_arg(e)
+    _support_arg(e)
     e.set_defaults(func=cmd_evaluate)
     ls = sub.add_parser("list", help="list scene presets and library poses")
     ls.set_defaults(func=cmd_list)

@@ -56,6 +56,7 @@ class RunConfig:
     compare_rules: tuple[str, ...] = ()  # occlusion: further AM rules on the same camera posterior
     cases: int | None = None  # occlusion: the suite's size (default FULL_SIZES; case i is the same in any size)
     estimator_model: str | None = None  # the estimator's trained weights (file@sha256 prefix), where it has any
+    support: str = "map"  # the support the estimator is told: the map's seat/mattress height, or "floor" only
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -199,7 +200,8 @@ def _run_occlusion(case, resolved, world, detector_name: str, cfg: RunConfig) ->
     det = ev.detection
     estimator = make_estimator(cfg.estimator, _model(), resolved.spec.human.support, _CACHE)
     t = time.perf_counter()
-    dist = estimator.fit(ev, support_hint=support_hint(resolved.spec), num_samples=cfg.num_samples,
+    hint = support_hint(resolved.spec, resolved.placement.furniture, cfg.support)
+    dist = estimator.fit(ev, support_hint=hint, num_samples=cfg.num_samples,
                          seed=case.spec.seed)
     fit_s = time.perf_counter() - t
     res = occlusion.evaluate_case(_model(), dist, resolved.human_vertices, resolved.body.joints[0].double().numpy(),
@@ -221,7 +223,7 @@ def _run_episode(case, resolved, world, detector_name: str, cfg: RunConfig) -> d
     from pipeline.loop.episode import EpisodeOptions, set_up_episode
 
     options = EpisodeOptions(detector=detector_name, estimator=cfg.estimator, num_samples=cfg.num_samples,
-                             touches=cfg.touches, am_rule=cfg.am_rule,
+                             touches=cfg.touches, am_rule=cfg.am_rule, support=cfg.support,
                              touch_base="free", lidar_only_stage=True)
     setup = set_up_episode(resolved, _model(), options, cache=_CACHE)
     path = setup.touch_path
@@ -320,7 +322,8 @@ RUN_FILE = "run.json"
 
 
 # settings added after runs were committed, and the value those runs had
-_ADDED_LATER = {"estimator": "fit", "am_rule": "argmax", "compare_rules": [], "cases": None, "estimator_model": None}
+_ADDED_LATER = {"estimator": "fit", "am_rule": "argmax", "compare_rules": [], "cases": None, "estimator_model": None,
+                "support": "floor"}
 # settings that only select cases (case i is the same whatever they are): a run may grow or shrink
 _SELECTS_CASES = ("limit", "cases")
 
@@ -605,7 +608,8 @@ def main_evaluate(args) -> int:
         from pipeline.loop.registry import estimator_model_id
 
         cfg = RunConfig(args.suite, args.quick, dets, args.seed, args.num_samples, args.touches, args.all_starts,
-                        args.limit, args.estimator, am_rule, compare, cases, estimator_model_id(args.estimator))
+                        args.limit, args.estimator, am_rule, compare, cases, estimator_model_id(args.estimator),
+                        getattr(args, "support", "map"))
         check_out_dir(args.out, cfg)
     except (RunError, OutputDirError) as e:
         print(f"hmr-studio: error: {e}", file=sys.stderr)

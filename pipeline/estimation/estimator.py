@@ -20,7 +20,10 @@ Energy (all terms are whitened residuals r, cost 1/2 |r|^2, except the keypoints
 * pose prior (Gaussian + joint-limit barrier, ``pipeline.estimation.prior``), phenotype prior;
 * orientation prior of the group (standing/sitting: body up ~ world up; lying: front ~ world up);
 * weak priors on transl (around the initialisation, 1 m) and global_orient, so H is invertible;
-* support (``support_hint="floor"``): the soft-min height of the feet is 0 (the floor plane z = 0).
+* support (``support_hint``: "floor" or a ``pipeline.sensing.Support`` from the robot's map): on the
+  floor the soft-min height of the feet is 0 (the floor plane z = 0); on a chair the feet are on the
+  floor and the soft-min height of the pelvis and thighs is the seat's top; on a bed the soft-min
+  height of the whole body is the mattress's top.
 """
 from __future__ import annotations
 
@@ -37,12 +40,12 @@ from scipy.spatial.transform import Rotation
 
 from pipeline.body import skeleton
 from pipeline.body.model import BodyModel, BodyParams
-from pipeline.sensing.detections import Evidence
+from pipeline.sensing.detections import Evidence, Support, as_support
 from pipeline.estimation.distribution import PARAM_DIM, SLICES, PoseDistribution, sample_gaussian, vector_to_params
 from pipeline.estimation.prior import PhenotypePrior, PosePrior, default_pose_prior
 from pipeline.rotations import axis_angle_to_matrix
 
-SUPPORT_HINTS = (None, "floor")
+SUPPORT_HINTS = (None, "floor")  # the strings; a ``Support`` (chair, bed: the map's seat or mattress height) too
 _DT = torch.float64
 
 
@@ -62,6 +65,9 @@ class EstimatorConfig:
     orient_sigma_rad: float = math.pi
     floor_sigma_m: float = 0.01
     floor_softmin_m: float = 0.005
+    seat_sigma_m: float = 0.01  # chair / bed: the seat's or mattress's top under the body (soft-min height)
+    seat_softmin_m: float = 0.002  # a plain soft-min (<= the min): a few mm below the lowest vertex at most
+    bed_vertex_step: int = 3  # every n-th vertex for the bed term (~4,600)
     default_depth_m: float = 2.0  # where to put the person when the keypoints do not tell
     yaw_hypotheses_deg: tuple[float, ...] = (0.0, 180.0)  # relative to facing the camera
     silhouette_weight_init: float = 0.05  # silhouette terms' weight in the first two stages
@@ -101,7 +107,7 @@ class _Context:
 
     views: list[_View]
     transl0: torch.Tensor  # (3,) centre of the transl prior
-    support: str | None
+    support: Support | None
 
     @property
     def num_keypoints(self) -> int:
@@ -145,6 +151,9 @@ class CameraEstimator:
         parts = self.model.vertex_parts
         feet = np.isin(parts, [skeleton.BODY_PART_IDS["foot.L"], skeleton.BODY_PART_IDS["foot.R"]])
         self._foot_idx = torch.from_numpy(np.nonzero(feet)[0])
+        seat = np.isin(parts, [skeleton.BODY_PART_IDS[n] for n in ("pelvis", "thigh.L", "thigh.R")])
+        self._seat_idx = torch.from_numpy(np.nonzero(seat)[0])
+        self._bed_idx = torch.arange(0, V, c.bed_vertex_step)
         self.name = "camera-laplace"
         # the mixture's -log p at its best point, so the reported pose_prior term is >= ~0
         self._pose_nll_floor = float(self.prior.neg_log_prob(self.prior.mean_pose[None].double())[0])
@@ -200,7 +209,7 @@ class CameraEstimator:
             dt=dt, contour=contour,
         )
 
-    def _context(self, evidence: Sequence[Evidence], transl0: torch.Tensor, support: str | None) -> _Context:
+    def _context(self, evidence: Sequence[Evidence], transl0: torch.Tensor, support: Support | None) -> _Context:
         return _Context([self._view(ev) for ev in evidence], transl0, support)
 
     def _project(self, view: _View, X: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -290,11 +299,17 @@ class CameraEstimator:
         terms["phenotype_prior"] = self.phenotype_prior.residuals(p.phenotype)
         terms.update(self._orientation_terms(p.global_orient))
         terms["transl_prior"] = (p.transl - ctx.transl0) / c.transl_sigma_m
-        if ctx.support == "floor":
+        kind = None if ctx.support is None else ctx.support.kind
+        if kind in ("floor", "chair"):
             zf = vertices[:, self._foot_idx, 2]
             tau = c.floor_softmin_m
             softmin = -tau * torch.logsumexp(-zf / tau, 1) + tau * math.log(zf.shape[1])
             terms["floor"] = (softmin / c.floor_sigma_m)[:, None]
+        if kind in ("chair", "bed"):
+            zs = vertices[:, self._seat_idx if kind == "chair" else self._bed_idx, 2]
+            tau = c.seat_softmin_m
+            softmin = -tau * torch.logsumexp(-zs / tau, 1)
+            terms["seat"] = ((softmin - ctx.support.height_m) / c.seat_sigma_m)[:, None]
         assert all(t.shape[0] == B for t in terms.values())
         return terms
 
@@ -431,7 +446,9 @@ class CameraEstimator:
         init: start from these parameters instead of the prior mean in front of the camera (the
             camera of the first evidence in which a person was found); a batch of B > 1 is B starts:
             each is placed (stage 1) and the one with the lowest loss is refined.
-        support_hint: None, or "floor" (a standing person's feet are on the plane z = 0).
+        support_hint: None, "floor" (a standing person's feet are on the plane z = 0) or a
+            ``Support`` from the robot's map (``Support("chair", seat_top_m)``,
+            ``Support("bed", mattress_top_m)``; ``Support("floor")`` is "floor").
         num_samples, seed: of the returned samples (default: the config's).
         """
         n = self.config.num_threads
@@ -448,8 +465,7 @@ class CameraEstimator:
         self, evidence: Evidence | Sequence[Evidence], init: BodyParams | None = None, support_hint: str | None = None,
         num_samples: int | None = None, seed: int | None = None,
     ) -> PoseDistribution:
-        if support_hint not in SUPPORT_HINTS:
-            raise ValueError(f"support_hint must be one of {SUPPORT_HINTS}, got {support_hint!r}")
+        support = as_support(support_hint)
         evs = [evidence] if isinstance(evidence, Evidence) else list(evidence)
         if not evs:
             raise ValueError("fit: no evidence given")
@@ -463,7 +479,7 @@ class CameraEstimator:
         timings: dict[str, float] = {}
         first = next((ev for ev in evs if ev.detection.person_found), evs[0])
         x0s = self._initial_vectors(first, init)
-        ctx = self._context(evs, x0s[0, SLICES["transl"]].clone(), support_hint)
+        ctx = self._context(evs, x0s[0, SLICES["transl"]].clone(), support)
         has_image = ctx.has_image
         scale = self._scale()
 
@@ -523,7 +539,8 @@ class CameraEstimator:
             "terms": term_sums,
             "num_keypoints": ctx.num_keypoints,
             "silhouette": any(v.dt is not None for v in ctx.views),
-            "support_hint": support_hint,
+            "support_hint": None if support is None else (
+                support.kind if support.kind == "floor" else dataclasses.asdict(support)),
             "hypothesis": best_hyp,
             "lbfgs_iterations": n_iter,
             "timings": timings,

@@ -76,7 +76,7 @@ class LoopConfig:
     touch_candidates: int = 512        # at most this many vertices' touch IK is tried (in σ order)
     selection: str = "am"              # "am" (active) or "rm" (random reachable vertices)
     fusion: str = "sf"                 # "sf" (sensor fusion) or "cs" (closest sample)
-    support_hint: str | None = None    # "floor" for a standing person
+    support_hint: object = None        # "floor" for a standing person, or a Support from the map (chair, bed)
     lidar_only_stage: bool = False     # also fuse the LiDAR points alone (the tables' "+ LiDAR" row)
     touch_path_clearance: bool = False # only targets whose palm path past them stays clear of the map
     localise: bool = True              # nobody in the start view: localise the person by LiDAR legs / the map first

@@ -39,9 +39,31 @@ def episode_spec(spec: SceneSpec, start: int, height_m: float = START_HEIGHT_M,
     return dataclasses.replace(spec, robot=robot, views=(view,) + tuple(spec.views))
 
 
-def support_hint(spec: SceneSpec) -> str | None:
-    """What the robot's map tells the estimator: "floor" when the person stands on the floor."""
-    return "floor" if spec.human.support == "floor" else None
+SUPPORT_MODES = ("map", "floor")
+
+
+def support_hint(spec: SceneSpec, furniture=None, mode: str = "map"):
+    """What the robot's map tells the estimator about the person's support.
+
+    "floor" when the person stands on the floor; with ``mode="map"`` and the map's ``furniture``
+    (the placement's boxes), a sitting person gets ``Support("chair", top of the seat)`` and a lying
+    one ``Support("bed", top of the mattress)``: the heights only, not where the furniture stands.
+    ``mode="floor"`` (or no furniture) is the rule of the runs before session 8: nothing but the
+    floor."""
+    from pipeline.sensing.detections import Support
+
+    if mode not in SUPPORT_MODES:
+        raise ValueError(f"support mode must be one of {SUPPORT_MODES}, got {mode!r}")
+    kind = spec.human.support
+    if kind == "floor":
+        return "floor"
+    if mode == "floor" or furniture is None:
+        return None
+    box = {"chair": "chair_seat", "bed": "bed_mattress"}.get(kind)
+    tops = [float(b.center[2] + 0.5 * b.size[2]) for b in furniture if b.name == box]
+    if not tops:
+        raise SpecError(f"human.support: {kind!r}, but the map has no {box!r}")
+    return Support(kind, max(tops))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,6 +74,8 @@ class EpisodeOptions:
     num_samples:         pose samples S; touches: touches per episode
     touch_base:          "free" (the base may drive for a touch once the images are taken) or "fixed"
     lidar_only_stage:    also fuse the LiDAR's points alone (the robot tables' "+ LiDAR" row)
+    support:             "map" (the seat's or mattress's height from the map, :func:`support_hint`)
+                         or "floor" (only a standing person's floor: the runs before session 8)
     am_rule:             the active-measurement rule, one of ``pipeline.loop.am_rules.AM_RULES``
                          (docs/active_measurement.md)
     """
@@ -63,10 +87,13 @@ class EpisodeOptions:
     touch_base: str = "free"
     lidar_only_stage: bool = False
     am_rule: str = "information"
+    support: str = "map"
 
     def __post_init__(self):
         from pipeline.loop.am_rules import AM_RULES
 
+        if self.support not in SUPPORT_MODES:
+            raise SpecError(f"support: must be one of {', '.join(SUPPORT_MODES)} (got {self.support!r})")
         if self.am_rule not in AM_RULES:
             raise SpecError(f"am_rule: must be one of {', '.join(AM_RULES)} (got {self.am_rule!r})")
         if self.num_samples < 2:
@@ -123,7 +150,7 @@ def set_up_episode(resolved, model, options: EpisodeOptions = EpisodeOptions(), 
     if resolved.robot is None:
         raise SpecError("robot.enabled: an episode needs the robot (got false)")
     cfg = LoopConfig(num_samples=options.num_samples, num_touches=options.touches, touch_base=options.touch_base,
-                     support_hint=support_hint(spec), seed=spec.seed, lidar_only_stage=options.lidar_only_stage,
+                     support_hint=support_hint(spec, resolved.placement.furniture, options.support), seed=spec.seed, lidar_only_stage=options.lidar_only_stage,
                      am_rule=options.am_rule)
     detector = make_detector(options.detector, spec.seed, cache)
     estimator = make_estimator(options.estimator, model, spec.human.support, cache)

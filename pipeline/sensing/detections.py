@@ -95,3 +95,42 @@ class Evidence:
                 if m.shape != (h, w):
                     raise ValueError(f"Evidence: {name} must have shape {(h, w)}, got {m.shape}")
                 object.__setattr__(self, name, m)
+
+
+SUPPORT_KINDS = ("floor", "chair", "bed")
+
+
+@dataclasses.dataclass(frozen=True)
+class Support:
+    """What the robot's map says the person rests on: the estimator's support term.
+
+    kind:     "floor" (standing: the feet on the plane z = 0), "chair" (sitting: the buttocks and
+              thighs on the seat's top, the feet on the floor) or "bed" (lying: the body's lowest
+              surface on the mattress's top)
+    height_m: the world height [m] of the seat's or mattress's top surface, read from the map's
+              furniture (0 for the floor). Only the height: the furniture's place in the room is
+              not given to the estimator (the studio centres the bed under the body, so its
+              footprint would tell where the person is).
+    """
+
+    kind: str
+    height_m: float = 0.0
+
+    def __post_init__(self):
+        if self.kind not in SUPPORT_KINDS:
+            raise ValueError(f"Support.kind must be one of {SUPPORT_KINDS}, got {self.kind!r}")
+        h = float(self.height_m)
+        if not np.isfinite(h) or not 0.0 <= h <= 2.0:
+            raise ValueError(f"Support.height_m must be a height in [0, 2] m, got {self.height_m!r}")
+        if self.kind == "floor" and h != 0.0:
+            raise ValueError(f"Support.height_m: the floor is at 0, got {h}")
+        object.__setattr__(self, "height_m", h)
+
+
+def as_support(hint) -> Support | None:
+    """``None`` -> None; "floor" -> ``Support("floor")``; a ``Support`` -> itself; else ValueError."""
+    if hint is None or isinstance(hint, Support):
+        return hint
+    if hint == "floor":
+        return Support("floor")
+    raise ValueError(f"support_hint must be None, 'floor' or a Support, got {hint!r}")

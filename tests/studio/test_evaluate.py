@@ -463,3 +463,23 @@ def test_a_run_records_the_estimators_weights(tmp_path):
     check_out_dir(out, RunConfig("occlusion", estimator="learned", estimator_model="a.pt@000000000000"))
     with pytest.raises(RunError, match="estimator_model was 'a.pt@000000000000'"):
         check_out_dir(out, RunConfig("occlusion", estimator="learned", estimator_model="b.pt@111111111111"))
+
+
+def test_the_support_is_part_of_a_runs_identity_and_older_runs_count_as_floor(tmp_path, capsys):
+    """run.json records ``support`` (default "map": the seat's and mattress's height from the map);
+    a run made before the key existed resumes under "floor" (its rule) and refuses "map"."""
+    from studio.evaluate import RunConfig, RunError, check_out_dir, claim_out_dir
+
+    out = tmp_path / "run"
+    with claim_out_dir(out, RunConfig("occlusion", quick=True)):
+        pass
+    run = json.loads((out / "run.json").read_text())
+    assert run["support"] == "map"
+    del run["support"]
+    (out / "run.json").write_text(json.dumps(run))
+    check_out_dir(out, RunConfig("occlusion", quick=True, support="floor"))
+    with pytest.raises(RunError, match="support was 'floor', now 'map'"):
+        check_out_dir(out, RunConfig("occlusion", quick=True))
+    with pytest.raises(SystemExit):
+        _evaluate("occlusion", "--out", str(tmp_path / "y"), "--support", "sofa")
+    assert "invalid choice: 'sofa'" in capsys.readouterr().err

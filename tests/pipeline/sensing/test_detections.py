@@ -106,3 +106,18 @@ def test_silhouette_is_the_human_instance(front_obs):
     ev = observation_evidence(front_obs, SimulatedDetector())
     assert ev.silhouette is not None and ev.camera is front_obs.camera
     assert len(skeleton.COCO_KEYPOINT_NAMES) == ev.detection.keypoints_uv.shape[0]
+
+
+def test_support_validates_and_reads_the_floor_string():
+    from pipeline.sensing.detections import Support, as_support
+
+    assert as_support(None) is None
+    assert as_support("floor") == Support("floor", 0.0)
+    s = Support("bed", 0.5)
+    assert as_support(s) is s and s.height_m == 0.5
+    for bad in (dict(kind="sofa"), dict(kind="chair", height_m=float("nan")), dict(kind="bed", height_m=-0.1),
+                dict(kind="floor", height_m=0.3)):
+        with pytest.raises(ValueError, match="Support"):
+            Support(**bad)
+    with pytest.raises(ValueError, match="support_hint"):
+        as_support("chair")  # a chair needs its seat's height: a Support, not a string
