@@ -68,6 +68,8 @@ class EstimatorConfig:
     seat_sigma_m: float = 0.01  # chair / bed: the seat's or mattress's top under the body (soft-min height)
     seat_softmin_m: float = 0.002  # a plain soft-min (<= the min): a few mm below the lowest vertex at most
     bed_vertex_step: int = 3  # every n-th vertex for the bed term (~4,600)
+    seat_weight_init: float = 0.0  # the chair's and bed's support terms' weight in the first two stages
+    chair_feet_on_floor: bool = True  # on a chair, the feet's soft-min height is 0 too
     default_depth_m: float = 2.0  # where to put the person when the keypoints do not tell
     yaw_hypotheses_deg: tuple[float, ...] = (0.0, 180.0)  # relative to facing the camera
     silhouette_weight_init: float = 0.05  # silhouette terms' weight in the first two stages
@@ -300,7 +302,7 @@ class CameraEstimator:
         terms.update(self._orientation_terms(p.global_orient))
         terms["transl_prior"] = (p.transl - ctx.transl0) / c.transl_sigma_m
         kind = None if ctx.support is None else ctx.support.kind
-        if kind in ("floor", "chair"):
+        if kind == "floor" or (kind == "chair" and c.chair_feet_on_floor):
             zf = vertices[:, self._foot_idx, 2]
             tau = c.floor_softmin_m
             softmin = -tau * torch.logsumexp(-zf / tau, 1) + tau * math.log(zf.shape[1])
@@ -325,10 +327,13 @@ class CameraEstimator:
         return out
 
     def _loss(
-        self, terms: dict[str, torch.Tensor], ctx: _Context, robust_c: float | None = None, silhouette_weight: float = 1.0
+        self, terms: dict[str, torch.Tensor], ctx: _Context, robust_c: float | None = None, silhouette_weight: float = 1.0,
+        seat_weight: float = 1.0,
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        """(B,) total cost and (B,) per term (the silhouette terms scaled by ``silhouette_weight``)."""
+        """(B,) total cost and (B,) per term (the silhouette terms scaled by ``silhouette_weight``; a
+        chair's or bed's support terms, the seat and the feet on the floor, by ``seat_weight``)."""
         c2 = (robust_c or self.config.robust_c) ** 2
+        seated = ctx.support is not None and ctx.support.kind in ("chair", "bed")
         parts = {}
         for k, r in terms.items():
             if k == "_pose_nll":
@@ -343,6 +348,8 @@ class CameraEstimator:
                 parts[k] = 0.5 * (r * r).sum(-1)
                 if kind in ("silhouette", "coverage"):
                     parts[k] = parts[k] * silhouette_weight
+                elif seated and kind in ("seat", "floor") and seat_weight != 1.0:
+                    parts[k] = parts[k] * seat_weight
         return sum(parts.values()), parts
 
     def _coverage_assignment(self, x: torch.Tensor, ctx: _Context) -> list[torch.Tensor | None]:
@@ -584,17 +591,20 @@ class CameraEstimator:
         if torch.equal(shape, shape[:1].expand_as(shape)):
             with torch.no_grad():
                 local = self._local(x0s[:1])
-        x, n1 = self._lbfgs(x0s, ctx, scale, mask, cfg.global_iters, cfg.robust_c_init, w0, local=local)
+        ws = cfg.seat_weight_init  # a seat or mattress pulls only once the body is placed (stage 3)
+        x, n1 = self._lbfgs(x0s, ctx, scale, mask, cfg.global_iters, cfg.robust_c_init, w0, local=local, seat_weight=ws)
         x = _canonical(x)
         with torch.no_grad():
-            loss, _ = self._loss(self._terms(x, ctx, local=local), ctx, cfg.robust_c_init, w0)
+            loss, _ = self._loss(self._terms(x, ctx, local=local), ctx, cfg.robust_c_init, w0, ws)
         best = int(torch.argmin(loss))
         model = self._opt_model
-        x, n2 = self._lbfgs(x[best : best + 1], ctx, scale, ones, cfg.coarse_iters, cfg.robust_c_init, w0, model=model)
+        x, n2 = self._lbfgs(x[best : best + 1], ctx, scale, ones, cfg.coarse_iters, cfg.robust_c_init, w0, model=model,
+                            seat_weight=ws)
         x, n3 = self._lbfgs(_canonical(x), ctx, scale, ones, cfg.lbfgs_iters, cfg.robust_c, 1.0, model=model)
         return _canonical(x), best, n1 + n2 + n3
 
-    def _lbfgs(self, x0, ctx, scale, mask, iters, robust_c, silhouette_weight, model=None, local=None) -> tuple[torch.Tensor, int]:
+    def _lbfgs(self, x0, ctx, scale, mask, iters, robust_c, silhouette_weight, model=None, local=None,
+               seat_weight: float = 1.0) -> tuple[torch.Tensor, int]:
         z = torch.zeros_like(x0, requires_grad=True)
         opt = torch.optim.LBFGS(
             [z], lr=1.0, max_iter=iters, history_size=20,
@@ -604,7 +614,7 @@ class CameraEstimator:
         def closure():
             opt.zero_grad()
             terms = self._terms(x0 + scale * z * mask, ctx, model=model, local=local)
-            loss, _ = self._loss(terms, ctx, robust_c, silhouette_weight)
+            loss, _ = self._loss(terms, ctx, robust_c, silhouette_weight, seat_weight)
             loss = loss.sum()
             loss.backward()
             return loss

@@ -129,6 +129,7 @@ def calibration_figure(path, summaries: dict, records: list[dict], title: str, v
     bx.set_ylabel("real error of the mode [mm]")
     bx.grid(alpha=0.3, which="both")
     fig.suptitle(title, fontsize=10)
+    fig.tight_layout(rect=(0, 0, 1, 0.93))  # the two-line right title clear of the figure's title
     path = pathlib.Path(path)
     atomic_savefig(fig, path)
     return path
