@@ -45,7 +45,6 @@ from pipeline.estimation.distribution import PARAM_DIM, SLICES, PoseDistribution
 from pipeline.estimation.prior import PhenotypePrior, PosePrior, default_pose_prior
 from pipeline.rotations import axis_angle_to_matrix
 
-SUPPORT_HINTS = (None, "floor")  # the strings; a ``Support`` (chair, bed: the map's seat or mattress height) too
 _DT = torch.float64
 
 
