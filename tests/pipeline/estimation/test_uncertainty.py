@@ -62,3 +62,14 @@ def test_prior_only_is_wide_everywhere(body_model, truncated):
     torso = np.isin(body_model.vertex_parts, [skeleton.BODY_PART_IDS["torso"]])
     assert np.sqrt(wide.min()) > 0.3
     assert wide[torso].mean() > 20 * seen[torso].mean()
+
+
+@pytest.mark.parametrize("shape", [(2, 1, 3), (16, 17, 3), (64, 13718, 3)])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_positional_variance_is_bit_identical_to_the_summed_form(shape, dtype):
+    """The two-add x² + y² + z² gives exactly what ``sum(-1)`` gave (the suites' pins rely on it)."""
+    g = torch.Generator().manual_seed(shape[0])
+    pts = (torch.randn(*shape, generator=g) * 0.4 + 1.5).to(dtype)
+    p = pts.double()
+    ref = (p - p.mean(0, keepdim=True)).square().sum(-1).mean(0).numpy()
+    np.testing.assert_array_equal(positional_variance(pts), ref)
