@@ -48,7 +48,7 @@ def main(argv=None) -> int:
             rows[mode][i] = r
             print(json.dumps({"index": i, "mode": mode, "group": case.group, "all_mm": r,
                               "seconds": round(time.perf_counter() - t, 1)}), flush=True)
-    common = sorted(set.intersection(*(set(v) for v in rows.values()))) if rows else []
+    common = sorted(set.intersection(*(set(v) for v in rows.values())))
     for mode in modes:
         if common:
             m = np.mean([[rows[mode][i][k] for k in ROWS] for i in common], 0)

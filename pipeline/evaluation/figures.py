@@ -71,9 +71,9 @@ def joint_bars(path, rows: list[dict], title: str) -> pathlib.Path:
     ax.set_xticklabels(COLUMNS)
     ax.set_ylabel("absolute error [mm]")
     ax.grid(axis="y", alpha=0.3)
-    vals = np.array([r["errors_mm"][c] for r in rows for c in COLUMNS], dtype=float)
-    if np.isfinite(vals).any():
-        ax.set_ylim(0, 1.3 * float(np.nanmax(np.where(np.isfinite(vals), vals, np.nan))))  # room for the legend
+    every = np.array([r["errors_mm"][c] for r in rows for c in COLUMNS], dtype=float)
+    if np.isfinite(every).any():
+        ax.set_ylim(0, 1.3 * float(every[np.isfinite(every)].max()))  # room for the legend
     ax.legend(fontsize=7, ncol=2, loc="upper right")
     ax.set_title(title, fontsize=10)
     path = pathlib.Path(path)
