@@ -270,9 +270,10 @@ def touch_candidates(vertices: np.ndarray, spacing_m: float = 0.02) -> np.ndarra
     """(K,) a deterministic down-sampled candidate set: the lowest vertex index per ``spacing_m``
     voxel (about 4,000 of Anny's 13,718 vertices at 2 cm). Optional for :func:`choose_touch_target`."""
     v = np.asarray(vertices, dtype=np.float64)
+    from pipeline.robot.collision import first_of_each_row
+
     cell = np.floor((v - v.min(0)) / spacing_m).astype(np.int64)
-    _, first = np.unique(cell, axis=0, return_index=True)
-    return np.sort(first)
+    return first_of_each_row(cell)
 
 
 def choose_touch_target(

@@ -65,8 +65,21 @@ def _sample_triangles(vertices: np.ndarray, faces: np.ndarray, spacing: float) -
             t = np.linspace(0, 1, max(a_n, b_n) + 1)
             out.append((v1[sel, None, :] + t[None, :, None] * (v2 - v1)[sel, None, :]).reshape(-1, 3))
     pts = np.concatenate(out)
-    _, first = np.unique(np.round(pts / 1e-6).astype(np.int64), axis=0, return_index=True)
-    return pts[np.sort(first)]
+    return pts[first_of_each_row(np.round(pts / 1e-6).astype(np.int64))]
+
+
+def first_of_each_row(keys: np.ndarray) -> np.ndarray:
+    """(U,) sorted indices of the first occurrence of each distinct row of ``keys`` (N, C) int:
+    ``np.sort(np.unique(keys, axis=0, return_index=True)[1])``, by a stable lexsort of the
+    columns instead of numpy's row-as-record sort (several times faster; the same indices)."""
+    keys = np.asarray(keys)
+    if len(keys) == 0:
+        return np.zeros(0, np.intp)
+    order = np.lexsort(keys.T[::-1])  # stable: equal rows keep their original order
+    k = keys[order]
+    new_row = np.ones(len(k), bool)
+    new_row[1:] = (k[1:] != k[:-1]).any(1)
+    return np.sort(order[new_row])
 
 
 @dataclasses.dataclass

@@ -235,6 +235,7 @@ class _PalmChain:
         self.free = [robot.resolve(f) for f in free]
         self.idx = np.array([robot.dof_names.index(f) for f in self.free])
         self.axis_local = robot.approach_axis_local
+        self._links = (self.link,)
         # chain joints from the root to the palm
         chain = []
         ln = self.link
@@ -254,7 +255,7 @@ class _PalmChain:
     def evaluate(self, Q: np.ndarray):
         """Palm position (M, 3), approach axis (M, 3), and Jacobians d pos / d free (M, 3, k),
         d axis / d free (M, 3, k)."""
-        links, frames = self.robot.fk_batch(Q, [self.link], joint_frames=True)
+        links, frames = self.robot.fk_batch(Q, self._links, joint_frames=True)
         T = links[self.link]
         p = T[:, :3, 3]
         z = T[:, :3, :3] @ self.axis_local
@@ -268,17 +269,25 @@ class _PalmChain:
             c = self.free.index("base_yaw")
             w = np.array([0.0, 0.0, 1.0])
             o = np.c_[Q[:, 0], Q[:, 1], np.zeros(M)]
-            Jp[:, :, c] = np.cross(w, p - o)
-            Jz[:, :, c] = np.cross(w, z)
+            Jp[:, :, c] = _cross(w, p - o)
+            Jz[:, :, c] = _cross(w, z)
         for j, c, f in self.cols:
             F = frames[j.name]
             w = F[:, :3, :3] @ j.axis
             if j.type == "prismatic":
                 Jp[:, :, c] += f * w
             else:
-                Jp[:, :, c] += f * np.cross(w, p - F[:, :3, 3])
-                Jz[:, :, c] += f * np.cross(w, z)
+                Jp[:, :, c] += f * _cross(w, p - F[:, :3, 3])
+                Jz[:, :, c] += f * _cross(w, z)
         return p, z, Jp, Jz
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.cross(a, b)`` of (..., 3) arrays (broadcast), the same products and differences
+    (bit-identical) without its axis bookkeeping, which dominates for the IK's small arrays."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], -1)
 
 
 def _spd_solve(H: np.ndarray, g: np.ndarray) -> np.ndarray:

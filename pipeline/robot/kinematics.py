@@ -311,12 +311,23 @@ def _parse_config(raw: Any, where: pathlib.Path, urdf_override: pathlib.Path | N
 # --------------------------------------------------------------------------------------------
 # small batched rigid-motion helpers
 # --------------------------------------------------------------------------------------------
-def _axis_rotation(axis: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) rotations about the unit ``axis`` (3,) by angles q (N,) (Rodrigues)."""
+_EYE3 = np.eye(3)
+_EYE3.flags.writeable = False
+
+
+def _skew(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(K, K @ K) (3, 3) of the unit ``axis`` (3,): K v = axis x v."""
     x, y, z = axis
     K = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    return K, K @ K
+
+
+def _axis_rotation(axis: np.ndarray, q: np.ndarray, skew: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+    """(N, 3, 3) rotations about the unit ``axis`` (3,) by angles q (N,) (Rodrigues); ``skew``:
+    ``_skew(axis)`` when the caller keeps it (the same numbers, without rebuilding it)."""
+    K, KK = _skew(axis) if skew is None else skew
     s, c = np.sin(q)[:, None, None], np.cos(q)[:, None, None]
-    return np.eye(3) + s * K + (1.0 - c) * (K @ K)
+    return _EYE3 + s * K + (1.0 - c) * KK
 
 
 def _planar(base: np.ndarray) -> np.ndarray:
@@ -368,6 +379,10 @@ class Robot:
                 order.append(j)
                 stack.append(j.child)
         self._order = order
+        # per revolute joint its axis's (K, K @ K), and per set of links the joints FK needs:
+        # fk_batch's per-call work that does not depend on Q (the same numbers, computed once)
+        self._skews = {j.name: _skew(j.axis) for j in order if j.type not in ("fixed", "prismatic")}
+        self._fk_plans: dict[tuple[str, ...], tuple[Joint, ...]] = {}
         self._parent_joint = {j.child: j for j in order}
         self.link_names: tuple[str, ...] = (self.root,) + tuple(j.child for j in order)
         self.collisions: dict[str, tuple[Geometry, ...]] = {n: urdf.links[n].collisions for n in self.link_names if urdf.links[n].collisions}
@@ -478,6 +493,15 @@ class Robot:
                 ln = self._parent_joint[ln].parent
         return need
 
+    def _fk_plan(self, links: tuple[str, ...] | None) -> tuple[Joint, ...]:
+        """The joints (topological order) whose child links FK needs for ``links`` (None: all)."""
+        plan = self._fk_plans.get(links)
+        if plan is None:
+            need = None if links is None else self._ancestors(links)
+            plan = tuple(j for j in self._order if need is None or j.child in need)
+            self._fk_plans[links] = plan
+        return plan
+
     def fk_batch(self, Q: np.ndarray, links: Iterable[str] | None = None, joint_frames: bool = False):
         """Batched forward kinematics.
 
@@ -487,12 +511,11 @@ class Robot:
         joint axis in the world is ``world_from_joint[:, :3, :3] @ joint.axis``).
         """
         Q = np.atleast_2d(np.asarray(Q, dtype=np.float64))
-        need = None if links is None else self._ancestors(links)
+        if links is not None:
+            links = tuple(links)
         out = {self.root: _planar(Q[:, :3])}
         frames = {}
-        for j in self._order:
-            if need is not None and j.child not in need:
-                continue
+        for j in self._fk_plan(links):
             parent = out[j.parent]
             Tj = parent @ j.origin
             if joint_frames:
@@ -509,7 +532,7 @@ class Robot:
             if j.type == "prismatic":
                 T[:, :3, 3] += (Tj[:, :3, :3] @ j.axis) * q[:, None]
             else:
-                T[:, :3, :3] = Tj[:, :3, :3] @ _axis_rotation(j.axis, q)
+                T[:, :3, :3] = Tj[:, :3, :3] @ _axis_rotation(j.axis, q, self._skews.get(j.name))
             out[j.child] = T
         if links is not None:
             out = {ln: out[ln] for ln in links}

@@ -272,3 +272,35 @@ def test_touch_reachability_agrees_with_touch_ik(robot, cone):
             np.testing.assert_allclose(res.approach, robot.palm_approach(states[k]), atol=1e-9)
         else:
             assert states[k] is None
+
+
+def test_the_ik_cross_product_is_numpys_bit_for_bit():
+    from pipeline.robot.ik import _cross
+
+    rng = np.random.default_rng(3)
+    for a_shape, b_shape in [((5, 3), (5, 3)), ((3,), (7, 3)), ((4, 2, 3), (4, 2, 3)), ((1, 3), (6, 3))]:
+        a, b = rng.normal(size=a_shape) * 10.0 ** rng.integers(-3, 3), rng.normal(size=b_shape)
+        assert np.array_equal(_cross(a, b), np.cross(a, b))
+
+
+def test_first_of_each_row_is_numpys_unique_first_indices():
+    from pipeline.robot.collision import first_of_each_row
+
+    rng = np.random.default_rng(4)
+    for n, c, hi in [(1, 3, 5), (7, 1, 2), (1000, 3, 4), (20000, 3, 40), (5000, 2, 3)]:
+        k = rng.integers(-hi, hi, (n, c))
+        assert np.array_equal(first_of_each_row(k), np.sort(np.unique(k, axis=0, return_index=True)[1]))
+    assert first_of_each_row(np.zeros((0, 3), np.int64)).shape == (0,)
+
+
+def test_fk_batch_caches_its_plan_per_link_set_without_changing_a_frame(robot):
+    rng = np.random.default_rng(5)
+    Q = np.c_[rng.uniform(-1, 1, (4, 3)), np.clip(rng.uniform(-1, 1, (4, len(robot.joint_names))),
+                                                  robot.lower[3:], robot.upper[3:])]
+    palm = robot.config.palm_link
+    every = robot.fk_batch(Q)  # all links
+    for links in ([palm], (palm,), (ln for ln in [palm])):  # a list, a tuple and a one-shot iterator
+        out, frames = robot.fk_batch(Q, links, joint_frames=True)
+        assert list(out) == [palm] and np.array_equal(out[palm], every[palm])
+    with pytest.raises(RobotError, match="unknown link"):
+        robot.fk_batch(Q, ["no_such_link"])
