@@ -120,9 +120,27 @@ def _load_anny():
             pass
     import anny
 
+    _cache_skinning_kernel()
     model = anny.Anny()
     coco = anny.KeypointsRegressor.coco(model, labels=skeleton.COCO_KEYPOINT_NAMES)
     return model, coco
+
+
+def _cache_skinning_kernel() -> None:
+    """Anny's warp skinning builds its ``@wp.kernel`` anew in every forward
+    (``anny.skinning.warp_skinning.get_kernel``), and warp then re-hashes the kernel's source: about
+    a sixth of a one-body forward + backward in the fit's L-BFGS. The kernel depends only on its
+    arguments (bone count and dtypes), so one per argument set is kept: the same kernel, the same
+    compiled module, the same numbers (tests/pipeline/body/test_body_model.py). Idempotent."""
+    try:
+        from anny.skinning import warp_skinning
+    except ImportError:  # pragma: no cover - another skinning backend: nothing to cache
+        return
+    get_kernel = warp_skinning.get_kernel
+    if not getattr(get_kernel, "_hmr_cached", False):
+        cached = functools.lru_cache(maxsize=64)(get_kernel)
+        cached._hmr_cached = True
+        warp_skinning.get_kernel = cached
 
 
 class BodyModel(torch.nn.Module):

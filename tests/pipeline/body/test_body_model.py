@@ -80,3 +80,31 @@ def test_body_frame_conventions(body_model):
     torch.testing.assert_close(j["Pelvis"], torch.zeros(3), atol=1e-6, rtol=0)  # origin at the root
     nose = out.keypoints[0, skeleton.COCO_KEYPOINT_NAMES.index("nose")]
     assert nose[1] < j["Head"][1]  # faces -Y
+
+
+def test_the_skinning_kernel_is_built_once_and_gives_the_same_numbers(body_model):
+    from anny.skinning import warp_skinning
+
+    cached = warp_skinning.get_kernel
+    assert getattr(cached, "_hmr_cached", False)  # installed when Anny is loaded
+    g = torch.Generator().manual_seed(0)
+    p = BodyParams(0.3 * torch.randn(2, 19, 3, generator=g), 0.5 * torch.randn(2, 3, generator=g),
+                   torch.randn(2, 3, generator=g), torch.rand(2, 6, generator=g))
+    ts = [t.clone().requires_grad_(True) for t in p.tensors()]
+
+    def forward_and_grads():
+        for t in ts:
+            t.grad = None
+        v = body_model.vertices(BodyParams(*ts))
+        (v * torch.linspace(-1, 1, v.numel()).reshape(v.shape)).sum().backward()
+        return [v.detach().clone()] + [t.grad.clone() for t in ts]
+
+    before = cached.cache_info().hits
+    a = forward_and_grads()
+    assert cached.cache_info().hits > before  # the kernel of the first forward is reused
+    warp_skinning.get_kernel = cached.__wrapped__  # Anny's own: a fresh kernel every call
+    try:
+        b = forward_and_grads()
+    finally:
+        warp_skinning.get_kernel = cached
+    assert all(torch.equal(x, y) for x, y in zip(a, b))
