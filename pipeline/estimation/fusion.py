@@ -653,13 +653,25 @@ def _candidates(dist: PoseDistribution, include_ml: bool) -> tuple[torch.Tensor,
     return X0, (1 if include_ml else 0)
 
 
+_REST_CACHE: list[tuple[SurfaceForward, torch.Tensor, dict, torch.Tensor]] = []  # the last two
+
+
 def _rest_and_vertices(fwd: SurfaceForward, X0: torch.Tensor) -> tuple[dict, torch.Tensor]:
     """Without gradient: (rest state of the R candidates' phenotypes, their posed kept vertices
-    V0 (R, n, 3) float32) for X0 (R, 69)."""
+    V0 (R, n, 3) float32) for X0 (R, 69).
+
+    The last two results are kept and returned again for the same ``fwd`` and an equal X0 (the
+    occlusion suite fuses eight measurement sets into one camera posterior): the same tensors, not
+    recomputed (neither is modified downstream)."""
+    for f, x, state, V0 in _REST_CACHE:
+        if f is fwd and x.shape == X0.shape and torch.equal(x, X0):
+            return state, V0
     with torch.no_grad():
         state = fwd.rest_state(X0[:, SLICES["phenotype"]])
         p0 = vector_to_params(X0)
         V0 = fwd.vertices(state, p0.pose, p0.global_orient, p0.transl)
+    _REST_CACHE.append((fwd, X0.clone(), state, V0))
+    del _REST_CACHE[:-2]
     return state, V0
 
 

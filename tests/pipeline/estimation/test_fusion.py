@@ -175,6 +175,24 @@ def test_fusion_is_deterministic(body_model, truth):
     assert torch.equal(a.t_offset, b.t_offset) and torch.equal(a.loss, b.loss)
 
 
+def test_a_second_fusion_into_the_same_posterior_reuses_its_rest_state_with_the_same_result(body_model, truth):
+    from pipeline.estimation import fusion
+
+    dist = _distribution(8)
+    fusion._REST_CACHE.clear()
+    first = fuse(body_model, dist, _leg_measurements(body_model, truth, K=3, seed=1), FusionConfig(iters=5))
+    assert len(fusion._REST_CACHE) == 1
+    cached = fusion._REST_CACHE[0][2]
+    other = _leg_measurements(body_model, truth, K=5, seed=2)
+    a = fuse(body_model, dist, other, FusionConfig(iters=5))  # the same candidates: the kept rest state
+    assert len(fusion._REST_CACHE) == 1 and fusion._REST_CACHE[0][2] is cached
+    fusion._REST_CACHE.clear()
+    b = fuse(body_model, dist, other, FusionConfig(iters=5))  # recomputed
+    for x, y in zip(a.samples.tensors() + a.ml.tensors(), b.samples.tensors() + b.ml.tensors()):
+        assert torch.equal(x, y)
+    assert torch.equal(a.loss, b.loss) and not torch.equal(a.loss, first.loss)
+
+
 def test_paper_data_term_with_alpha_001_barely_moves(body_model, truth):
     """Documents the calibration: alpha = 0.01 against our Gaussian density is negligible."""
     dist = _distribution(8)
