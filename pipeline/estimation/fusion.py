@@ -1085,8 +1085,10 @@ def closest_sample(
     fwd = surface_forward(model, surface)
     pts = _as_points(measurements, torch.float32)
     with torch.no_grad():
-        p = dist.samples
-        V = fwd(p)
+        # the samples' surfaces as fusion poses them (rows 1: of its candidates [ml, samples], so
+        # that a CS row and an SF row of the same posterior share one forward)
+        X0, r0 = _candidates(dist, include_ml=True)
+        V = _rest_and_vertices(fwd, X0)[1][r0:]
         d, _ = point_to_surface(V, pts, surface)
         i = int(torch.argmin(d.double().mean(1)))
     best = dist.samples.index(i)
