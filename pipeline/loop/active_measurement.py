@@ -269,9 +269,9 @@ def exclusion_mask(vertices: np.ndarray, measured_points: Optional[np.ndarray], 
 def touch_candidates(vertices: np.ndarray, spacing_m: float = 0.02) -> np.ndarray:
     """(K,) a deterministic down-sampled candidate set: the lowest vertex index per ``spacing_m``
     voxel (about 4,000 of Anny's 13,718 vertices at 2 cm). Optional for :func:`choose_touch_target`."""
-    v = np.asarray(vertices, dtype=np.float64)
     from pipeline.robot.collision import first_of_each_row
 
+    v = np.asarray(vertices, dtype=np.float64)
     cell = np.floor((v - v.min(0)) / spacing_m).astype(np.int64)
     return first_of_each_row(cell)
 
