@@ -664,13 +664,21 @@ def _canonical(x: torch.Tensor) -> torch.Tensor:
 
 def _nearest(contour: torch.Tensor, uv: torch.Tensor, inside: torch.Tensor) -> torch.Tensor:
     """(B, C) index of the nearest in-frame point of uv (B, N, 2) to each contour point (C, 2):
-    |c|^2 + |p|^2 - 2 c.p in float32 by one batched matrix product (for the argmin only)."""
+    |c|^2 + |p|^2 - 2 c.p in float32 by one matrix product per body (for the argmin only), over
+    the in-frame points alone (the first of equal distances, as over all points with the others at
+    infinity; 0 where none is in frame)."""
     c = contour.float()
+    cc = (c * c).sum(-1)[None, :, None]
     p = uv.detach().float()
-    d2 = torch.baddbmm((p * p).sum(-1)[:, None, :], c[None].expand(p.shape[0], -1, -1), p.transpose(1, 2), alpha=-2.0)
-    d2 = d2 + (c * c).sum(-1)[None, :, None]
-    d2.masked_fill_(~inside[:, None, :], float("inf"))
-    return d2.argmin(-1)
+    out = torch.zeros(p.shape[0], c.shape[0], dtype=torch.long)
+    for b in range(p.shape[0]):
+        idx = torch.nonzero(inside[b])[:, 0]
+        if idx.numel() == 0:
+            continue
+        q = p[b : b + 1, idx]  # (1, n, 2)
+        d2 = torch.baddbmm((q * q).sum(-1)[:, None, :], c[None], q.transpose(1, 2), alpha=-2.0) + cc
+        out[b] = idx[d2[0].argmin(-1)]
+    return out
 
 
 def _bilinear(img: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:

@@ -166,3 +166,28 @@ def test_two_views_combine_evidence(body_model):
     # measured: head std 6.1 cm (front alone) -> 1.8 cm, knees 6.2 -> 1.9 cm
     assert std[2][head] < 0.6 * std[0][head], (std[0][head], std[2][head])
     assert np.all(std[2][knees] < 0.6 * std[0][knees]), (std[0][knees], std[2][knees])
+
+
+def test_the_nearest_in_frame_point_is_that_of_the_masked_distance_table():
+    """``_nearest`` over the in-frame points alone returns what the full (B, C, N) table with the
+    others at infinity returns (its first minimum), ties and bodies with nothing in frame included."""
+    from pipeline.estimation.estimator import _nearest
+
+    def masked_table(contour, uv, inside):
+        c, p = contour.float(), uv.float()
+        d2 = torch.baddbmm((p * p).sum(-1)[:, None, :], c[None].expand(p.shape[0], -1, -1), p.transpose(1, 2),
+                           alpha=-2.0) + (c * c).sum(-1)[None, :, None]
+        return d2.masked_fill(~inside[:, None, :], float("inf")).argmin(-1)
+
+    g = torch.Generator().manual_seed(0)
+    for trial in range(60):
+        B = 1 + trial % 3
+        C, N = int(torch.randint(5, 160, (1,), generator=g)), int(torch.randint(1, 3000, (1,), generator=g))
+        contour = torch.rand(C, 2, generator=g, dtype=torch.float64) * torch.tensor([640.0, 480.0], dtype=torch.float64)
+        uv = torch.rand(B, N, 2, generator=g, dtype=torch.float64) * 900 - 100
+        if trial % 3 == 0:
+            uv = uv.round()  # equal distances
+        inside = (uv[..., 0] >= 0) & (uv[..., 0] < 640) & (uv[..., 1] >= 0) & (uv[..., 1] < 480)
+        if trial % 7 == 0:
+            inside[0] = False  # nothing of the first body in frame
+        assert torch.equal(_nearest(contour, uv, inside), masked_table(contour, uv, inside)), trial
