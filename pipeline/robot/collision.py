@@ -99,7 +99,15 @@ class Obstacles:
     def __post_init__(self):
         self.points = np.asarray(self.points, dtype=np.float64).reshape(-1, 3)
         self.labels = np.asarray(self.labels, dtype=np.int64)
-        self.tree = cKDTree(self.points) if len(self.points) else None
+        self._tree: cKDTree | None | bool = False  # built on first use (False: not yet)
+
+    @property
+    def tree(self) -> cKDTree | None:
+        """The points' k-d tree (None without points), built the first time it is asked for: a set
+        made only to be merged into another (the loop's estimated person) never builds one."""
+        if getattr(self, "_tree", False) is False:  # (False also for a set pickled before the lazy tree)
+            self._tree = cKDTree(self.points) if len(self.points) else None
+        return self._tree
 
     @classmethod
     def from_meshes(
