@@ -256,6 +256,22 @@ def closest_point_on_triangle(p: torch.Tensor, a: torch.Tensor, b: torch.Tensor,
     return a + ab * v[..., None] + ac * w[..., None]
 
 
+def _first_occurrences(cand: torch.Tensor) -> torch.Tensor:
+    """(R, U) each row's distinct triangle ids of ``cand`` (R, C) in the order of their first
+    occurrence, rows with fewer than U padded with their first id. The argmin of a per-triangle
+    distance over it (its first minimum) is the triangle the first minimum over ``cand`` names:
+    a repeated triangle repeats its distance exactly, so only first occurrences can win. Neighbouring
+    vertices share triangles (and ``vertex_faces`` pads with repeats): ~28 of the 80 are distinct."""
+    C = cand.shape[1]
+    ids, order = torch.sort(cand, dim=1, stable=True)  # equal ids keep their positions' order
+    first = torch.ones_like(ids, dtype=torch.bool)
+    first[:, 1:] = ids[:, 1:] != ids[:, :-1]
+    pos = torch.where(first, order, torch.full_like(order, C))  # the first position of each id, C for repeats
+    pos = torch.sort(pos, dim=1).values[:, : int(first.sum(1).max())]
+    pos = torch.where(pos < C, pos, pos[:, :1])
+    return cand.gather(1, pos)
+
+
 def point_to_surface(
     vertices: torch.Tensor,
     points: torch.Tensor,
@@ -284,8 +300,8 @@ def point_to_surface(
         d2 = torch.cdist(pd, vd)  # (S, K, n)
         c = min(int(candidates), vd.shape[1])
         near = d2.topk(c, dim=-1, largest=False).indices  # (S, K, c)
-        cand = vfaces[near].reshape(S, K, -1)  # (S, K, C) triangle ids
-        tri = faces[cand]  # (S, K, C, 3)
+        cand = _first_occurrences(vfaces[near].reshape(S * K, -1)).reshape(S, K, -1)  # (S, K, U) triangle ids
+        tri = faces[cand]  # (S, K, U, 3)
         sidx = torch.arange(S, device=vd.device)[:, None, None, None]
         corners = vd[sidx, tri]  # (S, K, C, 3, 3)
         q = closest_point_on_triangle(pd[:, :, None], corners[..., 0, :], corners[..., 1, :], corners[..., 2, :])

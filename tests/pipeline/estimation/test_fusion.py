@@ -123,6 +123,25 @@ def test_point_to_surface_exact_on_coarse_and_close_to_full_mesh(body_model, tru
     assert np.median(err) < 0.002 and np.percentile(err, 95) < 0.006, (np.median(err), np.percentile(err, 95))
 
 
+def test_point_to_surface_over_distinct_candidates_is_the_full_candidate_search(body_model, truth, monkeypatch):
+    """The candidate triangles de-duplicated (first occurrences) give the same triangle, point and
+    distance as all 8 nearest vertices' triangles with their repeats."""
+    from pipeline.body import surface as su
+
+    g = torch.Generator().manual_seed(3)
+    V = truth.vertices.double().expand(4, -1, -1) + 0.01 * torch.randn(4, truth.vertices.shape[1], 3, generator=g,
+                                                                        dtype=torch.float64)
+    V = V.float()
+    pts = V[0, torch.randint(0, V.shape[1], (12,), generator=g)] + 0.03 * torch.randn(12, 3, generator=g)
+    first_occurrences = su._first_occurrences
+    ids = torch.tensor([[5, 3, 5, 1, 3, 3], [2, 2, 2, 2, 2, 2], [7, 6, 5, 4, 3, 2]])
+    assert first_occurrences(ids).tolist() == [[5, 3, 1, 5, 5, 5], [2, 2, 2, 2, 2, 2], [7, 6, 5, 4, 3, 2]]
+    a = point_to_surface(V, pts, return_faces=True)
+    monkeypatch.setattr(su, "_first_occurrences", lambda cand: cand)
+    b = point_to_surface(V, pts, return_faces=True)
+    assert all(torch.equal(x, y) for x, y in zip(a, b))
+
+
 def test_point_to_surface_is_differentiable(truth):
     v = truth.vertices[:, downsampled_surface().vertex_index].double().clone().requires_grad_(True)
     q = v.detach()[0, :5] + torch.tensor([0.0, 0.0, 0.02], dtype=torch.float64)
