@@ -129,7 +129,7 @@ def _load_anny():
 def _cache_skinning_kernel() -> None:
     """Anny's warp skinning builds its ``@wp.kernel`` anew in every forward
     (``anny.skinning.warp_skinning.get_kernel``), and warp then re-hashes the kernel's source: about
-    a sixth of a one-body forward + backward in the fit's L-BFGS. The kernel depends only on its
+    a tenth of the fit's time (7-13 % in paired runs). The kernel depends only on its
     arguments (bone count and dtypes), so one per argument set is kept: the same kernel, the same
     compiled module, the same numbers (tests/pipeline/body/test_body_model.py). Idempotent."""
     try:

@@ -303,7 +303,7 @@ def point_to_surface(
         cand = _first_occurrences(vfaces[near].reshape(S * K, -1)).reshape(S, K, -1)  # (S, K, U) triangle ids
         tri = faces[cand]  # (S, K, U, 3)
         sidx = torch.arange(S, device=vd.device)[:, None, None, None]
-        corners = vd[sidx, tri]  # (S, K, C, 3, 3)
+        corners = vd[sidx, tri]  # (S, K, U, 3, 3)
         q = closest_point_on_triangle(pd[:, :, None], corners[..., 0, :], corners[..., 1, :], corners[..., 2, :])
         best = ((q - pd[:, :, None]) ** 2).sum(-1).argmin(-1)  # (S, K)
         face = cand.gather(2, best[..., None])[..., 0]  # (S, K)
