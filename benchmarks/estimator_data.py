@@ -9,6 +9,7 @@ phenotype pool (``PhenotypeSource``) is drawn or loaded first and reported apart
 cached on disk). Shares the machine with whatever else runs: the load average is printed.
 
     .venv/bin/python benchmarks/estimator_data.py [--bodies 32] [--views 32] [--batches 6] [--workers 2]
+                                                  [--detector-model simulated|blazepose]
 """
 from __future__ import annotations
 
@@ -27,8 +28,14 @@ STAGES = ("pose draw", "anny forward", "placement", "under-skin", "views", "occl
 def _config(args):
     from pipeline.estimation.training_data import PhenotypeSource, TrainingDataConfig
 
+    detector = None
+    if args.detector_model == "blazepose":
+        from pipeline.estimation.detector_models import BlazePoseLikeDetectorModel
+
+        detector = BlazePoseLikeDetectorModel.load()
     return TrainingDataConfig(bodies_per_batch=args.bodies, views_per_body=args.views,
-                              phenotypes=PhenotypeSource(pool_size=args.pool_size), ray_backend=args.backend)
+                              phenotypes=PhenotypeSource(pool_size=args.pool_size), ray_backend=args.backend,
+                              detector=detector)
 
 
 def _run(args, seeds, barrier=None):
@@ -78,6 +85,8 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--pool-size", type=int, default=2048)
     ap.add_argument("--backend", default="auto", choices=("auto", "refit", "raycaster"))
+    ap.add_argument("--detector-model", default="simulated", choices=("simulated", "blazepose"),
+                    help="the simulated detector's model, or the BlazePose-like one (blend_assets/detector_models/)")
     args = ap.parse_args()
 
     import torch
@@ -94,7 +103,7 @@ def main() -> None:
     wall = r["end"] - r["start"]
     per_batch = {k: v / r["batches"] for k, v in r["stages"].items()}
     st = np.array(r["stats"])
-    print(f"\nbackend {r['backend']}; {args.bodies} bodies x {args.views} views per batch; generator set-up {r['init_s']:.1f} s")
+    print(f"\ndetector model {args.detector_model}; backend {r['backend']}; {args.bodies} bodies x {args.views} views per batch; generator set-up {r['init_s']:.1f} s")
     print(f"single process: {r['samples']} samples in {wall:.2f} s = {r['samples'] / wall:.0f} samples/s "
           f"(peak RSS {r['peak_mb']:.0f} MB); load {_load()}")
     total = sum(per_batch.values())

@@ -599,10 +599,12 @@ def build_parser() -> argparse.ArgumentParser:
     ls = sub.add_parser("list", help="list scene presets and library poses")
     ls.set_defaults(func=cmd_list)
     from studio.generate.cli import add_parser as _add_generate
+    from studio.fit_detector_model import add_parser as _add_fit_detector
     from studio.train_estimator import add_parser as _add_train
 
     _add_generate(sub)
     _add_train(sub)
+    _add_fit_detector(sub)
     return p
 
 

@@ -27,8 +27,10 @@ def add_parser(sub) -> None:
     p.add_argument("--hours", type=float, default=None, help="stop after this much time (resume later)")
     p.add_argument("--steps", type=int, default=20000, help="optimiser steps in all")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--detector-model", choices=("simulated",), default="simulated",
-                   help="the detector model the training data go through")
+    p.add_argument("--detector-model", choices=("simulated", "blazepose"), default="simulated",
+                   help="the detector model the training data go through: the simulated detector's, or the "
+                        "BlazePose-like model fitted to BlazePose on the studio's renders "
+                        "(blend_assets/detector_models/blazepose/model.json, `hmr-studio fit-detector-model`)")
     p.add_argument("--mask-grid", default="16x12",
                    help="COLSxROWS of the coarse person mask the flow sees, or 'none' (keypoints and camera only; "
                         "the first committed model)")
@@ -68,6 +70,13 @@ def cmd_train_estimator(args) -> int:
     cfg = TrainingConfig(seed=args.seed, steps=args.steps, keypoint_samples=args.keypoint_samples,
                          flow=FlowConfig(mask_grid=grid))
     data_cfg = default_data_config(grid)
+    if args.detector_model == "blazepose":
+        from pipeline.estimation.detector_models import blazepose_training_data
+
+        try:
+            data_cfg = blazepose_training_data(data_cfg)
+        except (FileNotFoundError, ValueError) as e:
+            return _fail(f"--detector-model blazepose: {e}")
     settings = {"training": cfg.to_dict(), "data": repr(data_cfg), "detector_model": args.detector_model}
     text = json.dumps(settings, indent=1, sort_keys=True)
     try:  # the marker first (a folder holding another training is refused), the lock for the run

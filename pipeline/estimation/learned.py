@@ -34,6 +34,8 @@ from pipeline.sensing.detections import Evidence
 
 DEFAULT_WEIGHTS = ASSETS_DIR / "estimators" / "learned-simulated.pt"  # the first model (keypoints only)
 MASK_WEIGHTS = ASSETS_DIR / "estimators" / "learned-simulated-mask.pt"  # the second: with the coarse person mask
+# trained on the BlazePose-like detector model (pipeline.estimation.detector_models), with the mask
+BLAZEPOSE_WEIGHTS = ASSETS_DIR / "estimators" / "learned-blazepose-mask.pt"
 SPREADS = ("laplace", "flow")
 DEFAULT_SPREAD = "laplace"
 

@@ -14,6 +14,8 @@ estimator  fit          ``pipeline.estimation.CameraEstimator`` with the pose pr
                         person's support (floor: standing, chair: sitting, bed: lying)
 estimator  learned      ``pipeline.estimation.learned.LearnedEstimator`` (the flow; several
                         views refined by ``fit``); needs trained weights
+estimator  learned-...  the other trained flows (``learned-mask*``: with the person mask;
+                        ``learned-blazepose``: trained on the BlazePose-like detector model)
 ========== ============ =====================================================================
 
 A plug-in is an entry point in the group ``hmr_studio.detectors`` or ``hmr_studio.estimators``
@@ -154,6 +156,12 @@ def _learned_mask(model, support: str, **kw):
     return _learned_estimator(model, support, weights=MASK_WEIGHTS, **kw)
 
 
+def _learned_blazepose(model, support: str):
+    from pipeline.estimation.learned import BLAZEPOSE_WEIGHTS
+
+    return _learned_estimator(model, support, weights=BLAZEPOSE_WEIGHTS)
+
+
 def _learned_mask_spread(model, support: str):
     return _learned_mask(model, support, spread="flow", starts=4)
 
@@ -174,7 +182,8 @@ def estimator_model_id(name: str) -> str | None:
 
     from pipeline.estimation import learned
 
-    path = {"learned": learned.DEFAULT_WEIGHTS}.get(name, learned.MASK_WEIGHTS if name in LEARNED_MASK else None)
+    path = {"learned": learned.DEFAULT_WEIGHTS, "learned-blazepose": learned.BLAZEPOSE_WEIGHTS}.get(
+        name, learned.MASK_WEIGHTS if name in LEARNED_MASK else None)
     if path is None or not path.is_file():
         return None
     return f"{path.name}@{hashlib.sha256(path.read_bytes()).hexdigest()[:12]}"
@@ -211,6 +220,15 @@ def _mask_unavailable() -> str | None:
     return None
 
 
+def _blazepose_weights_unavailable() -> str | None:
+    from pipeline.estimation.learned import BLAZEPOSE_WEIGHTS
+
+    if not BLAZEPOSE_WEIGHTS.is_file():
+        return (f"no trained weights at {BLAZEPOSE_WEIGHTS}; train them with `hmr-studio train-estimator --out DIR "
+                f"--detector-model blazepose` and copy DIR/weights.pt there")
+    return None
+
+
 DETECTORS.register("blazepose", _blazepose_detector, shared=True,
                    description="mediapipe's pretrained BlazePose (optional extra)", unavailable=_blazepose_unavailable)
 
@@ -220,6 +238,10 @@ ESTIMATORS.register("fit", _fit_estimator, shared=True,
 ESTIMATORS.register("learned", _learned_estimator, shared=True,
                     description="conditional normalising flow trained on the studio's data (needs its weights)",
                     unavailable=_learned_unavailable)
+ESTIMATORS.register("learned-blazepose", _learned_blazepose, shared=True,
+                    description="a flow trained on the BlazePose-like detector model (with the person mask), its "
+                                "mode refined by fit: for the blazepose detector",
+                    unavailable=_blazepose_weights_unavailable)
 ESTIMATORS.register("learned-mask", _learned_mask_spread, shared=True,
                     description="the second flow (with the coarse person mask): its mode and 3 likeliest samples "
                                 "refined by fit, the flow's samples carried to the refined mode",

@@ -49,10 +49,13 @@ class PosesConfig:
     """How poses are drawn, within the pose group of the scene's support (floor: standing, chair:
     sitting, bed: lying). "sampler": a library pose of the group plus Gaussian noise of
     ``noise_scale`` x the sampler's default per-joint scale, clamped to the joint limits
-    (``pipeline.body.samplers.sample_pose``); "library": a library pose of the group as it is."""
+    (``pipeline.body.samplers.sample_pose``); "library": a library pose of the group as it is.
+    ``split``: which library poses are drawn from: "all", "training" (not the suites' held-out test
+    poses of ``blend_assets/pose_split.yaml``: data to train or fit anything on) or "test" (only them)."""
 
     source: str = field("sampler", choices=("sampler", "library"))
     noise_scale: float = field(1.0, lo=0.0, hi=4.0)
+    split: str = field("all", choices=("all", "training", "test"))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -262,5 +265,7 @@ def config_digest(cfg: GenerateConfig, seed: int) -> str:
         del data["sensors"]["rgb"]
     if data["camera"].get("views_per_scene") == 1:  # the default: likewise
         del data["camera"]["views_per_scene"]
+    if data["poses"].get("split") == "all":  # the default: likewise
+        del data["poses"]["split"]
     blob = json.dumps({"format": CONFIG_FORMAT, "seed": int(seed), "config": data}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()

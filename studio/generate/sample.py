@@ -89,13 +89,25 @@ def _preset(name: str) -> SceneSpec:
     return load_scene(name)
 
 
+@functools.lru_cache(maxsize=None)
+def _split_library(split: str) -> dict:
+    """The library poses of ``split`` ("all", "training" or "test": ``PosesConfig.split``)."""
+    from pipeline.body.pose_library import held_out_poses
+
+    lib = _pose_library()
+    if split == "all":
+        return lib
+    held = set(held_out_poses())
+    return {k: e for k, e in lib.items() if (k in held) == (split == "test")}
+
+
 def _pose(cfg: GenerateConfig, group: str, rng: np.random.Generator) -> tuple[dict, str]:
     """A pose of ``group`` as the scene file's mapping joint -> [x, y, z] degrees, and its base pose."""
     import torch
 
     from pipeline.body import samplers
 
-    lib = _pose_library()
+    lib = _split_library(cfg.poses.split)
     if cfg.poses.source == "library":
         keys = [k for k, e in lib.items() if e.group == group]
         key = keys[int(rng.integers(len(keys)))]

@@ -23,6 +23,7 @@ CONFIG_CASES = {
     "bad_joint": ("camera: {look_at: [Spine, Nose]}\n", ["camera.look_at[1]", "'Nose'"]),
     "bad_engine": ("sensors: {render: {engine: eevee}}\n", ["sensors.render.engine", "'eevee'"]),
     "bad_choice": ("poses: {source: mocap}\n", ["poses.source", "'mocap'"]),
+    "bad_split": ("poses: {split: train}\n", ["poses.split", "'train'"]),
     "tiny_image": ("camera: {image_size: [8, 480]}\n", ["camera.image_size[0]", "8"]),
     "not_a_mapping": ("- 1\n- 2\n", ["a generate config must be a mapping"]),
     "bad_yaml": ("camera: [unclosed\n", ["not valid YAML"]),
@@ -124,6 +125,23 @@ def test_sample_draws_depend_on_seed_and_index_only():
     assert {d.preset for d in draws} == {"standing", "sitting", "lying"}
     assert all(d.spec.human.support in ("bed", "chair") for d in draws if d.spec.blanket.enabled)
     assert any(d.spec.blanket.enabled for d in draws) and any(d.arm_raised for d in draws) and any(d.table for d in draws)
+
+
+def test_pose_split_draws_only_its_poses_and_the_default_keeps_the_digest():
+    from pipeline.body.pose_library import held_out_poses
+    from studio.generate.config import config_digest
+
+    held = set(held_out_poses())
+    for split, want in (("training", False), ("test", True)):
+        cfg = parse_config({"poses": {"split": split}})
+        bases = [draw_sample(cfg, 0, i).pose_base for i in range(40)]
+        assert all((b in held) == want for b in bases), (split, bases)
+    default = load_config(None)
+    assert config_digest(parse_config({"poses": {"split": "all"}}), 0) == config_digest(default, 0)
+    assert config_digest(parse_config({"poses": {"split": "training"}}), 0) != config_digest(default, 0)
+    # the default draws are those of a config without the key (datasets made before it resume)
+    assert [draw_sample(default, 0, i) for i in range(6)] == [
+        draw_sample(parse_config({"poses": {"split": "all"}}), 0, i) for i in range(6)]
 
 
 def test_npz_bytes_do_not_depend_on_the_time(tmp_path):
