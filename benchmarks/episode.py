@@ -51,9 +51,9 @@ def run_child(argv: list[str]) -> tuple[float, float, list[tuple[float, str]]]:
     return wall, cpu, lines
 
 
-def demo(out: pathlib.Path) -> dict:
+def demo(out: pathlib.Path, extra: tuple[str, ...] = ()) -> dict:
     """Run the demo once; print its parts; return the figures."""
-    wall, cpu, lines = run_child(["demo", "--out", str(out)])
+    wall, cpu, lines = run_child(["demo", "--out", str(out), *extra])
     marks = [(at, float(m.group(1)), m.group(2)) for at, m in ((at, _PROGRESS.match(x)) for at, x in lines) if m]
     if not marks:
         raise SystemExit("demo printed no progress lines")
@@ -63,7 +63,8 @@ def demo(out: pathlib.Path) -> dict:
     def arrival(prefix: str) -> float | None:
         return next((at for at, _, msg in marks if msg.startswith(prefix)), None)
 
-    loop_end = arrival("rendering the report") or arrival("writing the report")
+    loop_end = arrival("rendering the report") or arrival("collecting the report") or arrival("writing the report")
+    background = arrival("collecting the report") is not None
     report = arrival("writing the report")
     metrics = json.loads((out / "metrics.json").read_text())
     loop = sum(s["seconds"] for s in metrics["stages"] if s["name"] != "final")
@@ -72,12 +73,13 @@ def demo(out: pathlib.Path) -> dict:
             ("  of which the loop's stages (metrics.json)", loop)]
     rows += [(f"    stage {s['name']}", s["seconds"]) for s in metrics["stages"] if s["name"] != "final"]
     if report is not None and loop_end != report:
-        rows.append(("the report's RGB renders (Blender workbench)", report - loop_end))
+        rows.append(("the report's RGB renders (Blender workbench)" if not background else
+                     "waiting for the report's RGB (rendered in a child process during the loop)", report - loop_end))
     done = next((at for at, line in lines if line.startswith("all-joint error")), None)
     if report is not None and done is not None:
         rows.append(("the report: figures, metrics", done - report))
         rows.append(("after the report: interpreter exit (Blender, warp, torch teardown)", wall - done))
-    print(f"demo (standing, simulated detector, defaults): wall {wall:.1f} s, CPU {cpu:.1f} s "
+    print(f"demo (standing, simulated detector, defaults{' ' + ' '.join(extra) if extra else ''}): wall {wall:.1f} s, CPU {cpu:.1f} s "
           f"(goal {GOALS['demo_wall_s']:g} s wall on an idle machine)")
     print("| part | wall [s] |")
     print("|---|---|")
@@ -109,6 +111,8 @@ def main(argv=None) -> None:
     ap.add_argument("--suite", action="append", choices=("occlusion", "robot"), default=[],
                     help="also time this quick suite (repeatable)")
     ap.add_argument("--no-demo", action="store_true")
+    ap.add_argument("--compare-background", action="store_true",
+                    help="also run the demo with --no-background-render (the report's RGB after the loop)")
     ap.add_argument("--out", type=pathlib.Path, default=None, help="keep the outputs here (default: a temp folder)")
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="hmr-episode-bench-") as tmp:
@@ -118,6 +122,8 @@ def main(argv=None) -> None:
               f"(a loaded machine inflates wall time; CPU time less)")
         if not args.no_demo:
             demo(root / "demo")
+            if args.compare_background:
+                demo(root / "demo-after-loop", ("--no-background-render",))
         for name in args.suite:
             suite(name, root)
 

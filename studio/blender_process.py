@@ -1,4 +1,4 @@
-"""Set-up for fresh worker processes that will import ``bpy``.
+"""Set-up for fresh worker processes that will import ``bpy``, and the background renderer's child.
 
 A process started with the *spawn* method inherits its parent's ``sys.path``. If the parent had
 imported ``bpy`` (a test session, a notebook, a driver that rendered something), that path holds
@@ -32,3 +32,34 @@ def bpy_importable(_=None) -> bool:
     import bpy
 
     return hasattr(bpy, "data") and hasattr(bpy, "ops")
+
+
+def render_server(resolved, requests, results) -> None:
+    """The child process of ``studio.world.BackgroundRenderer`` (here, in a module that does not
+    import bpy, so that the spawned child can drop Blender's script folders before it does): build
+    ``resolved`` in Blender, then render each ``(i, state, camera)`` request until None; answers
+    ``(i, rgb, seconds)``, ``("ready", None, 0)`` once built, or ``("error", message, 0)``."""
+    try:
+        drop_blender_script_paths()
+        import time
+
+        import torch
+
+        torch.set_num_threads(1)
+        from pipeline.body.model import BodyModel
+        from studio.world import BlenderWorld, _render_one
+
+        world = BlenderWorld(resolved, BodyModel())
+        results.put(("ready", None, 0.0))
+        while True:
+            item = requests.get()
+            if item is None:
+                break
+            i, state, camera = item
+            t = time.perf_counter()
+            rgb = _render_one(world, state, camera)
+            results.put((i, rgb, time.perf_counter() - t))
+    except BaseException as e:  # noqa: BLE001 (reported to the parent, which then renders itself)
+        import traceback
+
+        results.put(("error", f"{type(e).__name__}: {e}\n{traceback.format_exc(limit=4)}", 0.0))

@@ -444,19 +444,35 @@ def cmd_demo(args) -> int:
     with claim:
         out = claim.path
         pixels = worlds.needs_pixels(args.detector)
-        # a detector that reads no pixels runs on ray casts alone; the figures' RGB comes after the loop
-        world = worlds.BlenderWorld(resolved, model) if pixels else worlds.RecordingSimWorld(resolved, model)
+        # a detector that reads no pixels runs on ray casts alone; the figures' RGB is rendered in a
+        # child process while the loop runs (each capture sent as it is made), or after the loop
+        background = None
+        if not pixels:
+            engine = resolved.spec.render.engine if args.engine else "workbench"
+            figure_spec = dataclasses.replace(resolved.spec, render=dataclasses.replace(resolved.spec.render,
+                                                                                       engine=engine))
+            figures = dataclasses.replace(resolved, spec=figure_spec)
+            if args.background_render:
+                background = worlds.BackgroundRenderer(figures)
+        world = worlds.BlenderWorld(resolved, model) if pixels else worlds.RecordingSimWorld(
+            resolved, model, on_capture=None if background is None else background.submit)
         try:
             episode = setup.run(world)
+        except BaseException:
+            if background is not None:
+                background.close()
+            raise
         finally:
             if hasattr(setup.detector, "close"):
                 setup.detector.close()  # BlazePose's graph threads would otherwise keep the process alive
-        if not pixels:
-            engine = resolved.spec.render.engine if args.engine else "workbench"
+        if background is not None:
+            progress(f"collecting the report's {len(world.captures)} views ({engine}, rendered during the loop)")
+            t = background.collect(world.captures, model)
+            if t["fallback"]:
+                progress(f"{t['fallback']}; rendered them here")
+        elif not pixels:
             progress(f"rendering the report's {len(world.captures)} views ({engine})")
-            figure_spec = dataclasses.replace(resolved.spec, render=dataclasses.replace(resolved.spec.render,
-                                                                                       engine=engine))
-            worlds.render_captures(dataclasses.replace(resolved, spec=figure_spec), model, world.captures)
+            worlds.render_captures(figures, model, world.captures)
         progress("writing the report")
         meta = {"scene": resolved.spec.name, "seed": resolved.spec.seed, "detector": args.detector, "start": args.start,
                 "start_height_m": args.start_height, "touches": args.touches, "num_samples": args.num_samples,
@@ -565,6 +581,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the pose estimator (learned: the trained flow, its mode refined by the fit; fit: the optimisation fit from two yaw guesses)")
     d.add_argument("--touches", type=int, default=3, help="number of touches")
     d.add_argument("--num-samples", type=int, default=64, help="pose samples S")
+    d.add_argument("--no-background-render", dest="background_render", action="store_false",
+                   help="render the report's RGB after the loop in this process (default: in a child process "
+                        "while the loop runs; the same images)")
     d.add_argument("--touch-base", choices=("fixed", "free"), default="free",
                    help="free: the base may drive for a touch once the image is taken; fixed: the arm only")
     _am_rule_arg(d)

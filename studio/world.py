@@ -9,7 +9,9 @@ Pixels only where a consumer reads them: :func:`needs_pixels` says whether a det
 (all but the simulated one, which reads the ground-truth passes). An episode whose detector does
 not runs on a :class:`RecordingSimWorld` (ray casts only: no Blender on the loop's critical path);
 :func:`render_captures` then renders the RGB of its captures for the report's figures, after the
-loop, with Blender (Workbench by default).
+loop, with Blender (Workbench by default); :class:`BackgroundRenderer` renders the same images in a
+child process while the loop runs (each capture is sent to it as it is made), so the renders leave
+the critical path where a second core is free.
 """
 from __future__ import annotations
 
@@ -93,16 +95,100 @@ def needs_pixels(detector: str) -> bool:
 
 class RecordingSimWorld(SimWorld):
     """A :class:`SimWorld` (ray casts only, black RGB) that remembers each ``capture``: ``captures``
-    is a list of (robot state, Observation), in order, for rendering their RGB afterwards."""
+    is a list of (robot state, Observation), in order, for rendering their RGB afterwards.
+    ``on_capture(state, observation)``, when given, is called with each (e.g.
+    :meth:`BackgroundRenderer.submit`)."""
 
-    def __init__(self, resolved: ResolvedScene, body_model: BodyModel):
+    def __init__(self, resolved: ResolvedScene, body_model: BodyModel, on_capture=None):
         super().__init__(resolved, body_model)
         self.captures: list = []
+        self.on_capture = on_capture
 
     def capture(self, state) -> Observation:
         obs = super().capture(state)
         self.captures.append((state, obs))
+        if self.on_capture is not None:
+            self.on_capture(state, obs)
         return obs
+
+
+def _render_one(world: BlenderWorld, state, camera: Camera) -> np.ndarray:
+    if state is not None and world.robot is not None:
+        blender_scene.pose_robot(world.robot_objects, world.robot.fk(state))
+    blender_scene.set_camera(camera)
+    return render.render_rgb()
+
+
+class BackgroundRenderer:
+    """The RGB of an episode's captures, rendered in a child process while the loop runs.
+
+    ``submit(state, observation)`` with each capture as it is made (``RecordingSimWorld``'s
+    ``on_capture``); ``collect(captures)`` after the loop puts every image in its observation's
+    ``rgb``, exactly the images :func:`render_captures` gives (the same scene, settings and order:
+    tested). If the child cannot start or fails, ``collect`` renders what is missing in this
+    process with :func:`render_captures` and says so in the returned timings (``fallback``)."""
+
+    def __init__(self, resolved: ResolvedScene, timeout_s: float = 600.0):
+        import multiprocessing
+
+        from studio.blender_process import render_server
+
+        ctx = multiprocessing.get_context("spawn")
+        self.resolved = resolved
+        self.timeout_s = float(timeout_s)
+        self._requests, self._results = ctx.Queue(), ctx.Queue()
+        self._proc = ctx.Process(target=render_server, args=(resolved, self._requests, self._results), daemon=True)
+        self._t0 = time.perf_counter()
+        self._proc.start()
+        self._sent = 0
+
+    def submit(self, state, obs: Observation) -> None:
+        self._requests.put((self._sent, state, obs.camera))
+        self._sent += 1
+
+    def collect(self, captures: list, body_model: BodyModel) -> dict:
+        """Wait for the child's images of ``captures`` (the list submitted, in order); returns
+        timings [s]: ``waited`` (after the loop), ``render`` (the child's render time), ``fallback``
+        (None, or why this process rendered instead)."""
+        import queue
+
+        t = time.perf_counter()
+        self._requests.put(None)
+        got: dict[int, tuple] = {}
+        fallback = None
+        waited = 0.0
+        while len(got) < len(captures) and fallback is None:
+            try:
+                i, rgb, dt = self._results.get(timeout=1.0)
+            except queue.Empty:
+                waited += 1.0
+                if not self._proc.is_alive() and self._results.empty():
+                    fallback = f"the background renderer exited (code {self._proc.exitcode})"
+                elif waited >= self.timeout_s:
+                    fallback = f"no image from the background renderer in {self.timeout_s:.0f} s"
+                continue
+            if i == "ready":
+                continue
+            if i == "error":
+                fallback = f"the background renderer failed: {rgb.splitlines()[0]}"
+                break
+            got[int(i)] = (rgb, dt)
+        self._proc.join(timeout=10.0)
+        if self._proc.is_alive():
+            self._proc.terminate()
+        for i, (state, obs) in enumerate(captures):
+            if i in got:
+                obs.rgb = got[i][0]
+                obs.timings = {**obs.timings, "rgb_background": got[i][1]}
+        missing = [c for i, c in enumerate(captures) if i not in got]
+        if missing:
+            render_captures(self.resolved, body_model, missing)
+        return {"waited": time.perf_counter() - t, "render": sum(dt for _, dt in got.values()), "fallback": fallback}
+
+    def close(self) -> None:
+        if self._proc.is_alive():
+            self._proc.terminate()
+        self._proc.join(timeout=5.0)
 
 
 def render_captures(resolved: ResolvedScene, body_model: BodyModel, captures: list) -> dict:
@@ -114,10 +200,7 @@ def render_captures(resolved: ResolvedScene, body_model: BodyModel, captures: li
     world = BlenderWorld(resolved, body_model)
     t1 = time.perf_counter()
     for state, obs in captures:
-        if state is not None and world.robot is not None:
-            blender_scene.pose_robot(world.robot_objects, world.robot.fk(state))
         tr = time.perf_counter()
-        blender_scene.set_camera(obs.camera)
-        obs.rgb = render.render_rgb()
+        obs.rgb = _render_one(world, state, obs.camera)
         obs.timings = {**obs.timings, "rgb_after_loop": time.perf_counter() - tr}
     return {"build": t1 - t0, "render": time.perf_counter() - t1}
