@@ -7,9 +7,10 @@ data: ``blend_assets/detector_models/blazepose/``, docs/detectors.md). Per view,
 truth (keypoint pixels, in-frame and visibility flags, depths along the optical axis):
 
 1. **Person found** with probability ``sigmoid(w . [1, truncation, log distance, visible
-   fraction])``: truncation = the fraction of the 17 keypoints outside the image, distance = the
-   median keypoint depth [m], visible fraction = the fraction in frame and not occluded. Not
-   found: nothing is reported.
+   fraction, face fraction])``: truncation = the fraction of the 17 keypoints outside the image,
+   distance = the median keypoint depth [m], visible fraction = the fraction in frame and not
+   occluded, face fraction = the same of the five face keypoints (BlazePose's person detector is
+   anchored on the face). Not found: nothing is reported.
 2. **Left-right swap** of the whole body with probability ``swap_rate`` (BlazePose's typical
    failure on people seen from behind): keypoint k reports where its mirror keypoint is.
 3. Each keypoint's **class**: ``visible`` (in frame, not occluded), ``occluded`` (in frame,
@@ -72,8 +73,13 @@ def keypoint_classes(in_frame: np.ndarray, visible: np.ndarray, depth: np.ndarra
     return np.where(front | in_frame, cls, BEHIND).astype(np.int64)
 
 
+FACE = (0, 1, 2, 3, 4)  # nose, eyes, ears (skeleton.COCO_KEYPOINT_NAMES)
+FOUND_FEATURES = ("bias", "truncation", "log_distance_m", "visible_fraction", "face_fraction")
+
+
 def found_features(in_frame: np.ndarray, visible: np.ndarray, depth: np.ndarray) -> np.ndarray:
-    """(N, 4) the person-found model's features: 1, truncation, log(distance [m]), visible fraction."""
+    """(N, 5) the person-found model's features (``FOUND_FEATURES``): 1, truncation, log(distance
+    [m]), visible fraction, visible fraction of the face keypoints."""
     in_frame = np.asarray(in_frame, bool)
     depth = np.asarray(depth, np.float64)
     trunc = 1.0 - in_frame.mean(1)
@@ -81,8 +87,9 @@ def found_features(in_frame: np.ndarray, visible: np.ndarray, depth: np.ndarray)
     with np.errstate(all="ignore"):
         dist = np.nanmedian(d, axis=1)
     dist = np.where(np.isfinite(dist), dist, MIN_DEPTH_M)
-    vis = (np.asarray(visible, bool) & in_frame).mean(1)
-    return np.stack([np.ones_like(trunc), trunc, np.log(np.maximum(dist, MIN_DEPTH_M)), vis], 1)
+    shown = np.asarray(visible, bool) & in_frame
+    return np.stack([np.ones_like(trunc), trunc, np.log(np.maximum(dist, MIN_DEPTH_M)), shown.mean(1),
+                     shown[:, list(FACE)].mean(1)], 1)
 
 
 def _sigmoid(x):
@@ -94,7 +101,7 @@ class BlazePoseLikeDetectorModel:
     """The fitted model (module doc). Lengths [m]; ``image_size`` (W, H) and ``hfov_rad`` of the
     camera it was fitted on (the HSR head camera)."""
 
-    found_weights: tuple[float, float, float, float]
+    found_weights: tuple[float, ...]                 # (5,) over FOUND_FEATURES
     error_m: tuple[float, ...]                       # (17,) visible keypoints' error SD per axis [m]
     class_scale: tuple[float, float, float]          # visible (1), occluded, outside: x error_m
     outlier_rate: tuple[float, float, float]
@@ -106,8 +113,9 @@ class BlazePoseLikeDetectorModel:
     name: str = "blazepose-like"
 
     def __post_init__(self):
-        if len(self.found_weights) != 4 or len(self.error_m) != len(skeleton.COCO_KEYPOINT_NAMES):
-            raise ValueError("BlazePoseLikeDetectorModel: found_weights needs 4 values and error_m 17")
+        if len(self.found_weights) != len(FOUND_FEATURES) or len(self.error_m) != len(skeleton.COCO_KEYPOINT_NAMES):
+            raise ValueError(f"BlazePoseLikeDetectorModel: found_weights needs {len(FOUND_FEATURES)} values "
+                             f"({', '.join(FOUND_FEATURES)}) and error_m 17")
         for label, vals in (("class_scale", self.class_scale), ("outlier_rate", self.outlier_rate),
                             ("outlier_m", self.outlier_m)):
             if len(vals) != 3 or not all(math.isfinite(v) and v >= 0 for v in vals):
@@ -224,8 +232,9 @@ class DetectorFitData:
         return int(self.found.shape[0])
 
 
-def _fit_logistic(X: np.ndarray, y: np.ndarray, l2: float = 1e-2, iters: int = 100) -> np.ndarray:
-    """Newton-IRLS for P(y) = sigmoid(X w), with a small ridge on the non-bias weights."""
+def _fit_logistic(X: np.ndarray, y: np.ndarray, l2: float = 1.0, iters: int = 100) -> np.ndarray:
+    """Newton-IRLS for P(y) = sigmoid(X w), with a ridge (``l2``: a unit Gaussian prior) on the
+    non-bias weights: a few hundred views must not separate perfectly into infinite weights."""
     w = np.zeros(X.shape[1])
     reg = np.full(X.shape[1], l2)
     reg[0] = 1e-6

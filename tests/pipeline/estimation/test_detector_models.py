@@ -25,7 +25,7 @@ def _truth(n, rng):
 
 def _known():
     return BlazePoseLikeDetectorModel(
-        found_weights=(1.0, -4.0, -0.5, 3.0), error_m=tuple(np.linspace(0.01, 0.03, K)),
+        found_weights=(1.0, -4.0, -0.5, 1.5, 1.5), error_m=tuple(np.linspace(0.01, 0.03, K)),
         class_scale=(1.0, 2.5, 4.0), outlier_rate=(0.03, 0.08, 0.1), outlier_m=(0.15, 0.25, 0.3),
         swap_rate=0.1, confidence_beta=((8.0, 1.5), (3.0, 2.0), (1.5, 3.0)))
 
