@@ -31,7 +31,8 @@ MASK_STATS = ("iou", "pixels", "true_pixels", "cell_error", "true_cells")
 def add_parser(sub) -> None:
     p = sub.add_parser("fit-detector-model",
                        help="fit the BlazePose-like detector model to BlazePose's output on a generate dataset")
-    p.add_argument("--dataset", required=True, help="a finished `hmr-studio generate` folder (with rgb.png)")
+    p.add_argument("--dataset", required=True, action="append",
+                   help="a finished `hmr-studio generate` folder (with rgb.png); repeat to fit on several")
     p.add_argument("--out", required=True, help="output folder (model.json, detections.npz, fit.png; reruns resume)")
     p.set_defaults(func=cmd_fit_detector_model)
 
@@ -66,6 +67,18 @@ def load_truth(dataset: pathlib.Path) -> dict:
     return out
 
 
+def combine(truths: list[dict]) -> dict:
+    """Several datasets' labels as one: image names become ``"<k>:<imgname>"`` (k: the dataset's
+    position on the command line); ``digest`` covers them all."""
+    out = {"imgname": np.concatenate([np.char.add(f"{k}:", t["imgname"]) for k, t in enumerate(truths)])}
+    for key in _LABEL_KEYS[1:]:
+        out[key] = np.concatenate([t[key] for t in truths])
+    out["digests"] = [t["digest"] for t in truths]
+    out["views"] = [len(t["imgname"]) for t in truths]
+    out["digest"] = hashlib.sha256("".join(out["digests"]).encode()).hexdigest()
+    return out
+
+
 def _read_detections(path: pathlib.Path, names: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """name -> ((17, 3) landmarks (u, v, visibility), NaN rows where nobody was found; (5,) the
     segmenter's ``MASK_STATS``); {} if none saved."""
@@ -81,7 +94,7 @@ def _read_detections(path: pathlib.Path, names: np.ndarray) -> dict[str, tuple[n
 def _write_detections(files, path: pathlib.Path, done: dict) -> None:
     names = sorted(done)
     buf = io.BytesIO()
-    np.savez_compressed(buf, format=np.int64(DETECTIONS_FORMAT), imgname=np.array(names, dtype="<U64"),
+    np.savez_compressed(buf, format=np.int64(DETECTIONS_FORMAT), imgname=np.array(names, dtype="<U128"),
                         landmarks=np.stack([done[n][0] for n in names]) if names else np.zeros((0, 17, 3)),
                         mask=np.stack([done[n][1] for n in names]) if names else np.zeros((0, len(MASK_STATS))),
                         mask_stats=np.array(MASK_STATS))
@@ -102,9 +115,9 @@ def mask_statistics(pred: np.ndarray, truth: np.ndarray) -> np.ndarray:
 def cmd_fit_detector_model(args) -> int:
     from pipeline import files
 
-    dataset = pathlib.Path(args.dataset)
+    datasets = [pathlib.Path(d) for d in args.dataset]
     try:
-        truth = load_truth(dataset)
+        truth = combine([load_truth(d) for d in datasets])
     except ValueError as e:
         return _fail(str(e))
     from pipeline.sensing.blazepose import COCO_FROM_BLAZEPOSE, INSTALL_HINT, mediapipe_available
@@ -131,7 +144,8 @@ def cmd_fit_detector_model(args) -> int:
         t0 = time.perf_counter()
         with BlazePoseDetector() as det:
             for j, name in enumerate(todo, 1):
-                img = dataset / name
+                k, _, rel = name.partition(":")
+                img = datasets[int(k)] / rel
                 inst = img.parent / "instance.png"
                 try:
                     rgb = np.asarray(Image.open(img).convert("RGB"))
@@ -150,13 +164,14 @@ def cmd_fit_detector_model(args) -> int:
             model, stats, _ = fit_from(truth, done)
             stats["segmenter"] = segmenter_statistics(np.stack([done[n][1] for n in names.tolist()]))
         except ValueError as e:
-            return _fail(f"--dataset {dataset}: {e}")
+            return _fail(f"--dataset {', '.join(map(str, datasets))}: {e}")
         _write_figure(files, out / "fit.png", model, stats)
         record = {
             "model": model.to_dict(),
             "data": {
-                "dataset": str(dataset), "labels_sha256": truth["digest"], "views": len(names),
-                "generate_config": _generate_config(dataset),
+                "datasets": [{"path": str(d), "labels_sha256": h, "views": int(n), "generate_config": _generate_config(d)}
+                             for d, h, n in zip(datasets, truth["digests"], truth["views"])],
+                "views": len(names),
                 "what": "BlazePose (mediapipe 0.10.21, pose_landmark_full, static images, detection and presence "
                         "thresholds 0.5) on the dataset's Cycles renders (rgb.png), against its exact labels",
             },
