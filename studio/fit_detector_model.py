@@ -267,6 +267,8 @@ def _write_figure(files, path: pathlib.Path, model, stats) -> None:
     ax[2].set_yticks(y, names, fontsize=7)
     ax[2].invert_yaxis()
     ax[2].set_xscale("log")
+    ax[2].set_xticks([1, 3, 10, 30, 100], ["1", "3", "10", "30", "100"])
+    ax[2].minorticks_off()
     ax[2].set_xlabel("keypoint error at its depth [cm]")
     ax[2].legend(fontsize=7)
     fig.suptitle(f"BlazePose on {stats['views']} Cycles renders: {stats['found']} found, "

@@ -249,6 +249,28 @@ def _fit_logistic(X: np.ndarray, y: np.ndarray, l2: float = 1.0, iters: int = 10
     return w
 
 
+RIDGES = (0.01, 0.03, 0.1, 0.3, 1.0, 3.0)
+
+
+def choose_ridge(X: np.ndarray, y: np.ndarray, ridges: Sequence[float] = RIDGES, folds: int = 5) -> tuple[float, dict]:
+    """The ridge of the person-found logistic with the best held-out log-likelihood over ``folds``
+    interleaved folds (view i in fold i mod folds: deterministic); returns it and every ridge's score."""
+    scores = {}
+    idx = np.arange(len(y))
+    for l2 in ridges:
+        ll = 0.0
+        for k in range(folds):
+            test = idx % folds == k
+            if test.all() or not test.any():
+                continue
+            w = _fit_logistic(X[~test], y[~test], l2)
+            p = np.clip(_sigmoid(X[test] @ w), 1e-6, 1 - 1e-6)
+            ll += float(np.sum(y[test] * np.log(p) + (1 - y[test]) * np.log(1 - p)))
+        scores[float(l2)] = ll / len(y)
+    best = max(scores, key=lambda k: (scores[k], k))
+    return best, scores
+
+
 def swapped_views(data: DetectorFitData, f: float, ratio: float = 0.5,
                   min_pairs: int = 2) -> tuple[np.ndarray, np.ndarray]:
     """(N,) swapped, (N,) decided: found views whose landmarks match the truth's mirror much better
@@ -334,7 +356,8 @@ def fit_blazepose_like(data: DetectorFitData, image_size: tuple[int, int] = HSR_
     intr = Intrinsics.from_hfov(int(image_size[0]), int(image_size[1]), float(hfov_rad))
     f = float(intr.fx)
     X = found_features(data.in_frame, data.visible, data.depth)
-    w = _fit_logistic(X, data.found.astype(np.float64))
+    ridge, ridge_scores = choose_ridge(X, data.found.astype(np.float64))
+    w = _fit_logistic(X, data.found.astype(np.float64), ridge)
 
     swap, decided = swapped_views(data, f)
     mi = mirror_index()
@@ -370,6 +393,7 @@ def fit_blazepose_like(data: DetectorFitData, image_size: tuple[int, int] = HSR_
     )
     stats = fit_statistics(data, model, swap, r_m, cls, fnd)
     stats["keypoints"] = counts
+    stats["found_ridge"] = {"chosen": ridge, "heldout_loglik_per_view": ridge_scores}
     return model, stats
 
 

@@ -40,3 +40,25 @@ def test_bad_mask_grid_is_refused_before_anything_is_written(tmp_path, capsys):
     assert "--mask-grid" in capsys.readouterr().err and not out.exists()
     assert cli.main(["train-estimator", "--out", str(out), "--steps", "2", "--keypoint-samples", "-1"]) == 2
     assert not out.exists()
+
+
+def test_the_blazepose_like_detector_model_trains_other_weights(tmp_path, capsys):
+    """--detector-model blazepose: the committed BlazePose-like model in the data (another identity,
+    other weights than the simulated detector's), the selfie segmenter's measured missing rate."""
+    import dataclasses
+
+    from pipeline.estimation.detector_models import BlazePoseLikeDetectorModel, blazepose_training_data
+    from studio.train_estimator import default_data_config
+
+    sim, bp = tmp_path / "sim", tmp_path / "bp"
+    assert cli.main(["train-estimator", "--out", str(sim), "--steps", "2", "--data-workers", "0"]) == 0
+    assert cli.main(["train-estimator", "--out", str(bp), "--steps", "2", "--data-workers", "0",
+                     "--detector-model", "blazepose"]) == 0
+    assert (sim / "weights.pt").read_bytes() != (bp / "weights.pt").read_bytes()
+    assert json.loads((bp / "config.json").read_text())["detector_model"] == "blazepose"
+    # a folder of one detector model is refused to the other
+    assert cli.main(["train-estimator", "--out", str(sim), "--steps", "2", "--detector-model", "blazepose"]) == 2
+    cfg = blazepose_training_data(default_data_config())
+    assert cfg.detector == BlazePoseLikeDetectorModel.load()
+    assert cfg.mask_missing_probability >= default_data_config().mask_missing_probability
+    assert dataclasses.replace(cfg, detector=None, mask_missing_probability=0.05) == default_data_config()

@@ -1,0 +1,5 @@
+name: blazepose-detector-fit-close
+poses: {source: sampler, noise_scale: 1.0, split: training}
+camera:
+  distance_m: [0.4, 1.5]
+  views_per_scene: 4
