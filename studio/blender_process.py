@@ -34,12 +34,19 @@ def bpy_importable(_=None) -> bool:
     return hasattr(bpy, "data") and hasattr(bpy, "ops")
 
 
-def render_server(resolved, requests, results) -> None:
+def render_server(requests, results) -> None:
     """The child process of ``studio.world.BackgroundRenderer`` (here, in a module that does not
-    import bpy, so that the spawned child can drop Blender's script folders before it does): build
-    ``resolved`` in Blender, then render each ``(i, state, camera)`` request until None; answers
-    ``(i, rgb, seconds)``, ``("ready", None, 0)`` once built, or ``("error", message, 0)``."""
+    import bpy, so that the spawned child can drop Blender's script folders before it does): import
+    Blender, torch and Anny, take the resolved scene (the first request) and build it, then render
+    each ``(i, state, camera)`` request until None; answers ``(i, rgb, seconds)``, ``("ready", None,
+    0)`` once built, or ``("error", message, 0)``."""
     try:
+        import os
+
+        # the loop has the first claim on the CPU: one software-GL thread (Mesa llvmpipe renders
+        # Workbench), a lower priority; the images do not depend on either
+        os.environ["LP_NUM_THREADS"] = "1"
+        os.nice(5)
         drop_blender_script_paths()
         import time
 
@@ -49,7 +56,11 @@ def render_server(resolved, requests, results) -> None:
         from pipeline.body.model import BodyModel
         from studio.world import BlenderWorld, _render_one
 
-        world = BlenderWorld(resolved, BodyModel())
+        model = BodyModel()
+        resolved = requests.get()
+        if resolved is None:  # closed before a scene was set
+            return
+        world = BlenderWorld(resolved, model)
         results.put(("ready", None, 0.0))
         while True:
             item = requests.get()

@@ -421,7 +421,12 @@ def cmd_demo(args) -> int:
                                  touches=args.touches, touch_base=args.touch_base, am_rule=args.am_rule,
                                  support=args.support)
         from pipeline.body.model import BodyModel
+        from studio import world as worlds
 
+        # the report's RGB: rendered in a child process during the loop, which starts now (its
+        # imports overlap this process's set-up) and is sent the scene once it is resolved
+        pixels = worlds.needs_pixels(args.detector)
+        background = worlds.BackgroundRenderer() if not pixels and args.background_render else None
         model = BodyModel()
         resolved = _resolve(spec, model, _scene_source(args.scene), {"--view": extra, "--start-height": [start_name]})
         t0 = time.perf_counter()
@@ -435,25 +440,28 @@ def cmd_demo(args) -> int:
             raise UsageError(f"--detector {args.detector} / --estimator {args.estimator}: {e}") from None
         claim = files.claim_output_dir(args.out, "demo")  # the marker first; the lock for the run's lifetime
     except (SpecError, UsageError, RegistryError, files.OutputDirError) as e:
+        if "background" in locals() and background is not None:
+            background.close()
         _error(e)
         return EXIT_BAD_INPUT
+    except BaseException:
+        if "background" in locals() and background is not None:
+            background.close()
+        raise
 
     from pipeline.evaluation.report import write_episode_report
-    from studio import world as worlds
 
     with claim:
         out = claim.path
-        pixels = worlds.needs_pixels(args.detector)
-        # a detector that reads no pixels runs on ray casts alone; the figures' RGB is rendered in a
+        # a detector that reads no pixels runs on ray casts alone; the figures' RGB is rendered in the
         # child process while the loop runs (each capture sent as it is made), or after the loop
-        background = None
         if not pixels:
             engine = resolved.spec.render.engine if args.engine else "workbench"
             figure_spec = dataclasses.replace(resolved.spec, render=dataclasses.replace(resolved.spec.render,
                                                                                        engine=engine))
             figures = dataclasses.replace(resolved, spec=figure_spec)
-            if args.background_render:
-                background = worlds.BackgroundRenderer(figures)
+            if background is not None:
+                background.set_scene(figures)
         world = worlds.BlenderWorld(resolved, model) if pixels else worlds.RecordingSimWorld(
             resolved, model, on_capture=None if background is None else background.submit)
         try:

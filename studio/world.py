@@ -128,19 +128,28 @@ class BackgroundRenderer:
     tested). If the child cannot start or fails, ``collect`` renders what is missing in this
     process with :func:`render_captures` and says so in the returned timings (``fallback``)."""
 
-    def __init__(self, resolved: ResolvedScene, timeout_s: float = 600.0):
+    def __init__(self, resolved: ResolvedScene | None = None, timeout_s: float = 600.0):
         import multiprocessing
 
         from studio.blender_process import render_server
 
         ctx = multiprocessing.get_context("spawn")
-        self.resolved = resolved
+        self.resolved = None
         self.timeout_s = float(timeout_s)
         self._requests, self._results = ctx.Queue(), ctx.Queue()
-        self._proc = ctx.Process(target=render_server, args=(resolved, self._requests, self._results), daemon=True)
-        self._t0 = time.perf_counter()
+        self._proc = ctx.Process(target=render_server, args=(self._requests, self._results), daemon=True)
         self._proc.start()
         self._sent = 0
+        if resolved is not None:
+            self.set_scene(resolved)
+
+    def set_scene(self, resolved: ResolvedScene) -> None:
+        """The scene to build and render (once, before the first ``submit``; the child imports
+        Blender, torch and Anny meanwhile)."""
+        if self.resolved is not None:
+            raise RuntimeError("BackgroundRenderer: the scene is already set")
+        self.resolved = resolved
+        self._requests.put(resolved)
 
     def submit(self, state, obs: Observation) -> None:
         self._requests.put((self._sent, state, obs.camera))
@@ -152,6 +161,8 @@ class BackgroundRenderer:
         (None, or why this process rendered instead)."""
         import queue
 
+        if self.resolved is None:
+            raise RuntimeError("BackgroundRenderer.collect: no scene was set")
         t = time.perf_counter()
         self._requests.put(None)
         got: dict[int, tuple] = {}
@@ -173,9 +184,10 @@ class BackgroundRenderer:
                 fallback = f"the background renderer failed: {rgb.splitlines()[0]}"
                 break
             got[int(i)] = (rgb, dt)
-        self._proc.join(timeout=10.0)
+        # every image is here: the child need not tear Blender down before the report goes on
         if self._proc.is_alive():
             self._proc.terminate()
+        self._proc.join(timeout=10.0)
         for i, (state, obs) in enumerate(captures):
             if i in got:
                 obs.rgb = got[i][0]

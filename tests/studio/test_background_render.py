@@ -16,7 +16,8 @@ def test_background_renders_are_the_after_loop_renders(body_model):
     spec = load_scene("standing")
     spec = dataclasses.replace(spec, render=dataclasses.replace(spec.render, engine="workbench"))
     resolved = build_resolved(spec, body_model, "standing")
-    bg = worlds.BackgroundRenderer(resolved)
+    bg = worlds.BackgroundRenderer()  # started before the scene exists, as the demo does
+    bg.set_scene(resolved)
     try:
         world = worlds.RecordingSimWorld(resolved, body_model, on_capture=bg.submit)
         states = list(resolved.robot_states.values())
@@ -32,3 +33,9 @@ def test_background_renders_are_the_after_loop_renders(body_model):
         assert a.rgb.shape == (480, 640, 3) and a.rgb.std() > 5
         np.testing.assert_array_equal(a.rgb, b.rgb)
         assert "rgb_background" in a.timings
+
+
+def test_a_renderer_closed_before_its_scene_leaves_no_process():
+    bg = worlds.BackgroundRenderer()
+    bg.close()
+    assert not bg._proc.is_alive()
