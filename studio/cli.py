@@ -395,6 +395,7 @@ def cmd_demo(args) -> int:
     from pipeline.scene.spec import CAMERA_CLEARANCE_M, SpecError
 
     t_start = time.perf_counter()
+    background = None  # the report's renderer (a child process), once started
     try:
         files.check_output_dir(args.out, "demo")
         if not 0 <= args.start < 8:
@@ -440,12 +441,12 @@ def cmd_demo(args) -> int:
             raise UsageError(f"--detector {args.detector} / --estimator {args.estimator}: {e}") from None
         claim = files.claim_output_dir(args.out, "demo")  # the marker first; the lock for the run's lifetime
     except (SpecError, UsageError, RegistryError, files.OutputDirError) as e:
-        if "background" in locals() and background is not None:
+        if background is not None:
             background.close()
         _error(e)
         return EXIT_BAD_INPUT
     except BaseException:
-        if "background" in locals() and background is not None:
+        if background is not None:
             background.close()
         raise
 
