@@ -7,6 +7,7 @@ image spans [-0.5, W - 0.5) x [-0.5, H - 0.5). A centred camera therefore has
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -47,6 +48,16 @@ class Intrinsics:
         return 2.0 * math.atan(self.height / 2.0 / self.fy)
 
 
+@functools.lru_cache(maxsize=8)
+def _pixel_directions(i: Intrinsics) -> np.ndarray:
+    """(H*W, 3) camera-frame directions ``((u - cx) / fx, (v - cy) / fy, 1)`` through every pixel
+    centre, row-major; read-only (one array per intrinsics, shared by every view)."""
+    u, v = np.meshgrid(np.arange(i.width, dtype=np.float64), np.arange(i.height, dtype=np.float64))
+    d = np.stack([(u - i.cx) / i.fx, (v - i.cy) / i.fy, np.ones_like(u)], -1).reshape(-1, 3)
+    d.flags.writeable = False
+    return d
+
+
 @dataclasses.dataclass(frozen=True)
 class Camera:
     """Intrinsics plus ``world_from_camera`` (4, 4), the OpenCV camera frame expressed in the world."""
@@ -82,13 +93,7 @@ class Camera:
         Directions are NOT unit length: each has camera-frame z = 1, so a hit at parameter t lies at
         depth t along the optical axis.
         """
-        w, h = self.intrinsics.width, self.intrinsics.height
-        u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
-        d_cam = np.stack(
-            [(u - self.intrinsics.cx) / self.intrinsics.fx, (v - self.intrinsics.cy) / self.intrinsics.fy, np.ones_like(u)],
-            -1,
-        ).reshape(-1, 3)
-        return self.position, d_cam @ self.world_from_camera[:3, :3].T
+        return self.position, _pixel_directions(self.intrinsics) @ self.world_from_camera[:3, :3].T
 
     def to_dict(self) -> dict:
         i = self.intrinsics

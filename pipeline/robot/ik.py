@@ -65,6 +65,12 @@ def _collision_reason(robot: Robot, state: RobotState, obstacles, margin, ignore
     return f"collision: {c.link} with {c.other} (depth {c.depth:.3f} m, margin {margin} m)"
 
 
+def _collides(robot: Robot, state: RobotState, obstacles, margin, ignore) -> bool:
+    """Whether ``state`` collides: :func:`_collision_reason` is not None, without the details (a
+    state stops being tested at its first collision)."""
+    return bool(check_batch(robot, robot.q_vector(state)[None], obstacles, margin, ignore)[0])
+
+
 def _camera_clear(eye: np.ndarray, obstacles: Obstacles | None) -> str | None:
     if obstacles is None or not len(obstacles):
         return None
@@ -165,6 +171,7 @@ def camera_ik(
     )
     first_fail = None
     best = None
+    clear = _camera_clear(eye, obstacles)  # the eye's clearance does not depend on the pan
     for pan in cands:
         a, Tb = azimuth(pan)
         yaw = float(_wrap(psi - a))
@@ -182,10 +189,10 @@ def camera_ik(
         if viol:
             first_fail = first_fail or "joint limits: " + "; ".join(viol)
             continue
-        why = _camera_clear(eye, obstacles) or _collision_reason(robot, st, obstacles, margin, ignore)
-        if why is None:
+        if clear is None and not _collides(robot, st, obstacles, margin, ignore):
             return IKResult(True, st, "", perr, aerr)
-        first_fail = first_fail or why
+        # the reason is spelled out for the first failure only (the one the result reports)
+        first_fail = first_fail or clear or _collision_reason(robot, st, obstacles, margin, ignore)
     st, perr, aerr = best
     return IKResult(False, st, f"{first_fail} (tried {len(cands)} base yaws)", perr, aerr)
 

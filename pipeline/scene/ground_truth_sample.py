@@ -31,6 +31,7 @@ from pipeline.scene.sensors import simulate_scan
 from pipeline.scene.sim_world import ground_truth_observation
 from pipeline.sensing.measurements import LidarScan
 from pipeline.sensing.world import Observation
+from pipeline.visibility.frustum import pixel_mask
 from pipeline.visibility.raycast import RayCaster, RayHits
 
 BOX_MARGIN_PX = 2
@@ -102,6 +103,28 @@ class MergedCaster:
         take = b.t < a.t
         return RayHits(t=np.where(take, b.t, a.t), mesh=np.where(take, b.mesh + self.static.num_meshes, a.mesh),
                        triangle=np.where(take, b.triangle, a.triangle))
+
+    def cast_image(self, camera: Camera, origin: np.ndarray, directions: np.ndarray) -> RayHits:
+        """:meth:`cast` of the rays through every pixel centre of ``camera`` (``camera.pixel_rays()``,
+        given): the moving part is cast only through the pixels that can see one of its triangles
+        (:func:`pipeline.visibility.frustum.pixel_mask`; every pixel where that is not bounded), so
+        the hits equal :meth:`cast`'s, ray for ray, at a fraction of the cost (the robot's links
+        cover a few pixels of its own head camera's image, or none)."""
+        if self.moving is None:
+            return self.cast(origin, directions)
+        mask = pixel_mask(camera, self.moving.triangles())
+        if mask is None:
+            return self.cast(origin, directions)
+        a = self.static.cast(origin, directions)
+        sel = np.flatnonzero(mask.ravel())
+        if len(sel) == 0:
+            return a
+        b = self.moving.cast(origin, np.asarray(directions)[sel])
+        take = b.t < a.t[sel]
+        t, mesh, tri = a.t.copy(), a.mesh.copy(), a.triangle.copy()
+        idx = sel[take]
+        t[idx], mesh[idx], tri[idx] = b.t[take], b.mesh[take] + self.static.num_meshes, b.triangle[take]
+        return RayHits(t=t, mesh=mesh, triangle=tri)
 
     def triangle(self, mesh: int, tri: int) -> np.ndarray:
         """(3, 3) float64 corners of triangle ``tri`` of mesh ``mesh`` (merged numbering)."""

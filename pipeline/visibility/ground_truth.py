@@ -48,7 +48,8 @@ def render_passes(
     """
     w, h = camera.intrinsics.width, camera.intrinsics.height
     origin, dirs = camera.pixel_rays()
-    hits = caster.cast(origin, dirs)
+    cast_image = getattr(caster, "cast_image", None)  # a caster that knows a cheaper way to cast an image
+    hits = cast_image(camera, origin, dirs) if cast_image is not None else caster.cast(origin, dirs)
     depth = np.where(hits.hit, hits.t, 0.0).astype(np.float32)  # directions have camera z = 1
     ids = np.asarray(mesh_instance_ids + [INSTANCE_IDS["background"]], dtype=np.uint8)
     instance = ids[hits.mesh]  # mesh -1 indexes the appended background id

@@ -52,6 +52,11 @@ class RayCaster:
         v, f = self._keep[mesh]
         return v[f[tri]].astype(np.float64)
 
+    def triangles(self) -> np.ndarray:
+        """(T, 3, 3) float64 corners of every triangle of every mesh, as Embree holds them (the
+        far placeholders of empty meshes included)."""
+        return np.concatenate([v[f].astype(np.float64) for v, f in self._keep], 0)
+
     def cast(self, origins: np.ndarray, directions: np.ndarray, t_min: float = 0.0) -> RayHits:
         """First hits of rays ``origin + t * direction`` with ``t > t_min``. origins (N, 3) or (3,)."""
         directions = np.ascontiguousarray(directions, dtype=np.float32)
