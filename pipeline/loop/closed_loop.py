@@ -497,9 +497,8 @@ class ClosedLoop:
         clear = np.ones(len(cur.vertices), dtype=bool)
         if clear_obs.floor_z is not None:
             clear &= cur.vertices[:, 2] > clear_obs.floor_z + MAP_CLEARANCE_M
-        if clear_obs.tree is not None:
-            d, _ = clear_obs.tree.query(cur.vertices, k=1, distance_upper_bound=MAP_CLEARANCE_M)
-            clear &= d > MAP_CLEARANCE_M
+        if len(clear_obs):
+            clear &= clear_obs.nearest_distance(cur.vertices, MAP_CLEARANCE_M) > MAP_CLEARANCE_M
         # one candidate per 2 cm voxel (~3,700 of 13,718 vertices): neighbours share their IK
         sub = np.zeros(len(cur.vertices), dtype=bool)
         sub[am.touch_candidates(cur.vertices, 0.02)] = True
@@ -530,8 +529,7 @@ class ClosedLoop:
             return cached[2]
         map_obs, _ = self._map_obstacles(world)
         person = Obstacles.from_meshes([("person_estimate", cur.vertices, self.faces)], floor_name=None)
-        obs = Obstacles(map_obs.names + person.names, np.concatenate([map_obs.points, person.points]),
-                        np.concatenate([map_obs.labels, person.labels + len(map_obs.names)]), map_obs.floor_z)
+        obs = Obstacles.union([map_obs, person], floor_z=map_obs.floor_z)  # the map's tree is kept
         self._touch_obstacles_cache = (world, cur, obs)
         return obs
 
@@ -577,9 +575,8 @@ class ClosedLoop:
             pts = vertices - t * normals
             if clear_obs.floor_z is not None:
                 ok &= pts[:, 2] > clear_obs.floor_z + MAP_CLEARANCE_M
-            if clear_obs.tree is not None:
-                d, _ = clear_obs.tree.query(pts, k=1, distance_upper_bound=MAP_CLEARANCE_M)
-                ok &= d > MAP_CLEARANCE_M
+            if len(clear_obs):
+                ok &= clear_obs.nearest_distance(pts, MAP_CLEARANCE_M) > MAP_CLEARANCE_M
         return ok
 
     def _on_map(self, world, point: np.ndarray) -> bool:
@@ -589,9 +586,8 @@ class ClosedLoop:
         p = np.asarray(point, dtype=np.float64).reshape(1, 3)
         if clear_obs.floor_z is not None and p[0, 2] < clear_obs.floor_z + MAP_CONTACT_M:
             return True
-        if clear_obs.tree is not None:
-            d, _ = clear_obs.tree.query(p, k=1, distance_upper_bound=MAP_CONTACT_M)
-            return bool(d[0] <= MAP_CONTACT_M)
+        if len(clear_obs):
+            return bool(clear_obs.nearest_distance(p, MAP_CONTACT_M)[0] <= MAP_CONTACT_M)
         return False
 
     def _map_obstacles(self, world):
@@ -600,8 +596,8 @@ class ClosedLoop:
         key = id(world)
         if getattr(self, "_map_key", None) != key:
             meshes = world.map_meshes()
-            self._map_cache = (Obstacles.from_meshes(meshes),
-                               Obstacles.from_meshes([m for m in meshes if m[0] != "blanket"]))
+            self._map_cache = (Obstacles.from_meshes(meshes, cached=True),
+                               Obstacles.from_meshes([m for m in meshes if m[0] != "blanket"], cached=True))
             self._map_key = key
         return self._map_cache
 

@@ -12,7 +12,9 @@ penetration of the actual geometry plus ``margin`` (always > 0).
 """
 from __future__ import annotations
 
+import collections
 import dataclasses
+import hashlib
 import math
 from typing import Iterable, Mapping, NamedTuple
 
@@ -100,6 +102,94 @@ class Obstacles:
         self.points = np.asarray(self.points, dtype=np.float64).reshape(-1, 3)
         self.labels = np.asarray(self.labels, dtype=np.int64)
         self._tree: cKDTree | None | bool = False  # built on first use (False: not yet)
+        self._parts: tuple[tuple[int, "Obstacles"], ...] | None = None  # (offset, set) of a union
+
+    @classmethod
+    def union(cls, sets: Iterable["Obstacles"], floor_z: float | None = None,
+              floor_name: str | None = None) -> "Obstacles":
+        """One set over the points of ``sets`` in order (equal names merged, in order of first
+        appearance; ``floor_name`` appended where ``floor_z`` is given): the same names, points and
+        labels as one set built over all of them, but each set keeps its own k-d tree, so a union
+        of the same map with another person builds only the person's tree (the map's ~0.3 million
+        wall points are not indexed again for every scene, view or touch).
+
+        Queries (:meth:`pairs_within`, :meth:`indices_within`, :meth:`nearest_distance`) give the
+        same sets and distances as over one tree, in a canonical order (sorted by index)."""
+        names: list[str] = []
+        pts, labels, parts, offset = [], [], [], 0
+        for o in sets:
+            for n in o.names:
+                if n not in names:
+                    names.append(n)
+            remap = np.array([names.index(n) for n in o.names], dtype=np.int64)
+            if len(o.points):
+                pts.append(o.points)
+                labels.append(remap[o.labels])
+                parts.extend((offset + off, leaf) for off, leaf in o._leaves() if len(leaf.points))
+                offset += len(o.points)
+        if floor_name is not None and floor_z is not None and floor_name not in names:
+            names.append(floor_name)
+        out = cls(tuple(names), np.concatenate(pts) if pts else np.zeros((0, 3)),
+                  np.concatenate(labels) if labels else np.zeros(0, np.int64), floor_z)
+        out._parts = tuple(parts)
+        return out
+
+    def _leaves(self) -> tuple[tuple[int, "Obstacles"], ...]:
+        """(offset, set) of the sets whose trees answer this one's queries (itself if not a union)."""
+        parts = getattr(self, "_parts", None)  # (None also for a set pickled before unions)
+        return parts if parts is not None else ((0, self),)
+
+    def _bounds(self) -> np.ndarray:
+        b = getattr(self, "_box", None)
+        if b is None:
+            b = self._box = np.stack([self.points.min(0), self.points.max(0)])
+        return b
+
+    def _near_leaves(self, lo: np.ndarray, hi: np.ndarray, radius: float):
+        """The leaves with points that may lie within ``radius`` of the box [lo, hi]."""
+        for off, o in self._leaves():
+            if not len(o.points):
+                continue
+            b = o._bounds()
+            gap = np.maximum(0.0, np.maximum(b[0] - hi, lo - b[1]))
+            if float(np.sqrt(gap @ gap)) <= radius * (1 + 1e-9) + 1e-12:
+                yield off, o
+
+    def pairs_within(self, centres: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+        """(i, j): every pair of ``centres[i]`` (n, 3) and ``points[j]`` at most ``radius`` apart
+        (``cKDTree.sparse_distance_matrix``'s pairs), sorted by (i, j)."""
+        centres = np.asarray(centres, dtype=np.float64).reshape(-1, 3)
+        ii, jj = [], []
+        if len(centres) and len(self.points):
+            ctree = None
+            for off, o in self._near_leaves(centres.min(0), centres.max(0), radius):
+                ctree = ctree if ctree is not None else cKDTree(centres)
+                pr = ctree.sparse_distance_matrix(o.tree, radius, output_type="ndarray")
+                if len(pr):
+                    ii.append(pr["i"].astype(np.int64))
+                    jj.append(pr["j"].astype(np.int64) + off)
+        if not ii:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        i, j = np.concatenate(ii), np.concatenate(jj)
+        order = np.lexsort((j, i))
+        return i[order], j[order]
+
+    def indices_within(self, point: np.ndarray, radius: float) -> np.ndarray:
+        """(k,) sorted indices of the points at most ``radius`` from ``point`` (3,)."""
+        point = np.asarray(point, dtype=np.float64).reshape(3)
+        out = [np.asarray(o.tree.query_ball_point(point, radius), dtype=np.int64) + off
+               for off, o in self._near_leaves(point, point, radius)]
+        return np.sort(np.concatenate(out)) if out else np.zeros(0, np.int64)
+
+    def nearest_distance(self, points: np.ndarray, upper: float = np.inf) -> np.ndarray:
+        """(n,) distance from each of ``points`` (n, 3) to the nearest obstacle point; inf where
+        none lies within ``upper`` (``cKDTree.query(k=1, distance_upper_bound=upper)``)."""
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        d = np.full(len(points), np.inf)
+        for _, o in self._leaves():
+            if len(o.points) and len(points):
+                d = np.minimum(d, o.tree.query(points, k=1, distance_upper_bound=upper)[0])
+        return d
 
     @property
     def tree(self) -> cKDTree | None:
@@ -111,12 +201,20 @@ class Obstacles:
 
     @classmethod
     def from_meshes(
-        cls, meshes: Iterable[tuple[str, np.ndarray, np.ndarray]], spacing: float = 0.02, floor_name: str | None = "floor"
+        cls, meshes: Iterable[tuple[str, np.ndarray, np.ndarray]], spacing: float = 0.02, floor_name: str | None = "floor",
+        cached: bool = False,
     ) -> "Obstacles":
         """``meshes``: (name, vertices (N, 3), faces (M, 3)) triples; equal names are merged.
         Each surface is sampled so that no triangle is left with gaps wider than ``spacing`` [m].
         The mesh named ``floor_name`` is not sampled: it becomes the plane z = (its highest vertex),
-        checked exactly against every primitive except the floor-contact links (base_link)."""
+        checked exactly against every primitive except the floor-contact links (base_link).
+
+        ``cached``: each mesh's sampled points and their k-d tree are kept per process by the mesh's
+        content (name, spacing, exact vertex and face bytes; an LRU of ``MESH_CACHE_SIZE``) and the
+        result is their :meth:`union`: the same names, points and labels, and a room's walls,
+        furniture and map are sampled and indexed once for every scene, view and episode."""
+        if cached:
+            return cls._from_meshes_cached(meshes, spacing, floor_name)
         names: list[str] = []
         pts, labels = [], []
         floor_z = None
@@ -137,6 +235,17 @@ class Obstacles:
         return cls(tuple(names), np.concatenate(pts), np.concatenate(labels), floor_z)
 
     @classmethod
+    def _from_meshes_cached(cls, meshes, spacing: float, floor_name: str | None) -> "Obstacles":
+        leaves, floor_z = [], None
+        for name, v, f in meshes:
+            if floor_name is not None and name == floor_name:
+                vz = float(np.asarray(v)[:, 2].max())
+                floor_z = vz if floor_z is None else max(floor_z, vz)
+                continue
+            leaves.append(_mesh_set(name, v, f, spacing))
+        return cls.union(leaves, floor_z=floor_z, floor_name=floor_name)
+
+    @classmethod
     def from_points(cls, named: Iterable[tuple[str, np.ndarray]]) -> "Obstacles":
         return cls.from_meshes(((n, p, np.zeros((0, 3), np.int64)) for n, p in named))
 
@@ -148,6 +257,28 @@ class Obstacles:
 
     def __len__(self) -> int:
         return len(self.points)
+
+
+MESH_CACHE_SIZE = 64
+_MESH_SETS: collections.OrderedDict = collections.OrderedDict()
+
+
+def _mesh_set(name: str, vertices, faces, spacing: float) -> Obstacles:
+    """The one-mesh set ``Obstacles.from_meshes([(name, vertices, faces)], spacing, floor_name=None)``,
+    kept by content (its points read-only; its k-d tree built on first use, then kept with it)."""
+    v = np.ascontiguousarray(vertices, dtype=np.float64)
+    f = np.ascontiguousarray(faces, dtype=np.int64)
+    key = (name, float(spacing), v.shape, f.shape, hashlib.sha1(v.tobytes()).digest(), hashlib.sha1(f.tobytes()).digest())
+    hit = _MESH_SETS.get(key)
+    if hit is not None:
+        _MESH_SETS.move_to_end(key)
+        return hit
+    pts = _sample_triangles(v, f, spacing)
+    pts.flags.writeable = False
+    out = _MESH_SETS[key] = Obstacles((name,), pts, np.zeros(len(pts), np.int64))
+    while len(_MESH_SETS) > MESH_CACHE_SIZE:
+        _MESH_SETS.popitem(last=False)
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -255,7 +386,7 @@ def check_batch(
             if hit.any():
                 record(np.nonzero(hit)[0], d[hit], p.link, ["floor"] * int(hit.sum()))
 
-    if obstacles is not None and len(obstacles) and obstacles.tree is not None:
+    if obstacles is not None and len(obstacles):
         for p in model.prims:
             # without details, a state that already collides needs no further test
             todo = np.arange(N) if details else np.nonzero(~collides)[0]
@@ -264,10 +395,9 @@ def check_batch(
             skip = ignore.get(p.link, set()) | ignore.get("*", set())
             skip_ids = [obstacles.names.index(n) for n in skip if n in obstacles.names]
             W = T[p.link][todo] @ p.origin  # (n, 4, 4)
-            pairs = cKDTree(W[:, :3, 3]).sparse_distance_matrix(obstacles.tree, p.bound + margin, output_type="ndarray")
-            if len(pairs) == 0:
+            lid, pid = obstacles.pairs_within(W[:, :3, 3], p.bound + margin)
+            if len(pid) == 0:
                 continue
-            lid, pid = pairs["i"].astype(np.int64), pairs["j"].astype(np.int64)
             sid = todo[lid]
             pts = obstacles.points[pid]
             keep = np.ones(len(pid), bool)

@@ -74,8 +74,8 @@ def _collides(robot: Robot, state: RobotState, obstacles, margin, ignore) -> boo
 def _camera_clear(eye: np.ndarray, obstacles: Obstacles | None) -> str | None:
     if obstacles is None or not len(obstacles):
         return None
-    idx = obstacles.tree.query_ball_point(eye, CAMERA_CLEARANCE_M)
-    if not idx:
+    idx = obstacles.indices_within(eye, CAMERA_CLEARANCE_M)
+    if not len(idx):
         return None
     return f"collision: camera optical centre within {CAMERA_CLEARANCE_M} m of {obstacles.names[obstacles.labels[idx[0]]]}"
 

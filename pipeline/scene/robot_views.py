@@ -64,13 +64,9 @@ def scene_with_robot(resolved: ResolvedScene, state=None, exclude_links=(), incl
     return SceneGeometry(caster, meshes, [m.instance_id for m in meshes])
 
 
-# obstacles_for's cache: each mesh's sampled surface points by its content (name, exact vertex and
-# face bytes), an LRU: the room, furniture and robot-independent meshes of a preset are sampled once
-# per process, a person once per scene (the camera IK of every drawn view and the touches share it)
-_SAMPLED: collections.OrderedDict = collections.OrderedDict()
-_SAMPLED_SIZE = 64
+# obstacles_for's cache: the assembled sets by all their meshes' keys (the same scene asked again gets
+# the same object); each mesh's sampled points and k-d tree are kept by ``Obstacles.from_meshes(cached=True)``
 _OBSTACLE_SPACING_M = 0.02  # Obstacles.from_meshes' default sampling spacing
-# and the assembled sets (KD-tree built) by all their meshes' keys: the same scene asked again
 _SETS: collections.OrderedDict = collections.OrderedDict()
 _SETS_SIZE = 2
 
@@ -93,17 +89,6 @@ def _cached(cache: collections.OrderedDict, key, size: int, make):
     return value
 
 
-def _sampled_points(key: tuple, vertices, faces) -> np.ndarray:
-    """(P, 3) ``Obstacles.from_meshes``' sampled points of one mesh (cached by ``key``; read-only)."""
-    from pipeline.robot.collision import _sample_triangles
-
-    def make():
-        pts = np.asarray(_sample_triangles(vertices, faces, _OBSTACLE_SPACING_M), dtype=np.float64).reshape(-1, 3)
-        pts.flags.writeable = False
-        return pts
-    return _cached(_SAMPLED, key, _SAMPLED_SIZE, make)
-
-
 def obstacles_for(resolved: ResolvedScene):
     """Collision obstacles for the IK: the human, furniture, blanket, floor and walls.
 
@@ -111,31 +96,12 @@ def obstacles_for(resolved: ResolvedScene):
     "floor" as the plane at its highest vertex), with each mesh's sampled points cached by its
     content, so the static collision set is not sampled again for every drawn view, touch or scene
     of the same room; the same scene asked again gets the same (read-only) object."""
-    keys = [_mesh_key(m.name, m.vertices, m.faces) for m in resolved.meshes]
-    return _cached(_SETS, tuple(keys), _SETS_SIZE, lambda: _obstacles(resolved.meshes, keys))
-
-
-def _obstacles(meshes, keys):
     from pipeline.robot.collision import Obstacles
 
-    names: list[str] = []
-    pts, labels = [], []
-    floor_z = None
-    for m, key in zip(meshes, keys):
-        if m.name == "floor":
-            vz = float(np.asarray(m.vertices)[:, 2].max())
-            floor_z = vz if floor_z is None else max(floor_z, vz)
-            continue
-        if m.name not in names:
-            names.append(m.name)
-        p = _sampled_points(key, m.vertices, m.faces)
-        pts.append(p)
-        labels.append(np.full(len(p), names.index(m.name)))
-    if floor_z is not None:
-        names.append("floor")
-    if not pts:
-        return Obstacles(tuple(names), np.zeros((0, 3)), np.zeros(0, np.int64), floor_z)
-    return Obstacles(tuple(names), np.concatenate(pts), np.concatenate(labels), floor_z)
+    keys = [_mesh_key(m.name, m.vertices, m.faces) for m in resolved.meshes]
+    meshes = [(m.name, m.vertices, m.faces) for m in resolved.meshes]
+    return _cached(_SETS, tuple(keys), _SETS_SIZE,
+                   lambda: Obstacles.from_meshes(meshes, spacing=_OBSTACLE_SPACING_M, cached=True))
 
 
 def arm_state(robot, spec_arm, source: str):
