@@ -263,12 +263,20 @@ MESH_CACHE_SIZE = 64
 _MESH_SETS: collections.OrderedDict = collections.OrderedDict()
 
 
+def mesh_key(name: str, vertices, faces) -> tuple:
+    """What a mesh's sampled points depend on besides the spacing: its name and the exact bytes of
+    its arrays (float64 vertices, int64 faces)."""
+    v = np.ascontiguousarray(vertices, dtype=np.float64)
+    f = np.ascontiguousarray(faces, dtype=np.int64)
+    return (name, v.shape, f.shape, hashlib.sha1(v.tobytes()).digest(), hashlib.sha1(f.tobytes()).digest())
+
+
 def _mesh_set(name: str, vertices, faces, spacing: float) -> Obstacles:
     """The one-mesh set ``Obstacles.from_meshes([(name, vertices, faces)], spacing, floor_name=None)``,
     kept by content (its points read-only; its k-d tree built on first use, then kept with it)."""
     v = np.ascontiguousarray(vertices, dtype=np.float64)
     f = np.ascontiguousarray(faces, dtype=np.int64)
-    key = (name, float(spacing), v.shape, f.shape, hashlib.sha1(v.tobytes()).digest(), hashlib.sha1(f.tobytes()).digest())
+    key = (float(spacing),) + mesh_key(name, v, f)
     hit = _MESH_SETS.get(key)
     if hit is not None:
         _MESH_SETS.move_to_end(key)

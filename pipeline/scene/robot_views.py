@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import collections
 import dataclasses
-import hashlib
 import math
 
 import numpy as np
@@ -71,13 +70,6 @@ _SETS: collections.OrderedDict = collections.OrderedDict()
 _SETS_SIZE = 2
 
 
-def _mesh_key(name: str, vertices, faces) -> tuple:
-    """What a mesh's sampled points depend on: its name and the exact bytes of its arrays."""
-    v = np.ascontiguousarray(vertices, dtype=np.float64)
-    f = np.ascontiguousarray(faces, dtype=np.int64)
-    return (name, v.shape, f.shape, hashlib.sha1(v.tobytes()).digest(), hashlib.sha1(f.tobytes()).digest())
-
-
 def _cached(cache: collections.OrderedDict, key, size: int, make):
     hit = cache.get(key)
     if hit is not None:
@@ -96,9 +88,9 @@ def obstacles_for(resolved: ResolvedScene):
     "floor" as the plane at its highest vertex), with each mesh's sampled points cached by its
     content, so the static collision set is not sampled again for every drawn view, touch or scene
     of the same room; the same scene asked again gets the same (read-only) object."""
-    from pipeline.robot.collision import Obstacles
+    from pipeline.robot.collision import Obstacles, mesh_key
 
-    keys = [_mesh_key(m.name, m.vertices, m.faces) for m in resolved.meshes]
+    keys = [mesh_key(m.name, m.vertices, m.faces) for m in resolved.meshes]
     meshes = [(m.name, m.vertices, m.faces) for m in resolved.meshes]
     return _cached(_SETS, tuple(keys), _SETS_SIZE,
                    lambda: Obstacles.from_meshes(meshes, spacing=_OBSTACLE_SPACING_M, cached=True))
