@@ -2,6 +2,7 @@
 
     .venv/bin/python benchmarks/generate.py [--num 8] [--workers 1 2] [--settings no-blanket default render-free]
                                             [--engine local] [--image-size 640 480] [--views-per-scene K]
+                                            [--render SAMPLES[:prefilter=P][:quality=Q] ...]
 
     .venv/bin/python benchmarks/generate.py --settings render-free render-free-blanket --num 64 --views-per-scene 1 8
 
@@ -10,7 +11,9 @@ blanket on 35 % of the chair and bed scenes); ``no-blanket`` is the same with th
 probability 0; ``blanket`` with probability 1 (every chair and bed scene); ``render-free`` is
 ``no-blanket`` with ``sensors.rgb: false`` (``--no-rgb``), ``render-free-blanket`` the render-free
 default (blankets on 35 % of chair and bed scenes). ``--views-per-scene`` runs each setting with
-``camera.views_per_scene`` K (several views of one built scene). Each run makes samples
+``camera.views_per_scene`` K (several views of one built scene); ``--render`` runs it once per Cycles
+setting (samples, OpenImageDenoise's prefilter and quality: ``benchmarks/render_quality.py`` gives
+each setting's PSNR against a 256-sample reference; default: the config's own). Each run makes samples
 0..num-1 into a fresh folder with an empty blanket cache (so every cloth simulation is timed),
 through the same driver and engine as the command line. samples/s counts the engine's wall time
 (worker start-up included); s/sample is the median time a worker spent per sample; peak MB is the
@@ -41,8 +44,27 @@ from studio.generate.run import GenerateOptions, generate  # noqa: E402
 SETTINGS = ("no-blanket", "default", "blanket", "render-free", "render-free-blanket")
 
 
-def setting_config(name: str, image_size, views_per_scene: int = 1):
+def render_override(text: str) -> dict:
+    """``SAMPLES[:prefilter=P][:quality=Q]`` -> RenderSpec fields (ValueError naming the bad part)."""
+    parts = text.split(":")
+    try:
+        out = {"samples": int(parts[0]), "denoise": True}
+    except ValueError:
+        raise ValueError(f"--render: {text!r}: the first part must be the sample count") from None
+    for p in parts[1:]:
+        key, _, val = p.partition("=")
+        allowed = {"prefilter": ("accurate", "fast", "none"), "quality": ("high", "balanced", "fast")}.get(key)
+        if allowed is None or val not in allowed:
+            raise ValueError(f"--render: {text!r}: {p!r} is not prefilter=accurate|fast|none or quality=high|balanced|fast")
+        out["denoise_" + key] = val
+    return out
+
+
+def setting_config(name: str, image_size, views_per_scene: int = 1, render: dict | None = None):
     cfg = load_config(None)
+    if render:
+        cfg = dataclasses.replace(cfg, sensors=dataclasses.replace(
+            cfg.sensors, render=dataclasses.replace(cfg.sensors.render, **render)))
     if image_size:
         cfg = dataclasses.replace(cfg, camera=dataclasses.replace(cfg.camera, image_size=tuple(image_size)))
     if views_per_scene != 1:
@@ -65,12 +87,20 @@ def main() -> None:
     ap.add_argument("--image-size", type=int, nargs=2, default=None)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--views-per-scene", type=int, nargs="+", default=[1])
+    ap.add_argument("--render", nargs="+", default=[None], metavar="SAMPLES[:prefilter=P][:quality=Q]")
     args = ap.parse_args()
+    try:
+        renders = [(r, render_override(r) if r else None) for r in args.render]
+    except ValueError as e:
+        ap.error(str(e))
 
     rows = []
-    for setting, vps in [(s, v) for s in args.settings for v in args.views_per_scene]:
-        cfg = setting_config(setting, args.image_size, vps)
+    for setting, vps, (rname, rover) in [(s, v, r) for s in args.settings for v in args.views_per_scene
+                                          for r in renders]:
+        cfg = setting_config(setting, args.image_size, vps, rover)
         label = setting if vps == 1 else f"{setting} x{vps}"
+        if rname:
+            label += f" [{rname}]"
         for k in args.workers:
             with tempfile.TemporaryDirectory(prefix="hmr_bench_gen_") as tmp:
                 os.environ["HMR_STUDIO_CACHE"] = str(pathlib.Path(tmp) / "cache")

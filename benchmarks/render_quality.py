@@ -9,7 +9,8 @@ CPU-s per sample on the default no-blanket config, measured in session 3).
     .venv/bin/python benchmarks/render_quality.py [--scene standing] [--views 2] [--device cpu|gpu|auto]
         [--reference-samples 256] [--settings 16:oidn,8:oidn,32:oidn:adaptive=0.05,16:oidn:no-light-tree]
 
-A setting is ``SAMPLES[:oidn][:adaptive=T][:no-light-tree]``. ``--device gpu`` on a machine with a
+A setting is ``SAMPLES[:oidn][:quality=high|balanced|fast][:prefilter=accurate|fast|none][:adaptive=T]
+[:no-light-tree]`` (quality and prefilter: OpenImageDenoise's, Blender's defaults high / accurate). ``--device gpu`` on a machine with a
 GPU is the GPU check of item 5 (the reference is then rendered on the GPU too).
 """
 from __future__ import annotations
@@ -32,7 +33,7 @@ DEFAULT_SETTINGS = "16:oidn,8:oidn,4:oidn,32:oidn:adaptive=0.05,16:oidn:no-light
 
 
 def parse_setting(text: str, device: str) -> RenderSpec:
-    """``SAMPLES[:oidn][:adaptive=T][:no-light-tree]`` -> a RenderSpec (ValueError naming the part)."""
+    """``SAMPLES[:oidn][:quality=Q][:prefilter=P][:adaptive=T][:no-light-tree]`` -> a RenderSpec (ValueError naming the part)."""
     parts = text.split(":")
     try:
         samples = int(parts[0])
@@ -44,10 +45,16 @@ def parse_setting(text: str, device: str) -> RenderSpec:
             kw["denoise"] = True
         elif p == "no-light-tree":
             kw["light_tree"] = False
+        elif p.startswith("quality=") or p.startswith("prefilter="):
+            key, val = p.split("=", 1)
+            allowed = ("high", "balanced", "fast") if key == "quality" else ("accurate", "fast", "none")
+            if val not in allowed:
+                raise ValueError(f"--settings: {text!r}: {key} must be one of {', '.join(allowed)}, not {val!r}")
+            kw["denoise_" + key] = val
         elif p.startswith("adaptive="):
             kw["adaptive_threshold"] = float(p.split("=", 1)[1])
         else:
-            raise ValueError(f"--settings: {text!r}: unknown part {p!r} (oidn, adaptive=T, no-light-tree)")
+            raise ValueError(f"--settings: {text!r}: unknown part {p!r} (oidn, quality=Q, prefilter=P, adaptive=T, no-light-tree)")
     return RenderSpec(**kw)
 
 

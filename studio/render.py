@@ -92,6 +92,8 @@ def configure(render: RenderSpec, seed: int) -> None:
         c.use_denoising = render.denoise
         if render.denoise:
             c.denoiser = "OPENIMAGEDENOISE"
+            c.denoising_quality = render.denoise_quality.upper()
+            c.denoising_prefilter = render.denoise_prefilter.upper()
         c.pixel_filter_type = "BLACKMAN_HARRIS"
         c.filter_width = 1.5
     else:

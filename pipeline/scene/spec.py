@@ -143,7 +143,10 @@ class RenderSpec:
     present); "auto" (a GPU where Cycles finds one, else the CPU; the device used is reported).
     The same seed gives the same bytes on one device; CPU and GPU renders differ by noise.
     adaptive_threshold: Cycles' adaptive sampling noise threshold (0: off, every pixel gets
-    ``samples``). light_tree: Cycles' light tree (many-light sampling; Blender's default on)."""
+    ``samples``). light_tree: Cycles' light tree (many-light sampling; Blender's default on).
+    denoise_quality / denoise_prefilter: OpenImageDenoise's quality ("high", "balanced", "fast") and
+    how it prefilters its albedo and normal guides ("accurate", "fast", "none"); Blender's defaults
+    are high / accurate (``benchmarks/render_quality.py`` measures the others' cost and PSNR)."""
 
     engine: str = field("cycles", choices=("cycles", "workbench"))
     samples: int = field(16, lo=1, hi=4096)
@@ -151,6 +154,8 @@ class RenderSpec:
     device: str = field("cpu", choices=("cpu", "gpu", "auto"))
     adaptive_threshold: float = field(0.0, lo=0.0, hi=1.0)
     light_tree: bool = field(True)
+    denoise_quality: str = field("high", choices=("high", "balanced", "fast"))
+    denoise_prefilter: str = field("accurate", choices=("accurate", "fast", "none"))
 
 
 @dataclasses.dataclass(frozen=True)

@@ -139,6 +139,12 @@ class OccludersConfig:
     arm: ArmOccluder = field(factory=ArmOccluder)
 
 
+# generate's Cycles default: 4 samples + OpenImageDenoise with its fast prefilter, 41.4 dB PSNR against a
+# 256-sample reference at about a fifth of the CPU time of the scene files' 16 samples with the accurate
+# prefilter (47.8 dB): benchmarks/render_quality.py, docs/generate.md "Speed"
+DEFAULT_RENDER = RenderSpec(samples=4, denoise_prefilter="fast")
+
+
 @dataclasses.dataclass(frozen=True)
 class SensorsConfig:
     """The renderer and the robot's sensors (``RenderSpec``, ``LidarSpec``, ``TouchSpec`` of scene
@@ -146,7 +152,7 @@ class SensorsConfig:
     a render-free dataset (every ground-truth file but no ``rgb.png``; Blender only for a blanket's cloth)."""
 
     rgb: bool = field(True)
-    render: RenderSpec = field(factory=RenderSpec)
+    render: RenderSpec = field(factory=lambda: DEFAULT_RENDER)
     lidar: LidarSpec = field(factory=LidarSpec)
     touch: TouchSpec = field(factory=TouchSpec)
     touch_contacts: int = field(0, lo=0, hi=20)
@@ -267,5 +273,9 @@ def config_digest(cfg: GenerateConfig, seed: int) -> str:
         del data["camera"]["views_per_scene"]
     if data["poses"].get("split") == "all":  # the default: likewise
         del data["poses"]["split"]
+    render = data["sensors"]["render"]
+    for key, blender_default in (("denoise_quality", "high"), ("denoise_prefilter", "accurate")):
+        if render.get(key) == blender_default:  # Blender's own: datasets made before the keys stay
+            del render[key]
     blob = json.dumps({"format": CONFIG_FORMAT, "seed": int(seed), "config": data}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()

@@ -154,3 +154,22 @@ def test_npz_bytes_do_not_depend_on_the_time(tmp_path):
     (tmp_path / "a.npz").write_bytes(first)
     with np.load(tmp_path / "a.npz") as z:
         assert np.array_equal(z["a"], arrays["a"]) and list(z["name"]) == ["x", "yz"]
+
+
+def test_the_default_render_is_four_samples_with_the_fast_prefilter_and_blender_defaults_keep_digests():
+    from studio.generate.config import config_digest
+
+    default = load_config(None)
+    r = default.sensors.render
+    assert (r.engine, r.samples, r.denoise, r.denoise_prefilter, r.denoise_quality) == ("cycles", 4, True, "fast", "high")
+    # a render section merges over the default (keys not given keep generate's values)
+    assert parse_config({"sensors": {"render": {"samples": 16}}}).sensors.render.denoise_prefilter == "fast"
+    # Blender's own denoiser settings are left out of the digest: a config written before the keys
+    # existed (16 samples, the accurate prefilter) keeps its dataset's identity
+    old = parse_config({"sensors": {"render": {"samples": 16, "denoise_prefilter": "accurate"}}})
+    old_q = parse_config({"sensors": {"render": {"samples": 16, "denoise_prefilter": "accurate",
+                                                 "denoise_quality": "high"}}})
+    assert config_digest(old, 0) == config_digest(old_q, 0) != config_digest(default, 0)
+    assert config_digest(parse_config({"sensors": {"render": {"denoise_quality": "fast"}}}), 0) != config_digest(default, 0)
+    with pytest.raises(ValueError, match="denoise_prefilter"):  # SpecError is a ValueError
+        parse_config({"sensors": {"render": {"denoise_prefilter": "medium"}}})

@@ -240,7 +240,8 @@ def test_interrupted_run_resumes(tmp_path):
 
 def test_render_device_and_sampling_settings(world):
     """``render.device``: cpu is the CPU; auto falls back to it where Cycles finds no GPU; gpu
-    without one is one clear error. Adaptive sampling and the light tree reach Cycles."""
+    without one is one clear error. Adaptive sampling, the light tree and the denoiser's quality and
+    prefilter reach Cycles."""
     import bpy
 
     from pipeline.scene.spec import RenderSpec
@@ -251,6 +252,9 @@ def test_render_device_and_sampling_settings(world):
     c = bpy.context.scene.cycles
     assert c.device == "CPU" and c.use_adaptive_sampling and c.adaptive_threshold == pytest.approx(0.05)
     assert not c.use_light_tree
+    assert (c.denoising_quality, c.denoising_prefilter) == ("HIGH", "ACCURATE")  # Blender's defaults
+    render.configure(RenderSpec(device="cpu", denoise_quality="balanced", denoise_prefilter="fast"), 0)
+    assert (c.denoising_quality, c.denoising_prefilter) == ("BALANCED", "FAST")
     render.configure(RenderSpec(device="auto"), 0)
     assert bpy.context.scene.cycles.device == ("GPU" if backend else "CPU")
     assert not bpy.context.scene.cycles.use_adaptive_sampling and bpy.context.scene.cycles.use_light_tree
