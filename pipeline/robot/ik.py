@@ -65,12 +65,6 @@ def _collision_reason(robot: Robot, state: RobotState, obstacles, margin, ignore
     return f"collision: {c.link} with {c.other} (depth {c.depth:.3f} m, margin {margin} m)"
 
 
-def _collides(robot: Robot, state: RobotState, obstacles, margin, ignore) -> bool:
-    """Whether ``state`` collides: :func:`_collision_reason` is not None, without the details (a
-    state stops being tested at its first collision)."""
-    return bool(check_batch(robot, robot.q_vector(state)[None], obstacles, margin, ignore)[0])
-
-
 def _camera_clear(eye: np.ndarray, obstacles: Obstacles | None) -> str | None:
     if obstacles is None or not len(obstacles):
         return None
@@ -172,7 +166,9 @@ def camera_ik(
     first_fail = None
     best = None
     clear = _camera_clear(eye, obstacles)  # the eye's clearance does not depend on the pan
-    for pan in cands:
+
+    def candidate(pan):
+        """(state, position error, angle error, why it cannot be used before collisions or None)."""
         a, Tb = azimuth(pan)
         yaw = float(_wrap(psi - a))
         c, s = math.cos(yaw), math.sin(yaw)
@@ -180,19 +176,30 @@ def camera_ik(
         bx, by = eye[0] - (c * ex - s * ey), eye[1] - (s * ex + c * ey)
         st = robot.normalize(RobotState((bx, by, yaw), {**base_state.joints, lift_j: lift, pan_j: pan, tilt_j: q_tilt}))
         st, perr, aerr = _refine_camera(robot, st, eye, target, (lift_j, tilt_j))
-        if best is None or perr + aerr < best[1] + best[2]:
-            best = (st, perr, aerr)
         if perr > POS_TOL_M or aerr > ANG_TOL_RAD:
-            first_fail = first_fail or f"out of reach: no exact camera pose (error {perr * 1000:.1f} mm, {math.degrees(aerr):.2f} deg)"
-            continue
+            return st, perr, aerr, f"out of reach: no exact camera pose (error {perr * 1000:.1f} mm, {math.degrees(aerr):.2f} deg)"
         viol = robot.limit_violations(st, tol=1e-7)
-        if viol:
-            first_fail = first_fail or "joint limits: " + "; ".join(viol)
+        return st, perr, aerr, ("joint limits: " + "; ".join(viol)) if viol else None
+
+    # the pans in order: the first alone (it is often free), then the rest with one batched
+    # collision test (each state's verdict is its own: the first free one is the one a pan-by-pan
+    # loop would return)
+    for chunk in (cands[:1], cands[1:]):
+        if not chunk:
             continue
-        if clear is None and not _collides(robot, st, obstacles, margin, ignore):
-            return IKResult(True, st, "", perr, aerr)
-        # the reason is spelled out for the first failure only (the one the result reports)
-        first_fail = first_fail or clear or _collision_reason(robot, st, obstacles, margin, ignore)
+        evaluated = [candidate(pan) for pan in chunk]
+        usable = [i for i, e in enumerate(evaluated) if e[3] is None]
+        hits = np.ones(len(evaluated), bool)
+        if clear is None and usable:
+            Q = np.stack([robot.q_vector(evaluated[i][0]) for i in usable])
+            hits[usable] = check_batch(robot, Q, obstacles, margin, ignore)
+        for i, (st, perr, aerr, why) in enumerate(evaluated):
+            if best is None or perr + aerr < best[1] + best[2]:
+                best = (st, perr, aerr)
+            if why is None and not hits[i]:
+                return IKResult(True, st, "", perr, aerr)
+            # the reason is spelled out for the first failure only (the one the result reports)
+            first_fail = first_fail or why or clear or _collision_reason(robot, st, obstacles, margin, ignore)
     st, perr, aerr = best
     return IKResult(False, st, f"{first_fail} (tried {len(cands)} base yaws)", perr, aerr)
 

@@ -26,7 +26,7 @@ import numpy as np
 
 from pipeline.camera import Camera
 from pipeline.scene.resolve import ResolvedScene
-from pipeline.scene.robot_views import robot_scene_meshes
+from pipeline.scene.robot_views import robot_scene_meshes, static_caster
 from pipeline.scene.sensors import simulate_scan
 from pipeline.scene.sim_world import ground_truth_observation
 from pipeline.sensing.measurements import LidarScan
@@ -150,7 +150,9 @@ class StaticScene:
     @classmethod
     def build(cls, resolved: ResolvedScene, faces: np.ndarray) -> "StaticScene":
         meshes = list(resolved.meshes)
-        return cls(RayCaster([(m.vertices, m.faces) for m in meshes]), [m.instance_id for m in meshes],
+        # the same Embree scene the robot's view checks use (robot_views.static_caster: one per list
+        # of mesh objects), so a scene's static BVH is built once, not twice
+        return cls(static_caster(resolved), [m.instance_id for m in meshes],
                    RayCaster([(resolved.human_vertices, faces)]), len(meshes))
 
     def with_robot(self, resolved: ResolvedScene, state, exclude_links=()) -> tuple[MergedCaster, list[int]]:

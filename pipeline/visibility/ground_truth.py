@@ -8,6 +8,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from pipeline.camera import Camera
 from pipeline.visibility.raycast import RayCaster
@@ -92,6 +93,33 @@ class PointFlags:
     visible: np.ndarray
 
 
+_TREES: list = []  # [(vertices array, its k-d tree)], the last two vertex arrays
+
+
+def nearest_vertex_distance(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
+    """(N,) distance [m] from each of ``points`` (N, 3) to its nearest row of ``vertices`` (V, 3).
+
+    Exactly ``sqrt(min_v ((p - v) ** 2).sum(-1))`` of the brute-force table, by the same arithmetic
+    over only the vertices a k-d tree puts within (its nearest distance + 1e-6 relative + 1 nm):
+    the brute-force minimum is among them, and each candidate's value is computed as in the table.
+    The tree of a vertex array is kept while the array is (the views of one scene share it)."""
+    points = np.asarray(points, dtype=np.float64)
+    vertices = np.asarray(vertices, dtype=np.float64)
+    if len(points) == 0 or len(vertices) == 0:
+        d2 = ((points[:, None, :] - vertices[None, :, :]) ** 2).sum(-1)
+        return np.sqrt(d2.min(1)) if len(vertices) else np.full(len(points), np.inf)
+    tree = next((t for v, t in _TREES if v is vertices), None)
+    if tree is None:
+        tree = cKDTree(vertices)
+        _TREES.insert(0, (vertices, tree))
+        del _TREES[2:]
+    dk, _ = tree.query(points)
+    out = np.empty(len(points))
+    for i, cand in enumerate(tree.query_ball_point(points, dk * (1.0 + 1e-6) + 1e-9)):
+        out[i] = np.sqrt((((points[i] - vertices[cand]) ** 2).sum(-1)).min())
+    return out
+
+
 def point_flags(
     camera: Camera,
     caster: RayCaster,
@@ -105,8 +133,7 @@ def point_flags(
     uv, z = camera.project(points)
     in_frame = camera.in_frame(uv, z)
     # depth of each point under the skin: distance to the nearest body vertex
-    d2 = ((points[:, None, :] - body_vertices[None, :, :]) ** 2).sum(-1)
-    under_skin = np.sqrt(d2.min(1))
+    under_skin = nearest_vertex_distance(points, body_vertices)
     origin, d = _rays_to(camera, points)
     hits = caster.cast(origin, d)
     dist = np.linalg.norm(d, axis=1)
