@@ -40,6 +40,9 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 from studio.generate.config import load_config  # noqa: E402
 from studio.generate.run import GenerateOptions, generate  # noqa: E402
 
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+from render_quality import denoiser_option  # noqa: E402  (benchmarks/render_quality.py: one parser of the options)
+
 
 SETTINGS = ("no-blanket", "default", "blanket", "render-free", "render-free-blanket")
 
@@ -52,11 +55,10 @@ def render_override(text: str) -> dict:
     except ValueError:
         raise ValueError(f"--render: {text!r}: the first part must be the sample count") from None
     for p in parts[1:]:
-        key, _, val = p.partition("=")
-        allowed = {"prefilter": ("accurate", "fast", "none"), "quality": ("high", "balanced", "fast")}.get(key)
-        if allowed is None or val not in allowed:
-            raise ValueError(f"--render: {text!r}: {p!r} is not prefilter=accurate|fast|none or quality=high|balanced|fast")
-        out["denoise_" + key] = val
+        opt = denoiser_option(p, text, "--render")
+        if opt is None:
+            raise ValueError(f"--render: {text!r}: unknown part {p!r} (prefilter=P, quality=Q)")
+        out[opt[0]] = opt[1]
     return out
 
 

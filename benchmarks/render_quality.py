@@ -29,6 +29,22 @@ from pipeline.body.model import BodyModel  # noqa: E402
 from pipeline.scene.resolve import resolve_scene  # noqa: E402
 from pipeline.scene.spec import RenderSpec, ViewSpec, load_scene  # noqa: E402
 
+# the denoiser's options by their setting key (quality=, prefilter=), choices from RenderSpec's fields
+DENOISER_OPTIONS = {f.name.removeprefix("denoise_"): f.metadata["choices"] for f in dataclasses.fields(RenderSpec)
+                    if f.name in ("denoise_quality", "denoise_prefilter")}
+
+
+def denoiser_option(part: str, text: str, flag: str) -> tuple[str, str] | None:
+    """``quality=Q`` / ``prefilter=P`` -> (RenderSpec field, value); None for another part;
+    ValueError naming ``flag``, the setting and the allowed values for a bad value."""
+    key, sep, val = part.partition("=")
+    if not sep or key not in DENOISER_OPTIONS:
+        return None
+    if val not in DENOISER_OPTIONS[key]:
+        raise ValueError(f"{flag}: {text!r}: {key} must be one of {', '.join(DENOISER_OPTIONS[key])}, not {val!r}")
+    return "denoise_" + key, val
+
+
 DEFAULT_SETTINGS = "16:oidn,8:oidn,4:oidn,32:oidn:adaptive=0.05,16:oidn:no-light-tree,16"
 
 
@@ -45,12 +61,8 @@ def parse_setting(text: str, device: str) -> RenderSpec:
             kw["denoise"] = True
         elif p == "no-light-tree":
             kw["light_tree"] = False
-        elif p.startswith("quality=") or p.startswith("prefilter="):
-            key, val = p.split("=", 1)
-            allowed = ("high", "balanced", "fast") if key == "quality" else ("accurate", "fast", "none")
-            if val not in allowed:
-                raise ValueError(f"--settings: {text!r}: {key} must be one of {', '.join(allowed)}, not {val!r}")
-            kw["denoise_" + key] = val
+        elif (opt := denoiser_option(p, text, "--settings")) is not None:
+            kw[opt[0]] = opt[1]
         elif p.startswith("adaptive="):
             kw["adaptive_threshold"] = float(p.split("=", 1)[1])
         else:

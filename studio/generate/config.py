@@ -274,8 +274,9 @@ def config_digest(cfg: GenerateConfig, seed: int) -> str:
     if data["poses"].get("split") == "all":  # the default: likewise
         del data["poses"]["split"]
     render = data["sensors"]["render"]
-    for key, blender_default in (("denoise_quality", "high"), ("denoise_prefilter", "accurate")):
-        if render.get(key) == blender_default:  # Blender's own: datasets made before the keys stay
+    for f in dataclasses.fields(RenderSpec):  # the denoiser keys at RenderSpec's (Blender's) defaults:
+        key, blender_default = f.name, f.default  # datasets made before the keys existed stay
+        if key in ("denoise_quality", "denoise_prefilter") and render.get(key) == blender_default:
             del render[key]
     blob = json.dumps({"format": CONFIG_FORMAT, "seed": int(seed), "config": data}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()
