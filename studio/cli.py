@@ -612,6 +612,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the pose estimator (learned: the trained flow, its mode refined by the fit; fit: the optimisation fit from two yaw guesses)")
     e.add_argument("--all-starts", action="store_true", help="robot suite: every pose from all 8 starts")
     e.add_argument("--limit", type=int, default=None, help="only the first N cases")
+    e.add_argument("--every", type=int, default=None, metavar="K",
+                   help="only every K-th case (0, K, 2K, ...; before --limit): a subset that spans the suite "
+                        "(robot: K = 9 also cycles the 8 starts)")
     e.add_argument("--cases", type=int, default=None, metavar="N",
                    help="occlusion: the suite's size (default 100); case i is the same in any size, so a run may grow")
     e.add_argument("--compare-rules", default="", metavar="RULE[,RULE]",

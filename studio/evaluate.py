@@ -57,6 +57,7 @@ class RunConfig:
     cases: int | None = None  # occlusion: the suite's size (default FULL_SIZES; case i is the same in any size)
     estimator_model: str | None = None  # the estimator's trained weights (file@sha256 prefix), where it has any
     support: str = "map"  # the support the estimator is told: the map's seat/mattress height, or "floor" only
+    every: int | None = None  # only every k-th case of the suite (0, k, 2k, ...), before ``limit``
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -78,6 +79,8 @@ class RunConfig:
             idx = list(range(self.cases))
         else:
             idx = suite_indices(self.suite, self.quick, self.all_starts)
+        if self.every is not None:
+            idx = idx[:: self.every]
         return idx if self.limit is None else idx[: self.limit]
 
 
@@ -323,9 +326,9 @@ RUN_FILE = "run.json"
 
 # settings added after runs were committed, and the value those runs had
 _ADDED_LATER = {"estimator": "fit", "am_rule": "argmax", "compare_rules": [], "cases": None, "estimator_model": None,
-                "support": "floor"}
+                "support": "floor", "every": None}
 # settings that only select cases (case i is the same whatever they are): a run may grow or shrink
-_SELECTS_CASES = ("limit", "cases")
+_SELECTS_CASES = ("limit", "cases", "every")
 
 
 def _run_check(out: pathlib.Path, cfg: RunConfig):
@@ -570,6 +573,9 @@ def main_evaluate(args) -> int:
             raise RunError(f"--num-samples: must be >= 2 (got {args.num_samples})")
         if args.limit is not None and args.limit < 1:
             raise RunError(f"--limit: must be >= 1 (got {args.limit})")
+        every = getattr(args, "every", None)
+        if every is not None and every < 1:
+            raise RunError(f"--every: must be >= 1 (got {every})")
         if args.seed < 0:
             raise RunError(f"--seed: must be >= 0 (got {args.seed})")
         if args.touches < 0:
@@ -609,7 +615,7 @@ def main_evaluate(args) -> int:
 
         cfg = RunConfig(args.suite, args.quick, dets, args.seed, args.num_samples, args.touches, args.all_starts,
                         args.limit, args.estimator, am_rule, compare, cases, estimator_model_id(args.estimator),
-                        getattr(args, "support", "map"))
+                        getattr(args, "support", "map"), every)
         check_out_dir(args.out, cfg)
     except (RunError, OutputDirError) as e:
         print(f"hmr-studio: error: {e}", file=sys.stderr)

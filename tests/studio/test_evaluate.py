@@ -449,6 +449,26 @@ def test_a_run_may_grow_with_cases_but_not_change_rules(tmp_path):
         check_out_dir(out, RunConfig("occlusion", cases=400))
 
 
+def test_every_selects_a_spread_subset_and_a_run_may_change_it(tmp_path, capsys):
+    """``--every K`` keeps cases 0, K, 2K, ... (before ``--limit``): on the robot suite K = 9 spans
+    both groups and all 8 starts; like ``--limit`` it only selects cases, so a subset run may grow
+    into the whole suite; K < 1 is refused before anything is written."""
+    from pipeline.evaluation.cases import make_case
+    from studio.evaluate import RunConfig, check_out_dir, claim_out_dir
+
+    idx = RunConfig("robot", every=9).indices
+    assert idx == list(range(0, 160, 9)) and RunConfig("robot", every=9, limit=3).indices == [0, 9, 18]
+    cases = [make_case("robot", i) for i in idx]
+    assert {c.group for c in cases} == {"standing", "sitting"} and {c.start for c in cases} == set(range(8))
+    out = tmp_path / "run"
+    with claim_out_dir(out, RunConfig("robot", every=9)):
+        pass
+    check_out_dir(out, RunConfig("robot"))  # the whole suite may resume the subset's records
+    assert _evaluate("robot", "--out", str(tmp_path / "new"), "--every", "0") == 2
+    assert "--every: must be >= 1 (got 0)" in capsys.readouterr().err
+    assert not (tmp_path / "new").exists()
+
+
 def test_am_rule_argument_is_checked(capsys):
     with pytest.raises(SystemExit):
         _evaluate("occlusion", "--out", "X", "--am-rule", "max")
