@@ -41,6 +41,12 @@ switches named below (``data_term``, ``prior``, ``free_offset``, ...) are the fi
   points barely identify 6 shape numbers (their spread is already covered by the samples and the
   offset absorbs the size/depth ambiguity), and a phenotype step re-evaluates Anny's 136 blend
   shapes and rest frames each iteration, several times the whole budget below.
+* **Wide posteriors** (a distribution with a latent space: the flow's where nobody is detected):
+  before the local optimisation each candidate is aligned to the points by yaw + translation from
+  four yaw starts (``pipeline.estimation.registration``; kept where it lowers the candidate's
+  objective, the move charged to its latent prior), and after it the best ``latent_polish``
+  candidates are optimised further on their own (``FusionConfig.latent_align``, ``latent_polish``):
+  the shared L-BFGS alone left them 8-55 cm from the points and chose bodies turned head to foot.
 * **Speed**: the posed coarse surface is computed by a reduced, exact re-implementation of Anny's
   forward for the kept vertices only: the rest state (blend shapes, rest frames, identity-pose
   transforms) once per call without gradient, then per step 19 joint rotations about their
@@ -405,6 +411,16 @@ class FusionConfig:
                 standing preset's two views, 10 true points: ML joint error 758 -> 143 mm and
                 223 -> 172 mm, against 758 -> 371 and 223 -> 222 with the charged, gated offset
                 (the flow is narrow in depth given the pose, so the gate drops the offset).
+    latent_align: True (default): in the latent space, before the local optimisation, each
+                candidate is aligned to the points by yaw + translation from four yaw starts
+                (:func:`pipeline.estimation.registration.align_yaw`), the aligned start kept where it
+                lowers the candidate's objective (the move is charged to its latent prior): the
+                global search a wide posterior (no person detected) needs
+    latent_polish: the number of best candidates (by objective after the optimisation) that are
+                optimised further, an int >= 0 (default 6; 0: none): the ML after fusion is chosen
+                among candidates, and with a wide posterior the shared L-BFGS leaves them ~10-50 cm
+                from the points
+    latent_polish_iters: L-BFGS iterations of that further optimisation (an int >= 0, default 40)
     """
 
     alpha: float = 0.01
@@ -426,6 +442,9 @@ class FusionConfig:
     free_space_sigma_m: float = 0.01
     space: str = "auto"
     latent_free_offset: bool = True
+    latent_align: bool = True
+    latent_polish: int = 6
+    latent_polish_iters: int = 40
 
     def __post_init__(self):
         for name, allowed in _CHOICES.items():
@@ -436,6 +455,10 @@ class FusionConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"FusionConfig.{name}: expected a finite float > 0 (got {value!r})")
+        for name in ("iters", "latent_polish", "latent_polish_iters"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ValueError(f"FusionConfig.{name}: expected an int >= 0 (got {value!r})")
         if self.robust != "none" and self.data_term != "gaussian":
             raise ValueError(f"FusionConfig.robust: {self.robust!r} needs data_term 'gaussian' (got {self.data_term!r})")
 
@@ -1019,6 +1042,12 @@ def _fuse_latent(obj: _Objective, dist, cfg: FusionConfig, X0: torch.Tensor, sta
                 Zs = Zshift
 
     t = time.perf_counter()
+    aligned = 0
+    if cfg.latent_align and len(pts):
+        Zs, aligned = _aligned_starts(obj, dist, Zs, pts, pts_rows, fixed_state, phen, cfg.prior)
+    timings["align"] = time.perf_counter() - t
+
+    t = time.perf_counter()
     z = Zs.clone().requires_grad_(True)
     evaluations = 0
     if cfg.method == "sf" and cfg.iters > 0:
@@ -1046,6 +1075,14 @@ def _fuse_latent(obj: _Objective, dist, cfg: FusionConfig, X0: torch.Tensor, sta
         c_start, _, _ = _latent_costs(obj, dist, Zs, pts_rows, fixed_state, phen, cfg.prior)
         reverted = ~(torch.isfinite(c_end) & (c_end <= c_start))
         z = torch.where(reverted[:, None], Zs, z)
+    polished = 0
+    if cfg.method == "sf" and cfg.iters > 0 and cfg.latent_polish > 0 and cfg.latent_polish_iters > 0:
+        t_pol = time.perf_counter()
+        z, more, polished = _polish(obj, dist, z, pts_rows, fixed_state, phen, cfg)
+        evaluations += more
+        timings["polish"] = time.perf_counter() - t_pol
+        t = time.perf_counter()
+    with torch.no_grad():
         post, d_after, X = _latent_costs(obj, dist, z, pts[None].expand(z.shape[0], -1, -1), fixed_state, phen,
                                          "density")
         # with the phenotype held, the returned phenotype is the held one and z the optimised latent;
@@ -1061,7 +1098,8 @@ def _fuse_latent(obj: _Objective, dist, cfg: FusionConfig, X0: torch.Tensor, sta
     diag.update({"space": "latent", "latent_anchor": obj.anchor, "latent": z[r0:], "latent_ml": z[best : best + 1],
                  "latent_offset": o_total,
                  "free_space": 0 if obj.free_space is None else int(obj.free_space.shape[0]),
-                 "reverted": int(reverted.sum()), "phenotype_drift": float(drift)})
+                 "reverted": int(reverted.sum()), "phenotype_drift": float(drift), "aligned": aligned,
+                 "polished": polished})
     return FusionResult(
         samples=vector_to_params(X[r0:]).to(dtype),
         ml=vector_to_params(X[best : best + 1]).to(dtype),
@@ -1073,6 +1111,69 @@ def _fuse_latent(obj: _Objective, dist, cfg: FusionConfig, X0: torch.Tensor, sta
         iterations=evaluations,
         diagnostics=diag,
     )
+
+
+def _aligned_starts(obj: _Objective, dist, Zs: torch.Tensor, pts: torch.Tensor, pts_rows: torch.Tensor,
+                    state: dict | None, phen: torch.Tensor | None, prior: str) -> tuple[torch.Tensor, int]:
+    """``FusionConfig.latent_align``: each candidate's start latent Zs (R, D) replaced by that of its
+    yaw + translation alignment onto the points (:func:`pipeline.estimation.registration.align_yaw`,
+    in the fusion frame) where the aligned start has the lower objective (its latent prior pays for
+    the move). Returns (the starts (R, D), how many were replaced)."""
+    from pipeline.estimation.registration import align_yaw, apply_alignment
+
+    with torch.no_grad():
+        X = params_to_vector(dist.decode(Zs)).double() - obj.o_vec  # (R, 69) the fusion frame
+        q = vector_to_params(X if phen is None else torch.cat([X[:, : SLICES["phenotype"].start], phen], 1))
+        st = state if state is not None else obj.fwd.rest_state(q.phenotype.clamp(0.0, 1.0))
+        verts = obj.fwd.vertices(st, q.pose, q.global_orient, q.transl)
+        al = align_yaw(verts, pts)
+        moved = params_to_vector(apply_alignment(vector_to_params(X), al.rotation, al.translation)).double()
+        Za = dist.encode(vector_to_params(moved + obj.o_vec), like=Zs).double()
+        c_a, _, _ = _latent_costs(obj, dist, Za, pts_rows, state, phen, prior)
+        c_0, _, _ = _latent_costs(obj, dist, Zs, pts_rows, state, phen, prior)
+        keep = torch.isfinite(c_a) & torch.isfinite(Za).all(1) & (c_a < c_0)
+    return torch.where(keep[:, None], Za, Zs), int(keep.sum())
+
+
+def _polish(obj: _Objective, dist, z: torch.Tensor, pts_rows: torch.Tensor, state: dict | None,
+            phen: torch.Tensor | None, cfg: FusionConfig) -> tuple[torch.Tensor, int, int]:
+    """``FusionConfig.latent_polish``: the M candidates with the lowest objective after the shared
+    optimisation, optimised ``latent_polish_iters`` L-BFGS iterations more on their own (their own
+    prior rows and measurement draws); a candidate whose objective would rise keeps its latent.
+    Returns (the latents (R, D), objective evaluations, M)."""
+    with torch.no_grad():
+        c, _, _ = _latent_costs(obj, dist, z, pts_rows, state, phen, cfg.prior)
+    c = torch.where(torch.isfinite(c), c, torch.full_like(c, float("inf")))
+    top = torch.sort(torch.argsort(c, stable=True)[: min(int(cfg.latent_polish), z.shape[0])]).values
+    r0 = 1 if (obj.r0 and bool((top == 0).any())) else 0  # the ML row, if kept, stays first
+    sub = dataclasses.replace(obj, anchor=obj.anchor[top[r0:] - obj.r0], r0=r0)
+    st = None if state is None else {k: v[top] for k, v in state.items()}
+    ph = None if phen is None else phen[top]
+    rows = pts_rows[top]
+    z0 = z[top]
+    zt = z0.clone().requires_grad_(True)
+    opt = torch.optim.LBFGS([zt], lr=1.0, max_iter=int(cfg.latent_polish_iters), history_size=10,
+                            line_search_fn="strong_wolfe", tolerance_grad=1e-6, tolerance_change=1e-10)
+    evaluations = 0
+
+    def closure():  # the zero-argument callable torch.optim.LBFGS.step needs
+        nonlocal evaluations
+        evaluations += 1
+        opt.zero_grad()
+        cost, _, _ = _latent_costs(sub, dist, zt, rows, st, ph, cfg.prior)
+        total = cost.sum()
+        total.backward()
+        return total
+
+    opt.step(closure)
+    with torch.no_grad():
+        zt = zt.detach()
+        c_end, _, _ = _latent_costs(sub, dist, zt, rows, st, ph, cfg.prior)
+        c_start, _, _ = _latent_costs(sub, dist, z0, rows, st, ph, cfg.prior)
+        keep = torch.isfinite(c_end) & (c_end <= c_start)
+        out = z.clone()
+        out[top] = torch.where(keep[:, None], zt, z0)
+    return out, evaluations, int(top.numel())
 
 
 def closest_sample(

@@ -51,7 +51,7 @@ STANDING_AID = (89.83, 93.61, 90.7, 88.72, 86.31)
 BLANKET = (188.94, 72.0, 90.68, 72.0, 90.68)
 # occlusion --quick --detector blazepose --limit 1, S = 16: occ0000 (BlazePose finds nobody at 0.6 m;
 # the selfie segmenter's mask is all the estimator has)
-BLAZEPOSE_OCC0 = {("camera", 0): 298.0, ("AM+SF", 30): 281.5, ("RM+SF", 30): 276.1, ("AM+CS", 30): 278.1}
+BLAZEPOSE_OCC0 = {("camera", 0): 298.0, ("AM+SF", 30): 309.9, ("RM+SF", 30): 300.6, ("AM+CS", 30): 278.1}
 
 
 def _evaluate(*args) -> int:
@@ -284,7 +284,11 @@ def test_blanket_suite_quick(tmp_path):
 
 def test_blazepose_quick_suite(tmp_path, mediapipe):
     """The real detector on the case's Cycles render (BlenderWorld): at 0.6 m BlazePose finds no
-    person, the estimate is the selfie segmenter's mask's; the measurements lower its error a little."""
+    person, the estimate is the selfie segmenter's mask's. The closest of the 16 samples to the 30
+    points is better than the camera's mode; the fused mode is not on this one case (298 -> 310 mm
+    AM+SF, 301 RM+SF; 282 / 276 before the latent fusion's global search, docs/estimator.md "Wide
+    posteriors": with nobody found a single case's fused mode lands in one of two basins, and the
+    15-case comparison there, not this case, is what decided the default)."""
     out = tmp_path / "bp"
     assert _evaluate("occlusion", "--quick", "--detector", "blazepose", "--limit", 1, "--num-samples", OCC_SAMPLES,
                      "--out", out, "--no-figures") == 0
@@ -295,7 +299,7 @@ def test_blazepose_quick_suite(tmp_path, mediapipe):
     t1 = _table1(res, "blazepose")
     for key, value in BLAZEPOSE_OCC0.items():
         assert t1[key] == pytest.approx(value, **(BAND if key[0] == "camera" else FUSED_BAND)), key
-    assert t1[("AM+SF", 30)] < t1[("camera", 0)]
+    assert t1[("AM+CS", 30)] < t1[("camera", 0)]
     # the runner closed its BlazePose (an open graph hangs the interpreter's exit)
     from studio import evaluate
 
