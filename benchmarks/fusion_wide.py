@@ -72,6 +72,7 @@ def main() -> None:
     ap.add_argument("--cases", required=True, help="case indices, comma-separated")
     ap.add_argument("--cache", type=pathlib.Path, required=True, help="folder for the cached posteriors")
     ap.add_argument("--ns", default="10,30", help="numbers of points")
+    ap.add_argument("--settings", default=",".join(SETTINGS), help=f"which of {', '.join(SETTINGS)}")
     args = ap.parse_args()
     torch.set_num_threads(1)
     sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
@@ -83,7 +84,11 @@ def main() -> None:
 
     model = _model()
     ns = [int(n) for n in args.ns.split(",")]
-    configs = {k: dataclasses.replace(fusion.FusionConfig(), **v) for k, v in SETTINGS.items()}
+    names = args.settings.split(",")
+    unknown = sorted(set(names) - set(SETTINGS))
+    if unknown:
+        raise SystemExit(f"--settings: unknown {unknown}; expected some of {', '.join(SETTINGS)}")
+    configs = {k: dataclasses.replace(fusion.FusionConfig(), **SETTINGS[k]) for k in names}
     out: dict = {}
     for index in (int(i) for i in args.cases.split(",")):
         rec = posterior(args.run, index, args.cache)

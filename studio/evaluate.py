@@ -282,12 +282,29 @@ def _run_case_star(args):
     return run_case(*args)
 
 
+def _init_worker() -> None:
+    """A pool worker's set-up: Blender's script paths dropped (``drop_blender_script_paths``), and the
+    detectors the worker caches closed when it exits (after ``MAX_CASES_PER_WORKER`` cases the pool
+    replaces it; an open BlazePose graph's threads would keep it alive and the pool waiting for it:
+    a multi-worker BlazePose run hung there after 12 cases per worker). A finalizer with an exit
+    priority runs in ``multiprocessing``'s exit function, before the interpreter waits for threads."""
+    from multiprocessing import util
+
+    from studio.blender_process import drop_blender_script_paths
+
+    drop_blender_script_paths()
+    util.Finalize(None, close_cached_detectors, exitpriority=10)
+
+
 def _ray_case(args):
     """The Ray task: one case in a Ray worker (Blender's script paths dropped, as for the pool)."""
     from studio.blender_process import drop_blender_script_paths
 
     drop_blender_script_paths()
-    return run_case(*args)
+    try:
+        return run_case(*args)
+    finally:  # a Ray worker is reused, then retired after max_calls: no open BlazePose graph left behind
+        close_cached_detectors()
 
 
 def _ray_cases(args: list, workers: int, address: str | None):
@@ -430,9 +447,7 @@ def _run_suite(cfg: RunConfig, out: pathlib.Path, workers: int, progress, figure
             store(run_case(*a), k)
     else:
         ctx = multiprocessing.get_context("spawn")
-        from studio.blender_process import drop_blender_script_paths
-
-        with ctx.Pool(min(workers, len(args)), initializer=drop_blender_script_paths,
+        with ctx.Pool(min(workers, len(args)), initializer=_init_worker,
                       maxtasksperchild=MAX_CASES_PER_WORKER) as pool:
             for k, rec in enumerate(pool.imap_unordered(_run_case_star, args), 1):
                 store(rec, k)

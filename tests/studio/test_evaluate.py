@@ -514,3 +514,35 @@ def test_the_support_is_part_of_a_runs_identity_and_older_runs_count_as_floor(tm
     with pytest.raises(SystemExit):
         _evaluate("occlusion", "--out", str(tmp_path / "y"), "--support", "sofa")
     assert "invalid choice: 'sofa'" in capsys.readouterr().err
+
+
+def test_pool_workers_close_their_cached_detectors_when_they_are_replaced(tmp_path):
+    """A worker of the evaluation pool is replaced after MAX_CASES_PER_WORKER cases; the detectors it
+    cached are closed as it exits (an open BlazePose graph kept a worker alive and hung a
+    two-worker BlazePose run after 12 cases each). A closeable object stands in for the detector in
+    the worker's cache; it must have been closed when the pool is done."""
+    import pathlib
+
+    (tmp_path / "closing_detector.py").write_text(
+        "import pathlib\n"
+        "class Closing:\n"
+        "    def __init__(self, path):\n"
+        "        self.path = path\n"
+        "    def close(self):\n"
+        "        pathlib.Path(self.path).write_text('closed')\n"
+        "def cache_one(path):\n"
+        "    from studio import evaluate\n"
+        "    evaluate._CACHE[('detector', 'closing', 0)] = Closing(path)\n"
+        "    return path\n")
+    flags = [tmp_path / f"closed{i}" for i in range(2)]
+    code = ("import multiprocessing as mp, sys\n"
+            "import closing_detector\n"
+            "from studio.evaluate import _init_worker\n"
+            "pool = mp.get_context('spawn').Pool(1, initializer=_init_worker, maxtasksperchild=1)\n"
+            f"print(pool.map(closing_detector.cache_one, {[str(f) for f in flags]!r}))\n"
+            "pool.close()\n"
+            "pool.join()\n")
+    repo = pathlib.Path(__file__).resolve().parents[2]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tmp_path), str(repo)]))
+    subprocess.run([sys.executable, "-c", code], env=env, timeout=300, check=True, capture_output=True)
+    assert [f.read_text() for f in flags] == ["closed", "closed"]
