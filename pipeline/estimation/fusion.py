@@ -1051,19 +1051,8 @@ def _fuse_latent(obj: _Objective, dist, cfg: FusionConfig, X0: torch.Tensor, sta
     z = Zs.clone().requires_grad_(True)
     evaluations = 0
     if cfg.method == "sf" and cfg.iters > 0:
-        opt = torch.optim.LBFGS([z], lr=1.0, max_iter=int(cfg.iters), history_size=10, line_search_fn="strong_wolfe",
-                                tolerance_grad=1e-6, tolerance_change=1e-10)
-
-        def closure():  # the zero-argument callable torch.optim.LBFGS.step needs
-            nonlocal evaluations
-            evaluations += 1
-            opt.zero_grad()
-            cost, _, _ = _latent_costs(obj, dist, z, pts_rows, fixed_state, phen, cfg.prior)
-            total = cost.sum()
-            total.backward()
-            return total
-
-        opt.step(closure)
+        evaluations = _lbfgs_latent(z, cfg.iters, lambda zz: _latent_costs(obj, dist, zz, pts_rows, fixed_state, phen,
+                                                                             cfg.prior)[0])
     timings["optimise"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -1113,6 +1102,26 @@ def _fuse_latent(obj: _Objective, dist, cfg: FusionConfig, X0: torch.Tensor, sta
     )
 
 
+def _lbfgs_latent(z: torch.Tensor, iters: int, costs) -> int:
+    """One ``torch.optim.LBFGS.step`` (strong Wolfe, lr 1, history 10, ``max_iter=iters``) on the
+    latents ``z`` (R, D, requires grad; updated in place) under the sum of ``costs(z)`` (R,): the
+    candidates' objectives are separate, the line search is shared. Returns the objective evaluations."""
+    opt = torch.optim.LBFGS([z], lr=1.0, max_iter=int(iters), history_size=10, line_search_fn="strong_wolfe",
+                            tolerance_grad=1e-6, tolerance_change=1e-10)
+    evaluations = 0
+
+    def closure():  # the zero-argument callable torch.optim.LBFGS.step needs
+        nonlocal evaluations
+        evaluations += 1
+        opt.zero_grad()
+        total = costs(z).sum()
+        total.backward()
+        return total
+
+    opt.step(closure)
+    return evaluations
+
+
 def _aligned_starts(obj: _Objective, dist, Zs: torch.Tensor, pts: torch.Tensor, pts_rows: torch.Tensor,
                     state: dict | None, phen: torch.Tensor | None, prior: str) -> tuple[torch.Tensor, int]:
     """``FusionConfig.latent_align``: each candidate's start latent Zs (R, D) replaced by that of its
@@ -1152,20 +1161,8 @@ def _polish(obj: _Objective, dist, z: torch.Tensor, pts_rows: torch.Tensor, stat
     rows = pts_rows[top]
     z0 = z[top]
     zt = z0.clone().requires_grad_(True)
-    opt = torch.optim.LBFGS([zt], lr=1.0, max_iter=int(cfg.latent_polish_iters), history_size=10,
-                            line_search_fn="strong_wolfe", tolerance_grad=1e-6, tolerance_change=1e-10)
-    evaluations = 0
-
-    def closure():  # the zero-argument callable torch.optim.LBFGS.step needs
-        nonlocal evaluations
-        evaluations += 1
-        opt.zero_grad()
-        cost, _, _ = _latent_costs(sub, dist, zt, rows, st, ph, cfg.prior)
-        total = cost.sum()
-        total.backward()
-        return total
-
-    opt.step(closure)
+    evaluations = _lbfgs_latent(zt, cfg.latent_polish_iters, lambda zz: _latent_costs(sub, dist, zz, rows, st, ph,
+                                                                                       cfg.prior)[0])
     with torch.no_grad():
         zt = zt.detach()
         c_end, _, _ = _latent_costs(sub, dist, zt, rows, st, ph, cfg.prior)
