@@ -779,21 +779,10 @@ def _optimise(obj: _Objective, X0s: torch.Tensor, minv_t: torch.Tensor, pts_rows
     minv_t: (nopt, nopt) from :func:`_whitening`; pts_rows (R, K, 3); state as in
     :func:`_candidate_costs`. -> (optimised candidates (R, 69) float64, objective evaluations)."""
     z = torch.zeros(X0s.shape[0], minv_t.shape[0], dtype=torch.float64, requires_grad=True)
-    opt = torch.optim.LBFGS([z], lr=1.0, max_iter=int(iters), history_size=10, line_search_fn="strong_wolfe",
-                            tolerance_grad=1e-6, tolerance_change=1e-10)
     evaluations = 0
-
-    def closure():  # the zero-argument callable torch.optim.LBFGS.step needs
-        nonlocal evaluations
-        evaluations += 1
-        opt.zero_grad()
-        cost, _ = _candidate_costs(obj, _from_whitened(z, X0s, minv_t), pts_rows, state, prior)
-        total = cost.sum()
-        total.backward()
-        return total
-
     if iters > 0:
-        opt.step(closure)
+        evaluations = _lbfgs_sum(z, iters, lambda zz: _candidate_costs(obj, _from_whitened(zz, X0s, minv_t), pts_rows,
+                                                                       state, prior)[0])
     return _from_whitened(z.detach(), X0s, minv_t), evaluations
 
 
@@ -1051,7 +1040,7 @@ def _fuse_latent(obj: _Objective, dist, cfg: FusionConfig, X0: torch.Tensor, sta
     z = Zs.clone().requires_grad_(True)
     evaluations = 0
     if cfg.method == "sf" and cfg.iters > 0:
-        evaluations = _lbfgs_latent(z, cfg.iters, lambda zz: _latent_costs(obj, dist, zz, pts_rows, fixed_state, phen,
+        evaluations = _lbfgs_sum(z, cfg.iters, lambda zz: _latent_costs(obj, dist, zz, pts_rows, fixed_state, phen,
                                                                              cfg.prior)[0])
     timings["optimise"] = time.perf_counter() - t
 
@@ -1102,10 +1091,11 @@ def _fuse_latent(obj: _Objective, dist, cfg: FusionConfig, X0: torch.Tensor, sta
     )
 
 
-def _lbfgs_latent(z: torch.Tensor, iters: int, costs) -> int:
-    """One ``torch.optim.LBFGS.step`` (strong Wolfe, lr 1, history 10, ``max_iter=iters``) on the
-    latents ``z`` (R, D, requires grad; updated in place) under the sum of ``costs(z)`` (R,): the
-    candidates' objectives are separate, the line search is shared. Returns the objective evaluations."""
+def _lbfgs_sum(z: torch.Tensor, iters: int, costs) -> int:
+    """One ``torch.optim.LBFGS.step`` (strong Wolfe, lr 1, history 10, ``max_iter=iters``) on ``z``
+    (R, D, requires grad; updated in place: whitened parameters or latents) under the sum of
+    ``costs(z)`` (R,): the candidates' objectives are separate, the line search is shared. Returns
+    the objective evaluations."""
     opt = torch.optim.LBFGS([z], lr=1.0, max_iter=int(iters), history_size=10, line_search_fn="strong_wolfe",
                             tolerance_grad=1e-6, tolerance_change=1e-10)
     evaluations = 0
@@ -1161,7 +1151,7 @@ def _polish(obj: _Objective, dist, z: torch.Tensor, pts_rows: torch.Tensor, stat
     rows = pts_rows[top]
     z0 = z[top]
     zt = z0.clone().requires_grad_(True)
-    evaluations = _lbfgs_latent(zt, cfg.latent_polish_iters, lambda zz: _latent_costs(sub, dist, zz, rows, st, ph,
+    evaluations = _lbfgs_sum(zt, cfg.latent_polish_iters, lambda zz: _latent_costs(sub, dist, zz, rows, st, ph,
                                                                                        cfg.prior)[0])
     with torch.no_grad():
         zt = zt.detach()
