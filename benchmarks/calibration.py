@@ -59,20 +59,25 @@ def blocky_mask(cells: np.ndarray, width: int, height: int, grid=(16, 12)) -> np
     return g[v[:, None], u[None, :]]
 
 
-def draw_views(num: int, seed: int, model, mask: bool = False):
-    """``num`` held-out views (one per body): a list of dicts with the evidence, the support and the
-    truth (joints (17, 3), vertices (V, 3), world frame), drawn from batches of ``seed``, seed + 1, ..."""
+def draw_views(num: int, seed: int, model, mask: bool = False, poses: str = "test"):
+    """``num`` views (one per body) of the held-out test poses (``poses`` "test"; "train": of the
+    training poses, for fitting a calibration constant without touching the test poses): a list of
+    dicts with the evidence, the support and the truth (joints (17, 3), vertices (V, 3), world
+    frame), drawn from batches of ``seed``, seed + 1, ..."""
     import torch
 
     from pipeline.body.model import BodyParams
-    from pipeline.body.pose_library import held_out_poses
+    from pipeline.body.pose_library import held_out_poses, training_poses
     from pipeline.camera import Camera
     from pipeline.estimation.flow import camera_attitude
     from pipeline.estimation.training_data import SUPPORTS, PoseSource, TrainingDataConfig, TrainingDataGenerator
     from pipeline.rotations import matrix_to_axis_angle_stable
     from pipeline.sensing.detections import Detection2D, Evidence
 
-    cfg = TrainingDataConfig(poses=PoseSource(keys=held_out_poses()), bodies_per_batch=min(32, max(num, 1)),
+    if poses not in ("test", "train"):
+        raise ValueError(f"poses: 'test' or 'train' (got {poses!r})")
+    keys = held_out_poses() if poses == "test" else training_poses()
+    cfg = TrainingDataConfig(poses=PoseSource(keys=keys), bodies_per_batch=min(32, max(num, 1)),
                              views_per_body=1)
     gen = TrainingDataGenerator(cfg, body_model=model)
     views = []
@@ -150,6 +155,8 @@ def main(argv=None) -> int:
     ap.add_argument("--cases", type=int, default=30, help="held-out views (one per body)")
     ap.add_argument("--seed", type=int, default=0, help="first batch seed")
     ap.add_argument("--num-samples", type=int, default=64, help="samples S per estimate")
+    ap.add_argument("--poses", choices=("test", "train"), default="test",
+                    help="the held-out test poses (default) or the training poses (to fit a calibration constant)")
     ap.add_argument("--mask", action="store_true", help="give the views the batches' coarse person masks (as blocks)")
     ap.add_argument("--json", type=pathlib.Path, default=None, help="also write the numbers to this NEW file")
     args = ap.parse_args(argv)
@@ -173,9 +180,9 @@ def main(argv=None) -> int:
     torch.set_num_threads(1)
     model = BodyModel()
     t0 = time.perf_counter()
-    views = draw_views(args.cases, args.seed, model, mask=args.mask)
+    views = draw_views(args.cases, args.seed, model, mask=args.mask, poses=args.poses)
     sup = {s: sum(v["support"] == s for v in views) for s in ("floor", "chair", "bed")}
-    print(f"{len(views)} held-out views (seed {args.seed}) in {time.perf_counter() - t0:.1f} s: {sup}; "
+    print(f"{len(views)} views of the {args.poses} poses (seed {args.seed}) in {time.perf_counter() - t0:.1f} s: {sup}; "
           f"mean truncation {np.mean([v['truncation'] for v in views]):.2f}, "
           f"mean detected keypoints {np.mean([v['detected'] for v in views]):.1f}, "
           f"no person found in {sum(v['detected'] == 0 for v in views)}", flush=True)
@@ -185,11 +192,11 @@ def main(argv=None) -> int:
         results.append(r)
     print()
     for r in results:
-        print(f"## estimator {r['estimator']}: {r['views']} held-out views, S = {r['num_samples']}; mode MPJPE "
+        print(f"## estimator {r['estimator']}: {r['views']} views, S = {r['num_samples']}; mode MPJPE "
               f"{r['mpjpe_mm']:.1f} mm (paper's 14 joints {r['mpjpe_paper_mm']:.1f}); fit {r['fit_s']['mean']:.2f} s "
               f"mean, {r['fit_s']['max']:.2f} s max (loaded shared CPU)")
     print("\n".join(calibration_table_lines({r["estimator"]: r["calibration"] for r in results},
-                                           "held-out synthetic views (benchmarks/calibration.py)")))
+                                           f"synthetic views of the {args.poses} poses (benchmarks/calibration.py)")))
     if args.json is not None:
         from pipeline.files import atomic_write_bytes
 

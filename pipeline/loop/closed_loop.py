@@ -84,8 +84,17 @@ class LoopConfig:
     palm_radius_m: float = 0.04        # half the HSR palm's width: the radius of that swept volume
     guarded_move: bool = True          # each touch's standoff and travel cover its samples' depth interval
     back_off: bool = True              # a pre-touch pose the world's IK refuses: once more from the longest standoff
+    # the touch's P(contact) and guarded move read the samples' spread about the ML times this: the
+    # learned estimator's Laplace is ~6x too narrow along the surface normals (training-pose views:
+    # median e²/σ² 40.2, sqrt 6.3; docs/robot.md); 1: the samples as they are
+    touch_spread_scale: float = 6.0
     am_rule: str = "argmax"            # with selection "am": "argmax" (eq. 6, 8-9), "information", "paper-code"
     seed: int = 0
+
+    def __post_init__(self):
+        k = self.touch_spread_scale
+        if not (isinstance(k, (int, float)) and math.isfinite(k) and k > 0):
+            raise ValueError(f"LoopConfig.touch_spread_scale: must be a positive number (got {k!r})")
 
 
 @dataclasses.dataclass
@@ -389,7 +398,7 @@ class ClosedLoop:
                 if int(c["vertex"]) >= 0:
                     sel.condition(int(c["vertex"]))
             # x P(contact): the share of the current samples whose surface the palm's path meets
-            p = am_rules.contact_probability(self._meshes(ep.dist).vertices, cur.vertices,
+            p = am_rules.contact_probability(self._touch_samples(cur, self._meshes(ep.dist).vertices), cur.vertices,
                                              vertex_normals(cur.vertices, self.faces), ep.world.touch_standoff_m,
                                              ep.world.touch_travel_m)
             return sel.gains() * (p + 1e-3)  # (+ 1e-3: where no sample is met, the gain still ranks)
@@ -520,6 +529,15 @@ class ClosedLoop:
                                         measured_points=measured, max_evaluations=cfg.touch_candidates)
         return None if choice.vertex < 0 else choice
 
+    def _touch_samples(self, cur: Stage, vertices: np.ndarray) -> np.ndarray:
+        """(S, V, 3) the samples' vertices as the touch plans with them: ``cur.vertices`` (the ML)
+        plus ``touch_spread_scale`` times each sample's offset from it (1: the samples as they are)."""
+        k = float(self.config.touch_spread_scale)
+        if k == 1.0:
+            return vertices
+        ml = cur.vertices[None]
+        return ml + k * (np.asarray(vertices, dtype=np.float64) - ml)
+
     def _touch_obstacles(self, world, cur: Stage) -> Obstacles:
         """The touch IK's obstacles in the choice: the robot's map and the person as the robot
         believes it is (the ML mesh). Built once per (world, stage): the choice, the guarded move and
@@ -616,6 +634,7 @@ class ClosedLoop:
         sv = cur.sample_vertices
         if sv is None or int(choice.vertex) < 0 or not self.config.guarded_move:
             return s0, t0, choice.state
+        sv = self._touch_samples(cur, sv)
         a = np.asarray(choice.approach, dtype=np.float64)
         a = a / np.linalg.norm(a)
         standoff, travel = am.guarded_move(sv[:, int(choice.vertex)], choice.point, a, s0, t0)

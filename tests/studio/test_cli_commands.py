@@ -21,7 +21,9 @@ STAGES = ["initial", "camera", "touch", "lidar", "final"]
 # 25.9 -> 11.7 and 1301.8 -> 52.4)
 # session 6 touches (guarded move, palm disc): the simulated demo's touch row 48.69 -> 47.21
 DEMO_SIMULATED = (62.67, 32.86, 35.11, 20.16, 20.16)  # re-pinned session 7 (machine, not method: test_evaluate.py)
-DEMO_BLAZEPOSE = (120.74, 262.02, 266.66, 215.11, 215.11)
+# re-pinned session 14 on a new machine (the session-13 code gives 120.74 / 205.63 / 218.21 / 188.07 here:
+# BlazePose's chosen view moved with the CPU, not the method), with the touch's spread x 6
+DEMO_BLAZEPOSE = (120.74, 205.63, 209.15, 198.52, 198.52)
 FIGURES = {"errors.png", "lidar.png", "sigma.png", "skeletons.png", "view_scores.png", "views.png"}
 SMALL = ["--engine", "workbench", "--num-samples", "16", "--touches", "1"]
 

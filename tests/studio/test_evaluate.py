@@ -44,11 +44,13 @@ ROWS = ["camera_start", "active_camera", "touch", "lidar", "touch_lidar"]
 # sitting and lying since session 8 with the map's seat / mattress height (--support map, the seat in the fit's
 # last stage): sitting 131.4 -> 163.2 at the start but 91.8 -> 47.2 at the end; standing aid 85.7 -> 89.8 / 92.0 ->
 # 86.3; blanket 344.2 -> 188.9 / 96.8 -> 90.7 (with --support floor the old numbers)
-ROBOT = {"standing": (46.6, 34.9, 31.3, 31.7, 29.9), "sitting": (163.18, 55.36, 53.55, 49.32, 47.15)}
+# session 14: the touch plans with the samples' spread x 6 (LoopConfig.touch_spread_scale): standing final
+# 29.9 -> 31.6, sitting touch 53.55 -> 47.89, final 47.15 -> 49.99
+ROBOT = {"standing": (46.6, 34.9, 31.3, 31.7, 31.6), "sitting": (163.18, 55.36, 47.89, 49.32, 49.99)}
 STANDING_AID = (89.83, 93.61, 90.7, 88.72, 86.31)
 # blanket touch rows 69.7 -> 80.9 (session 6): the 4 cm palm disc meets the blanket's folds first (centre ray
-# alone: 69.5), and a blanket contact is fused as a body point
-BLANKET = (188.94, 72.0, 90.68, 72.0, 90.68)
+# alone: 69.5), and a blanket contact is fused as a body point; session 14 (the touch's spread x 6): 90.68 -> 80.98
+BLANKET = (188.94, 72.0, 80.98, 72.0, 80.98)
 # occlusion --quick --detector blazepose --limit 1, S = 16: occ0000 (BlazePose finds nobody at 0.6 m;
 # the selfie segmenter's mask is all the estimator has)
 BLAZEPOSE_OCC0 = {("camera", 0): 298.0, ("AM+SF", 30): 309.9, ("RM+SF", 30): 300.6, ("AM+CS", 30): 278.1}

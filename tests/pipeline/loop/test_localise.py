@@ -88,10 +88,11 @@ def test_a_touch_that_misses_becomes_free_space(scene, body_model):
     ep = runs[True]
     misses = [c for c in ep.contacts if not c["contact"].success and not str(c["contact"].reason).startswith("IK")]
     assert len(ep.free_space) == len(misses) and not runs[False].free_space
-    standoff = SimWorld(scene, body_model).touch_standoff_m
+    default = SimWorld(scene, body_model).touch_standoff_m
     for c, cap in zip(misses, ep.free_space):
         t = c["contact"]
-        np.testing.assert_allclose(cap.start, np.asarray(c["target"]) - standoff * t.approach, atol=1e-9)
+        assert c["standoff_m"] >= default  # the guarded move's start: never nearer than the scene's standoff
+        np.testing.assert_allclose(cap.start, np.asarray(c["target"]) - c["standoff_m"] * t.approach, atol=1e-9)
         np.testing.assert_allclose(np.linalg.norm(cap.end - cap.start), t.travel_m, atol=1e-9)
         assert cap.radius == 0.04
     assert misses  # a metre off: the palm meets nothing

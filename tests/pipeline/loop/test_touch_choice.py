@@ -57,6 +57,41 @@ def test_the_guarded_move_is_capped_and_never_shorter_than_the_default():
     assert t > s + hi + 0.05
 
 
+def test_the_touch_plans_with_the_samples_spread_scaled():
+    """``touch_spread_scale`` k: the touch reads each sample's offset from the ML times k (1: the
+    samples as they are, the same array); the guarded move then covers the k-times wider depth
+    interval, and P(contact) of a target the narrow samples all agree on drops."""
+    from pipeline.body.model import BodyParams
+    from pipeline.loop import am_rules
+    from pipeline.loop.closed_loop import LoopConfig
+
+    rng = np.random.default_rng(5)
+    ml = np.zeros((4, 3))
+    samples = ml[None] + np.c_[rng.normal(0, 0.01, (64, 4, 2)).reshape(-1, 2), rng.normal(0.06, 0.02, 256)].reshape(64, 4, 3)
+    empty = BodyParams(*(np.zeros((1, n)) for n in (1, 1, 1, 1)))
+    cur = Stage("camera", empty, np.zeros((17, 3)), ml, np.zeros(4), sample_vertices=samples.astype(np.float32))
+    loop1 = ClosedLoop.__new__(ClosedLoop)
+    loop1.config = LoopConfig(touch_spread_scale=1.0)
+    assert loop1._touch_samples(cur, samples) is samples
+    assert LoopConfig().touch_spread_scale == 6.0  # the default (docs/robot.md: the calibration it comes from)
+    with pytest.raises(ValueError, match="touch_spread_scale"):
+        LoopConfig(touch_spread_scale=0.0)
+    loop3 = ClosedLoop.__new__(ClosedLoop)
+    loop3.config = LoopConfig(touch_spread_scale=3.0)
+    wide = loop3._touch_samples(cur, samples)
+    assert np.allclose(wide - ml[None], 3.0 * (samples - ml[None]))
+    down = np.array([0.0, 0.0, 1.0])  # "beyond the target" is +z here
+    _, t1 = am.guarded_move(samples[:, 0], ml[0], down, 0.10, 0.20)
+    _, t3 = am.guarded_move(wide[:, 0], ml[0], down, 0.10, 0.20)
+    # the samples put the surface 6 +- 2 cm beyond: the move reaches ~10 cm past the target (+ 5 cm
+    # margin); scaled by 3 (18 +- 6 cm) it would reach 45 cm past: the cap holds it at 0.35 m
+    assert 0.22 < t1 < 0.28 and t3 == am.GUARD_MAX_TRAVEL_M
+    normals = np.tile(-down, (4, 1))  # outward: the palm moves along +z
+    p1 = am_rules.contact_probability(samples, ml, normals, 0.10, 0.20)
+    p3 = am_rules.contact_probability(wide, ml, normals, 0.10, 0.20)
+    assert (p1 > 0.9).all() and (p3 < p1).all()
+
+
 @pytest.fixture(scope="module")
 def aid(body_model):
     spec = episode_spec(load_scene("standing-aid"), start=0)

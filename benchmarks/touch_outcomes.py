@@ -1,0 +1,155 @@
+"""Why touches miss: the robot suite's episodes (simulated detector, ray casts: ``SimWorld``) run as
+``hmr-studio evaluate robot`` runs them, with each touch attempt classified by what an unlimited
+palm sweep from the same start along the same axis would have met (ground truth, read only here):
+
+- ``person``: the palm felt the person; ``map``: it felt the floor or furniture (not fused);
+- ``short``: it met nothing within its travel, but the person lies further along the same line
+  (the guarded move stopped short: the samples put the surface nearer than it is);
+- ``lateral``: nothing along the line at all (the palm's path passes the person);
+- ``ik``: the world's touch IK refused the pre-touch pose (no move).
+
+Also per attempt: the target's distance to the true surface and the palm line's closest approach
+to the true body [m]. Per episode: the suite's rows (camera, + touch, + touch + LiDAR). Run it with
+``--scale`` (``LoopConfig.touch_spread_scale``: the touch plans with the samples' spread about the
+ML times this) to compare settings on the same episodes; ``--part i/m`` runs every m-th of the
+episodes from the i-th, so that m processes share the cores.
+
+    OMP_NUM_THREADS=1 PYTHONPATH=. .venv/bin/python benchmarks/touch_outcomes.py --every 10 --scale 1 \\
+        [--part 0/2] [--jsonl NEW_FILE]
+    .venv/bin/python benchmarks/touch_outcomes.py --summarise A.jsonl [B.jsonl ...]   # one table per file
+"""
+from __future__ import annotations
+
+import argparse
+import collections
+import functools
+import json
+import pathlib
+import sys
+import time
+
+import numpy as np
+
+
+def make_world_class():
+    from pipeline.scene.robot_views import scene_with_robot
+    from pipeline.scene.sensors import simulate_touch
+    from pipeline.scene.sim_world import SimWorld
+    from pipeline.visibility.ground_truth import INSTANCE_IDS
+
+    class OutcomeWorld(SimWorld):
+        """A SimWorld that classifies each of its touches (``log``)."""
+
+        log: list
+
+        def touch(self, point, approach, rng, state=None, free_joints=None, standoff_m=None, travel_m=None):
+            contact, ik = super().touch(point, approach, rng, state=state, free_joints=free_joints,
+                                        standoff_m=standoff_m, travel_m=travel_m)
+            rec = {"standoff_m": standoff_m, "travel_m": travel_m}
+            if not ik.success:
+                rec["outcome"] = "ik"
+            else:
+                palm = self.robot.world_from_palm(ik.state)[:3, 3]
+                axis = self.robot.palm_approach(ik.state)
+                geo = scene_with_robot(self.resolved, ik.state, exclude_links=self.robot.hand_links)
+                far = simulate_touch(geo.caster, geo.instance_ids, palm, axis, self.resolved.spec.touch,
+                                     np.random.default_rng(0), max_travel_m=3.0)
+                V = self.resolved.human_vertices
+                d = V - palm
+                t = d @ axis
+                ahead = t > -0.05
+                perp = np.linalg.norm(d - t[:, None] * axis, axis=1)
+                rec["line_distance_m"] = float(perp[ahead].min()) if ahead.any() else None
+                rec["target_error_m"] = float(np.linalg.norm(V - np.asarray(point, dtype=np.float64), axis=1).min())
+                if contact.success:
+                    rec["outcome"] = "person" if contact.hit_instance == INSTANCE_IDS["human"] else "map"
+                elif far.success and far.hit_instance == INSTANCE_IDS["human"]:
+                    rec["outcome"] = "short"
+                    rec["needed_travel_m"] = float(far.travel_m)
+                else:
+                    rec["outcome"] = "lateral"
+            self.log.append(rec)
+            return contact, ik
+
+    return OutcomeWorld
+
+
+def run(every: int, scale: float, part: tuple[int, int], jsonl: pathlib.Path | None) -> list[dict]:
+    import torch
+
+    import pipeline.loop.episode as episode_module
+    from studio import evaluate as E
+
+    torch.set_num_threads(1)
+    base = episode_module.LoopConfig
+    episode_module.LoopConfig = functools.partial(base, touch_spread_scale=scale)
+    World = make_world_class()
+    cfg = E.RunConfig(suite="robot", every=every)
+    i, m = part
+    out = []
+    for index in cfg.indices[i::m]:
+        case, resolved, _ = E._build(cfg, index)
+        if resolved is None:
+            continue
+        world = World(resolved, E._model())
+        world.log = []
+        t = time.perf_counter()
+        body = E._run_episode(case, resolved, world, "simulated", cfg)
+        rows = {k: {"All": v["errors_mm"]["All"], "per_joint_mm": v["per_joint_mm"]} for k, v in body["rows"].items()}
+        rec = {"index": index, "group": case.group, "scale": scale, "touches": world.log, "rows": rows,
+               "seconds": time.perf_counter() - t}
+        out.append(rec)
+        print(index, case.group, f"{rec['seconds']:.0f} s", [r["outcome"] for r in world.log],
+              f"camera {rows['active_camera']['All']:.0f} touch {rows['touch']['All']:.0f} "
+              f"final {rows['touch_lidar']['All']:.0f}", flush=True)
+        if jsonl is not None:
+            with open(jsonl, "a") as f:
+                f.write(json.dumps(rec) + "\n")
+    episode_module.LoopConfig = base
+    return out
+
+
+def summary(recs: list[dict]) -> list[str]:
+    cats = collections.Counter(t["outcome"] for r in recs for t in r["touches"])
+    n = sum(cats.values())
+    mean = lambda k: float(np.mean([r["rows"][k]["All"] for r in recs]))  # noqa: E731
+    cam = np.array([r["rows"]["active_camera"]["All"] for r in recs])
+    touch = np.array([r["rows"]["touch"]["All"] for r in recs])
+    joints = list(recs[0]["rows"]["touch"]["per_joint_mm"])
+    lowered = sum(np.mean([r["rows"]["touch"]["per_joint_mm"][j] - r["rows"]["active_camera"]["per_joint_mm"][j]
+                           for r in recs]) < 0 for j in joints)
+    return [f"{len(recs)} episodes, {n} touch attempts: " + ", ".join(f"{k} {v} ({100 * v / max(n, 1):.0f} %)"
+                                                                     for k, v in cats.most_common()),
+            f"All [mm]: + active camera {mean('active_camera'):.1f}, + touch {mean('touch'):.1f} "
+            f"(touch - camera {float(np.mean(touch - cam)):+.1f}; {lowered} of {len(joints)} joints lowered), "
+            f"+ touch + LiDAR {mean('touch_lidar'):.1f}"]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--every", type=int, default=10, help="every k-th episode of the robot suite")
+    ap.add_argument("--scale", type=float, default=None, help="LoopConfig.touch_spread_scale (default: the loop's)")
+    ap.add_argument("--part", default="0/1", help="i/m: every m-th of the episodes, from the i-th")
+    ap.add_argument("--jsonl", type=pathlib.Path, default=None, help="also append the records to this NEW file")
+    ap.add_argument("--summarise", nargs="*", type=pathlib.Path, default=None, help="only summarise these files")
+    args = ap.parse_args()
+    here = pathlib.Path(__file__).resolve()
+    sys.path.insert(0, str(here.parents[1]))
+    if args.summarise is not None:
+        for f in args.summarise:
+            recs = [json.loads(line) for line in f.read_text().splitlines() if line.strip()]
+            print(f"## {f}")
+            print("\n".join(summary(recs)))
+        return
+    if args.jsonl is not None and args.jsonl.exists():
+        raise SystemExit(f"--jsonl: {args.jsonl} exists; this script writes only a new file")
+    i, _, m = args.part.partition("/")
+    from pipeline.loop.closed_loop import LoopConfig
+
+    scale = LoopConfig().touch_spread_scale if args.scale is None else args.scale
+    recs = run(args.every, scale, (int(i), int(m or 1)), args.jsonl)
+    print("\n".join(summary(recs)))
+
+
+if __name__ == "__main__":
+    main()
