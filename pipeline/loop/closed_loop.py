@@ -529,13 +529,17 @@ class ClosedLoop:
                                         measured_points=measured, max_evaluations=cfg.touch_candidates)
         return None if choice.vertex < 0 else choice
 
-    def _touch_samples(self, cur: Stage, vertices: np.ndarray) -> np.ndarray:
+    def _touch_samples(self, cur: Stage, vertices: np.ndarray, vertex: int | None = None) -> np.ndarray:
         """(S, V, 3) the samples' vertices as the touch plans with them: ``cur.vertices`` (the ML)
-        plus ``touch_spread_scale`` times each sample's offset from it (1: the samples as they are)."""
+        plus ``touch_spread_scale`` times each sample's offset from it (1: the samples as they are);
+        with ``vertex``, only that vertex's (S, 3)."""
+        if vertex is not None:
+            vertices, ml = vertices[:, vertex], cur.vertices[vertex][None]
+        else:
+            ml = cur.vertices[None]
         k = float(self.config.touch_spread_scale)
         if k == 1.0:
             return vertices
-        ml = cur.vertices[None]
         return ml + k * (np.asarray(vertices, dtype=np.float64) - ml)
 
     def _touch_obstacles(self, world, cur: Stage) -> Obstacles:
@@ -634,10 +638,10 @@ class ClosedLoop:
         sv = cur.sample_vertices
         if sv is None or int(choice.vertex) < 0 or not self.config.guarded_move:
             return s0, t0, choice.state
-        sv = self._touch_samples(cur, sv)
+        sv = self._touch_samples(cur, sv, int(choice.vertex))  # (S, 3): the target vertex's
         a = np.asarray(choice.approach, dtype=np.float64)
         a = a / np.linalg.norm(a)
-        standoff, travel = am.guarded_move(sv[:, int(choice.vertex)], choice.point, a, s0, t0)
+        standoff, travel = am.guarded_move(sv, choice.point, a, s0, t0)
         state = choice.state
         if standoff > s0 + 1e-9:
             ok, states = touch_reachability(world.robot, start_state, choice.point[None], a[None],
@@ -645,7 +649,7 @@ class ClosedLoop:
             if ok[0]:
                 state = states[0]
             else:  # the longer standoff is out of reach: the default, its travel as the interval asks
-                standoff, travel = am.guarded_move(sv[:, int(choice.vertex)], choice.point, a, s0, t0,
+                standoff, travel = am.guarded_move(sv, choice.point, a, s0, t0,
                                                    max_standoff_m=s0)
         return standoff, travel, state
 
