@@ -63,6 +63,8 @@ def make_world_class():
                 rec["target_error_m"] = float(np.linalg.norm(V - np.asarray(point, dtype=np.float64), axis=1).min())
                 if contact.success:
                     rec["outcome"] = "person" if contact.hit_instance == INSTANCE_IDS["human"] else "map"
+                    if rec["outcome"] == "person" and getattr(self, "plan", None) is not None:
+                        rec.update(correspondence(self.plan, V, self.part_of, contact.point))
                 elif far.success and far.hit_instance == INSTANCE_IDS["human"]:
                     rec["outcome"] = "short"
                     rec["needed_travel_m"] = float(far.travel_m)
@@ -74,7 +76,25 @@ def make_world_class():
     return OutcomeWorld
 
 
-def run(every: int, scale: float, part: tuple[int, int], jsonl: pathlib.Path | None) -> list[dict]:
+def correspondence(plan: tuple, true_vertices: np.ndarray, parts: np.ndarray, point) -> dict:
+    """Where a contact on the person lies on the true body and on the estimate the touch planned
+    with (``plan`` = (ML vertices (V, 3), target vertex)): the parts (``skeleton.BODY_PART_IDS``)
+    of the true surface at the contact, of the target and of the ML's nearest vertex, and the
+    contact's distance to the ML's nearest vertex overall, on the target's part and on the true
+    part [m] (what a nearest-surface correspondence would pull, against the part it should)."""
+    ml, vertex = plan
+    p = np.asarray(point, dtype=np.float64)
+    true_part = int(parts[np.argmin(np.linalg.norm(true_vertices - p, axis=1))])
+    d = np.linalg.norm(ml - p, axis=1)
+    target_part = int(parts[vertex])
+    return {"true_part": true_part, "target_part": target_part, "nearest_part": int(parts[np.argmin(d)]),
+            "d_nearest_m": float(d.min()), "d_target_part_m": float(d[parts == target_part].min()),
+            "d_true_part_m": float(d[parts == true_part].min()),
+            "d_target_vertex_m": float(d[vertex])}
+
+
+def run(every: int, scale: float, part: tuple[int, int], jsonl: pathlib.Path | None,
+        max_travel: float | None = None) -> list[dict]:
     import torch
 
     import pipeline.loop.episode as episode_module
@@ -82,8 +102,18 @@ def run(every: int, scale: float, part: tuple[int, int], jsonl: pathlib.Path | N
 
     torch.set_num_threads(1)
     base = episode_module.LoopConfig
-    episode_module.LoopConfig = functools.partial(base, touch_spread_scale=scale)
+    extra = {} if max_travel is None else {"touch_max_travel_m": max_travel}
+    episode_module.LoopConfig = functools.partial(base, touch_spread_scale=scale, **extra)
     World = make_world_class()
+    from pipeline.loop.closed_loop import ClosedLoop
+
+    guarded = ClosedLoop._guarded_move
+
+    def planned(self, world, cur, choice, *a, **k):  # the estimate each touch is planned with
+        world.plan = (np.asarray(cur.vertices, dtype=np.float64), int(choice.vertex))
+        return guarded(self, world, cur, choice, *a, **k)
+
+    ClosedLoop._guarded_move = planned
     cfg = E.RunConfig(suite="robot", every=every)
     i, m = part
     out = []
@@ -93,10 +123,11 @@ def run(every: int, scale: float, part: tuple[int, int], jsonl: pathlib.Path | N
             continue
         world = World(resolved, E._model())
         world.log = []
+        world.part_of = np.asarray(E._model().vertex_parts)
         t = time.perf_counter()
         body = E._run_episode(case, resolved, world, "simulated", cfg)
         rows = {k: {"All": v["errors_mm"]["All"], "per_joint_mm": v["per_joint_mm"]} for k, v in body["rows"].items()}
-        rec = {"index": index, "group": case.group, "scale": scale, "touches": world.log, "rows": rows,
+        rec = {"index": index, "group": case.group, "scale": scale, "max_travel_m": max_travel, "touches": world.log, "rows": rows,
                "seconds": time.perf_counter() - t}
         out.append(rec)
         print(index, case.group, f"{rec['seconds']:.0f} s", [r["outcome"] for r in world.log],
@@ -106,6 +137,7 @@ def run(every: int, scale: float, part: tuple[int, int], jsonl: pathlib.Path | N
             with open(jsonl, "a") as f:
                 f.write(json.dumps(rec) + "\n")
     episode_module.LoopConfig = base
+    ClosedLoop._guarded_move = guarded
     return out
 
 
@@ -122,13 +154,29 @@ def summary(recs: list[dict]) -> list[str]:
                                                                      for k, v in cats.most_common()),
             f"All [mm]: + active camera {mean('active_camera'):.1f}, + touch {mean('touch'):.1f} "
             f"(touch - camera {float(np.mean(touch - cam)):+.1f}; {lowered} of {len(joints)} joints lowered), "
-            f"+ touch + LiDAR {mean('touch_lidar'):.1f}"]
+            f"+ touch + LiDAR {mean('touch_lidar'):.1f}"] + correspondence_summary(recs)
+
+
+def correspondence_summary(recs: list[dict]) -> list[str]:
+    """The person contacts' correspondences (records with ``true_part``)."""
+    c = [t for r in recs for t in r["touches"] if "true_part" in t]
+    if not c:
+        return []
+    frac = lambda f: 100.0 * float(np.mean([f(t) for t in c]))  # noqa: E731
+    med = lambda k: 100.0 * float(np.median([t[k] for t in c]))  # noqa: E731
+    return [f"{len(c)} person contacts: on the target's part {frac(lambda t: t['true_part'] == t['target_part']):.0f} %, "
+            f"the ML's nearest vertex on the true part {frac(lambda t: t['nearest_part'] == t['true_part']):.0f} %; "
+            f"median distance [cm] to the ML's nearest vertex {med('d_nearest_m'):.1f}, to its true part "
+            f"{med('d_true_part_m'):.1f}, to its target's part {med('d_target_part_m'):.1f}, "
+            f"to the target vertex {med('d_target_vertex_m'):.1f}"]
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--every", type=int, default=10, help="every k-th episode of the robot suite")
     ap.add_argument("--scale", type=float, default=None, help="LoopConfig.touch_spread_scale (default: the loop's)")
+    ap.add_argument("--max-travel", type=float, default=None,
+                    help="LoopConfig.touch_max_travel_m [m] (default: the loop's, 0.35)")
     ap.add_argument("--part", default="0/1", help="i/m: every m-th of the episodes, from the i-th")
     ap.add_argument("--jsonl", type=pathlib.Path, default=None, help="also append the records to this NEW file")
     ap.add_argument("--summarise", nargs="*", type=pathlib.Path, default=None, help="only summarise these files")
@@ -147,7 +195,7 @@ def main() -> None:
     from pipeline.loop.closed_loop import LoopConfig
 
     scale = LoopConfig().touch_spread_scale if args.scale is None else args.scale
-    recs = run(args.every, scale, (int(i), int(m or 1)), args.jsonl)
+    recs = run(args.every, scale, (int(i), int(m or 1)), args.jsonl, args.max_travel)
     print("\n".join(summary(recs)))
 
 

@@ -88,6 +88,8 @@ class LoopConfig:
     # learned estimator's Laplace is ~6x too narrow along the surface normals (training-pose views:
     # median e²/σ² 40.2, sqrt 6.3; docs/robot.md); 1: the samples as they are
     touch_spread_scale: float = 6.0
+    # the guarded move's cap on the palm's travel [m] (docs/robot.md "Caps")
+    touch_max_travel_m: float = am.GUARD_MAX_TRAVEL_M
     am_rule: str = "argmax"            # with selection "am": "argmax" (eq. 6, 8-9), "information", "paper-code"
     seed: int = 0
 
@@ -95,6 +97,9 @@ class LoopConfig:
         k = self.touch_spread_scale
         if not (isinstance(k, (int, float)) and math.isfinite(k) and k > 0):
             raise ValueError(f"LoopConfig.touch_spread_scale: must be a positive number (got {k!r})")
+        t = self.touch_max_travel_m
+        if not (isinstance(t, (int, float)) and math.isfinite(t) and t > 0):
+            raise ValueError(f"LoopConfig.touch_max_travel_m: must be a positive number of metres (got {t!r})")
 
 
 @dataclasses.dataclass
@@ -446,7 +451,7 @@ class ClosedLoop:
                                                 self._touch_obstacles(world, cur), s2, touch_free)
                 if ok[0]:
                     backed_off = str(contact.reason)
-                    standoff, travel = s2, min(travel + s2 - standoff, max(travel, am.GUARD_MAX_TRAVEL_M))
+                    standoff, travel = s2, min(travel + s2 - standoff, max(travel, cfg.touch_max_travel_m))
                     contact, ik = world.touch(choice.point, choice.approach, ep.rng, state=states[0],
                                               free_joints=touch_free, standoff_m=standoff, travel_m=travel)
             ep.tried = np.concatenate([ep.tried, choice.point[None]])
@@ -630,7 +635,7 @@ class ClosedLoop:
         the 2.5-97.5 % depth interval [lo, hi] (positive = beyond the target); the palm starts
         ``max(touch_standoff_m, -lo + GUARD_MARGIN_M)`` before the target (at most
         ``GUARD_MAX_STANDOFF_M``) and travels ``max(touch_travel_m + standoff - touch_standoff_m, standoff + hi + GUARD_MARGIN_M)``
-        (at most ``GUARD_MAX_TRAVEL_M``; :func:`active_measurement.guarded_move`, docs/robot.md). A longer standoff is used only if
+        (at most ``LoopConfig.touch_max_travel_m``; :func:`active_measurement.guarded_move`, docs/robot.md). A longer standoff is used only if
         the touch IK reaches it (from ``start_state`` moving ``free``, against the map and the
         estimated person); the state is the IK's solution for the standoff used (the choice's
         where the default is kept)."""
@@ -641,7 +646,8 @@ class ClosedLoop:
         sv = self._touch_samples(cur, sv, int(choice.vertex))  # (S, 3): the target vertex's
         a = np.asarray(choice.approach, dtype=np.float64)
         a = a / np.linalg.norm(a)
-        standoff, travel = am.guarded_move(sv, choice.point, a, s0, t0)
+        cap = float(self.config.touch_max_travel_m)
+        standoff, travel = am.guarded_move(sv, choice.point, a, s0, t0, max_travel_m=cap)
         state = choice.state
         if standoff > s0 + 1e-9:
             ok, states = touch_reachability(world.robot, start_state, choice.point[None], a[None],
@@ -650,7 +656,7 @@ class ClosedLoop:
                 state = states[0]
             else:  # the longer standoff is out of reach: the default, its travel as the interval asks
                 standoff, travel = am.guarded_move(sv, choice.point, a, s0, t0,
-                                                   max_standoff_m=s0)
+                                                   max_standoff_m=s0, max_travel_m=cap)
         return standoff, travel, state
 
     def _miss_capsule(self, world, choice, contact, standoff_m: float | None = None) -> FreeSpaceCapsule | None:

@@ -2,6 +2,7 @@
 the folder rules; and the committed BlazePose-like model is what its committed data give."""
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -70,6 +71,15 @@ def test_bad_dataset_and_foreign_folder_are_refused_untouched(tmp_path, capsys):
 def test_the_committed_model_is_the_fit_of_its_committed_data():
     folder = DEFAULT_BLAZEPOSE_MODEL.parent
     model, stats, data = refit_folder(folder)
-    assert model == BlazePoseLikeDetectorModel.load()
+    # equal to the last bits where the machine that fitted it ran; elsewhere to float rounding (the
+    # Intel Xeon of session 15: found_weights' first value 0.30905384232643485 -> 0.3090538423264351)
+    committed = BlazePoseLikeDetectorModel.load()
+    for field in dataclasses.fields(BlazePoseLikeDetectorModel):
+        a, b = getattr(model, field.name), getattr(committed, field.name)
+        if isinstance(b, str):
+            assert a == b, field.name
+        else:
+            np.testing.assert_allclose(np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64),
+                                       rtol=1e-9, atol=1e-12, err_msg=field.name)
     rec = json.loads(DEFAULT_BLAZEPOSE_MODEL.read_text())
     assert stats["found"] == rec["statistics"]["found"] and len(data) == rec["statistics"]["views"]

@@ -57,6 +57,20 @@ def test_the_guarded_move_is_capped_and_never_shorter_than_the_default():
     assert t > s + hi + 0.05
 
 
+def test_the_travel_cap_is_a_loop_setting():
+    """``LoopConfig.touch_max_travel_m``: the guarded move's cap (default the module's 0.35 m,
+    docs/robot.md), validated; a longer cap lets the same wide samples' move reach farther."""
+    from pipeline.loop.closed_loop import LoopConfig
+
+    assert LoopConfig().touch_max_travel_m == am.GUARD_MAX_TRAVEL_M == 0.35
+    for bad in (0.0, -0.1, float("nan"), "0.4"):
+        with pytest.raises(ValueError, match="touch_max_travel_m"):
+            LoopConfig(touch_max_travel_m=bad)
+    point, a = np.zeros(3), np.array([1.0, 0.0, 0.0])
+    wide = np.c_[np.linspace(-0.3, 0.5, 40), np.zeros((40, 2))]
+    assert am.guarded_move(wide, point, a, 0.10, 0.20, max_travel_m=0.45) == (0.25, 0.45)
+
+
 def test_the_touch_plans_with_the_samples_spread_scaled():
     """``touch_spread_scale`` k: the touch reads each sample's offset from the ML times k (1: the
     samples as they are, the same array); the guarded move then covers the k-times wider depth
