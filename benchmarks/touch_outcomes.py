@@ -94,7 +94,7 @@ def correspondence(plan: tuple, true_vertices: np.ndarray, parts: np.ndarray, po
 
 
 def run(every: int, scale: float, part: tuple[int, int], jsonl: pathlib.Path | None,
-        max_travel: float | None = None) -> list[dict]:
+        max_travel: float | None = None, ik_retries: int | None = None) -> list[dict]:
     import torch
 
     import pipeline.loop.episode as episode_module
@@ -103,6 +103,8 @@ def run(every: int, scale: float, part: tuple[int, int], jsonl: pathlib.Path | N
     torch.set_num_threads(1)
     base = episode_module.LoopConfig
     extra = {} if max_travel is None else {"touch_max_travel_m": max_travel}
+    if ik_retries is not None:
+        extra["touch_ik_retries"] = ik_retries
     episode_module.LoopConfig = functools.partial(base, touch_spread_scale=scale, **extra)
     World = make_world_class()
     from pipeline.loop.closed_loop import ClosedLoop
@@ -127,7 +129,7 @@ def run(every: int, scale: float, part: tuple[int, int], jsonl: pathlib.Path | N
         t = time.perf_counter()
         body = E._run_episode(case, resolved, world, "simulated", cfg)
         rows = {k: {"All": v["errors_mm"]["All"], "per_joint_mm": v["per_joint_mm"]} for k, v in body["rows"].items()}
-        rec = {"index": index, "group": case.group, "scale": scale, "max_travel_m": max_travel, "touches": world.log, "rows": rows,
+        rec = {"index": index, "group": case.group, "scale": scale, "max_travel_m": max_travel, "ik_retries": ik_retries, "touches": world.log, "rows": rows,
                "seconds": time.perf_counter() - t}
         out.append(rec)
         print(index, case.group, f"{rec['seconds']:.0f} s", [r["outcome"] for r in world.log],
@@ -177,6 +179,8 @@ def main() -> None:
     ap.add_argument("--scale", type=float, default=None, help="LoopConfig.touch_spread_scale (default: the loop's)")
     ap.add_argument("--max-travel", type=float, default=None,
                     help="LoopConfig.touch_max_travel_m [m] (default: the loop's, 0.35)")
+    ap.add_argument("--ik-retries", type=int, default=None,
+                    help="LoopConfig.touch_ik_retries (default: the loop's, 0)")
     ap.add_argument("--part", default="0/1", help="i/m: every m-th of the episodes, from the i-th")
     ap.add_argument("--jsonl", type=pathlib.Path, default=None, help="also append the records to this NEW file")
     ap.add_argument("--summarise", nargs="*", type=pathlib.Path, default=None, help="only summarise these files")
@@ -195,7 +199,7 @@ def main() -> None:
     from pipeline.loop.closed_loop import LoopConfig
 
     scale = LoopConfig().touch_spread_scale if args.scale is None else args.scale
-    recs = run(args.every, scale, (int(i), int(m or 1)), args.jsonl, args.max_travel)
+    recs = run(args.every, scale, (int(i), int(m or 1)), args.jsonl, args.max_travel, args.ik_retries)
     print("\n".join(summary(recs)))
 
 

@@ -90,6 +90,9 @@ class LoopConfig:
     touch_spread_scale: float = 6.0
     # the guarded move's cap on the palm's travel [m] (docs/robot.md "Caps")
     touch_max_travel_m: float = am.GUARD_MAX_TRAVEL_M
+    # a touch whose pre-touch pose the world's IK refuses (after the back-off) did not move: up to
+    # this many next-best targets in the same slot (0: the slot is spent)
+    touch_ik_retries: int = 0
     am_rule: str = "argmax"            # with selection "am": "argmax" (eq. 6, 8-9), "information", "paper-code"
     seed: int = 0
 
@@ -100,6 +103,9 @@ class LoopConfig:
         t = self.touch_max_travel_m
         if not (isinstance(t, (int, float)) and math.isfinite(t) and t > 0):
             raise ValueError(f"LoopConfig.touch_max_travel_m: must be a positive number of metres (got {t!r})")
+        r = self.touch_ik_retries
+        if not (isinstance(r, int) and not isinstance(r, bool) and r >= 0):
+            raise ValueError(f"LoopConfig.touch_ik_retries: must be an integer >= 0 (got {r!r})")
 
 
 @dataclasses.dataclass
@@ -425,41 +431,14 @@ class ClosedLoop:
         for k in range(cfg.num_touches):
             cur = _stage("tmp", self.model, ep.dist, {}, time.perf_counter())
             normals = vertex_normals(cur.vertices, self.faces)
-            ta = time.perf_counter()
-            if ep.touch_path is None:
-                choice = self._choose_touch(world, cur, normals, ep.camera_state, free, ep.tried, ep.rng, ep)
-            else:
-                choice = self._choose_on_path(world, cur, ep.touch_path, ep.tried, ep.camera_state, BASE_DOFS + arm)
-            ep.timings["active_touch_ms"].append(1000 * (time.perf_counter() - ta))
+            for retry in range(1 + cfg.touch_ik_retries):  # a plan the world's IK refuses: the next target
+                choice, contact, standoff = self._touch_once(ep, k, cur, normals, free, arm, retry)
+                if choice is None or not str(contact.reason).startswith("IK"):
+                    break
             if choice is None:
                 self.progress(f"touch {k + 1}: no reachable vertex")
                 break
-            touch_free = free if ep.touch_path is None else BASE_DOFS + arm
-            standoff, travel, state = self._guarded_move(world, cur, choice, ep.camera_state, touch_free)
-            # the IK starts from the pose the choice solved (the same solution where the world
-            # agrees with the plan), else from the camera step's pose
-            start = state if state is not None else ep.camera_state
-            contact, ik = world.touch(choice.point, choice.approach, ep.rng, state=start,
-                                      free_joints=touch_free, standoff_m=standoff, travel_m=travel)
-            backed_off = None
-            if str(contact.reason).startswith("IK") and cfg.back_off and standoff < am.GUARD_MAX_STANDOFF_M - 1e-9:
-                # the pre-touch pose was refused: back off along the approach to the longest standoff
-                # (if the choice's IK reaches it) and try the same target once more
-                s2 = am.GUARD_MAX_STANDOFF_M
-                ok, states = touch_reachability(world.robot, ep.camera_state, choice.point[None],
-                                                np.asarray(choice.approach, dtype=np.float64)[None],
-                                                self._touch_obstacles(world, cur), s2, touch_free)
-                if ok[0]:
-                    backed_off = str(contact.reason)
-                    standoff, travel = s2, min(travel + s2 - standoff, max(travel, cfg.touch_max_travel_m))
-                    contact, ik = world.touch(choice.point, choice.approach, ep.rng, state=states[0],
-                                              free_joints=touch_free, standoff_m=standoff, travel_m=travel)
-            ep.tried = np.concatenate([ep.tried, choice.point[None]])
-            on_map = bool(contact.success) and self._on_map(world, contact.point)
-            ep.contacts.append({"vertex": int(choice.vertex), "target": choice.point.tolist(), "contact": contact,
-                                "on_map": on_map, "standoff_m": standoff, "travel_m": travel, "backed_off": backed_off})
-            self.progress(f"touch {k + 1}: vertex {choice.vertex}: {contact.reason}"
-                          + (" on the map (floor or furniture): not the person, not fused" if on_map else ""))
+            on_map = ep.contacts[-1]["on_map"]
             if not contact.success:
                 capsule = self._miss_capsule(world, choice, contact, standoff)
                 if capsule is not None:  # the palm moved and met nothing: the estimate must not lie there
@@ -472,6 +451,48 @@ class ClosedLoop:
             ep.dist = self._fuse(ep.image_dist, ep.measurements, ep.timings, ep.free_space)
         n = int(sum(c["contact"].success and not c["on_map"] for c in ep.contacts))
         ep.stages.append(_stage("touch", self.model, ep.dist, {"num_contacts": n}, t0))
+
+    def _touch_once(self, ep: _EpisodeState, k: int, cur: Stage, normals, free, arm, retry: int = 0):
+        """One touch of slot k: choose a target, the guarded move, the world's touch (once more from
+        the longest standoff where its IK refused the pre-touch pose), recorded in ``ep.contacts``.
+        -> (choice or None where no vertex is reachable, contact, standoff)."""
+        cfg, world = self.config, ep.world
+        ta = time.perf_counter()
+        if ep.touch_path is None:
+            choice = self._choose_touch(world, cur, normals, ep.camera_state, free, ep.tried, ep.rng, ep)
+        else:
+            choice = self._choose_on_path(world, cur, ep.touch_path, ep.tried, ep.camera_state, BASE_DOFS + arm)
+        ep.timings["active_touch_ms"].append(1000 * (time.perf_counter() - ta))
+        if choice is None:
+            return None, None, None
+        touch_free = free if ep.touch_path is None else BASE_DOFS + arm
+        standoff, travel, state = self._guarded_move(world, cur, choice, ep.camera_state, touch_free)
+        # the IK starts from the pose the choice solved (the same solution where the world
+        # agrees with the plan), else from the camera step's pose
+        start = state if state is not None else ep.camera_state
+        contact, ik = world.touch(choice.point, choice.approach, ep.rng, state=start,
+                                  free_joints=touch_free, standoff_m=standoff, travel_m=travel)
+        backed_off = None
+        if str(contact.reason).startswith("IK") and cfg.back_off and standoff < am.GUARD_MAX_STANDOFF_M - 1e-9:
+            # the pre-touch pose was refused: back off along the approach to the longest standoff
+            # (if the choice's IK reaches it) and try the same target once more
+            s2 = am.GUARD_MAX_STANDOFF_M
+            ok, states = touch_reachability(world.robot, ep.camera_state, choice.point[None],
+                                            np.asarray(choice.approach, dtype=np.float64)[None],
+                                            self._touch_obstacles(world, cur), s2, touch_free)
+            if ok[0]:
+                backed_off = str(contact.reason)
+                standoff, travel = s2, min(travel + s2 - standoff, max(travel, cfg.touch_max_travel_m))
+                contact, ik = world.touch(choice.point, choice.approach, ep.rng, state=states[0],
+                                          free_joints=touch_free, standoff_m=standoff, travel_m=travel)
+        ep.tried = np.concatenate([ep.tried, choice.point[None]])
+        on_map = bool(contact.success) and self._on_map(world, contact.point)
+        ep.contacts.append({"vertex": int(choice.vertex), "target": choice.point.tolist(), "contact": contact,
+                            "on_map": on_map, "standoff_m": standoff, "travel_m": travel, "backed_off": backed_off,
+                            "retry": retry})
+        self.progress(f"touch {k + 1}" + (f" (retry {retry})" if retry else "") + f": vertex {choice.vertex}: "
+                      f"{contact.reason}" + (" on the map (floor or furniture): not the person, not fused" if on_map else ""))
+        return choice, contact, standoff
 
     def _lidar(self, ep: _EpisodeState) -> None:
         """4. The LiDAR from the camera step's base (it cannot aim): scan, keep the leg detector's

@@ -69,6 +69,10 @@ def test_the_travel_cap_is_a_loop_setting():
     point, a = np.zeros(3), np.array([1.0, 0.0, 0.0])
     wide = np.c_[np.linspace(-0.3, 0.5, 40), np.zeros((40, 2))]
     assert am.guarded_move(wide, point, a, 0.10, 0.20, max_travel_m=0.45) == (0.25, 0.45)
+    assert LoopConfig().touch_ik_retries == 0
+    for bad in (-1, 1.5, True, "2"):
+        with pytest.raises(ValueError, match="touch_ik_retries"):
+            LoopConfig(touch_ik_retries=bad)
 
 
 def test_the_touch_plans_with_the_samples_spread_scaled():
