@@ -94,7 +94,7 @@ def correspondence(plan: tuple, true_vertices: np.ndarray, parts: np.ndarray, po
 
 
 def run(every: int, scale: float, part: tuple[int, int], jsonl: pathlib.Path | None,
-        max_travel: float | None = None, ik_retries: int | None = None) -> list[dict]:
+        max_travel: float | None = None, ik_retries: int | None = None, estimator: str = "learned") -> list[dict]:
     import torch
 
     import pipeline.loop.episode as episode_module
@@ -116,7 +116,7 @@ def run(every: int, scale: float, part: tuple[int, int], jsonl: pathlib.Path | N
         return guarded(self, world, cur, choice, *a, **k)
 
     ClosedLoop._guarded_move = planned
-    cfg = E.RunConfig(suite="robot", every=every)
+    cfg = E.RunConfig(suite="robot", every=every, estimator=estimator)
     i, m = part
     out = []
     for index in cfg.indices[i::m]:
@@ -129,7 +129,7 @@ def run(every: int, scale: float, part: tuple[int, int], jsonl: pathlib.Path | N
         t = time.perf_counter()
         body = E._run_episode(case, resolved, world, "simulated", cfg)
         rows = {k: {"All": v["errors_mm"]["All"], "per_joint_mm": v["per_joint_mm"]} for k, v in body["rows"].items()}
-        rec = {"index": index, "group": case.group, "scale": scale, "max_travel_m": max_travel, "ik_retries": ik_retries, "touches": world.log, "rows": rows,
+        rec = {"index": index, "group": case.group, "scale": scale, "max_travel_m": max_travel, "ik_retries": ik_retries, "estimator": estimator, "touches": world.log, "rows": rows,
                "seconds": time.perf_counter() - t}
         out.append(rec)
         print(index, case.group, f"{rec['seconds']:.0f} s", [r["outcome"] for r in world.log],
@@ -179,6 +179,7 @@ def main() -> None:
     ap.add_argument("--scale", type=float, default=None, help="LoopConfig.touch_spread_scale (default: the loop's)")
     ap.add_argument("--max-travel", type=float, default=None,
                     help="LoopConfig.touch_max_travel_m [m] (default: the loop's, 0.35)")
+    ap.add_argument("--estimator", default="learned", help="the estimator by name (default: learned)")
     ap.add_argument("--ik-retries", type=int, default=None,
                     help="LoopConfig.touch_ik_retries (default: the loop's, 0)")
     ap.add_argument("--part", default="0/1", help="i/m: every m-th of the episodes, from the i-th")
@@ -199,7 +200,7 @@ def main() -> None:
     from pipeline.loop.closed_loop import LoopConfig
 
     scale = LoopConfig().touch_spread_scale if args.scale is None else args.scale
-    recs = run(args.every, scale, (int(i), int(m or 1)), args.jsonl, args.max_travel, args.ik_retries)
+    recs = run(args.every, scale, (int(i), int(m or 1)), args.jsonl, args.max_travel, args.ik_retries, args.estimator)
     print("\n".join(summary(recs)))
 
 

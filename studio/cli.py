@@ -17,6 +17,8 @@ import pathlib
 import sys
 import time
 
+from pipeline.loop.registry import DEFAULT_ESTIMATOR
+
 EXIT_BAD_INPUT = 2
 EXIT_FAILED = 1
 MAX_SAMPLES = 4096        # Cycles samples per pixel (RenderSpec's bound)
@@ -586,8 +588,10 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--detector", choices=_registry_names("detector"), default="simulated")
     d.add_argument("--start", type=int, default=0, help="start position 0..7 (azimuth 45 deg x K around the person)")
     d.add_argument("--start-height", type=float, default=1.0, help="start camera height [m]")
-    d.add_argument("--estimator", choices=_registry_names("estimator"), default="learned",
-                   help="the pose estimator (learned: the trained flow, its mode refined by the fit; fit: the optimisation fit from two yaw guesses)")
+    d.add_argument("--estimator", choices=_registry_names("estimator"), default=DEFAULT_ESTIMATOR,
+                   help="the pose estimator (learned-converged, the default: the trained flow, its mode refined by the fit "
+                        "run to convergence; learned: the same refinement stopped early, the default before session 15; "
+                        "fit: the optimisation fit from two yaw guesses)")
     d.add_argument("--touches", type=int, default=3, help="number of touches")
     d.add_argument("--num-samples", type=int, default=64, help="pose samples S")
     d.add_argument("--no-background-render", dest="background_render", action="store_false",
@@ -608,8 +612,10 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--seed", type=int, default=0, help="the suite's seed (cases, noise, samples)")
     e.add_argument("--num-samples", type=int, default=64, help="pose samples S")
     e.add_argument("--touches", type=int, default=3, help="touches per episode (episode suites)")
-    e.add_argument("--estimator", choices=_registry_names("estimator"), default="learned",
-                   help="the pose estimator (learned: the trained flow, its mode refined by the fit; fit: the optimisation fit from two yaw guesses)")
+    e.add_argument("--estimator", choices=_registry_names("estimator"), default=DEFAULT_ESTIMATOR,
+                   help="the pose estimator (learned-converged, the default: the trained flow, its mode refined by the fit "
+                        "run to convergence; learned: the same refinement stopped early, the default before session 15; "
+                        "fit: the optimisation fit from two yaw guesses)")
     e.add_argument("--all-starts", action="store_true", help="robot suite: every pose from all 8 starts")
     e.add_argument("--limit", type=int, default=None, help="only the first N cases")
     e.add_argument("--every", type=int, default=None, metavar="K",

@@ -31,6 +31,7 @@ import traceback
 import numpy as np
 
 from pipeline.evaluation.cases import IMAGE_SUITES
+from pipeline.loop.registry import DEFAULT_ESTIMATOR
 
 RUN_FORMAT = 1
 MAX_CASES_PER_WORKER = 12
@@ -51,7 +52,7 @@ class RunConfig:
     touches: int = 3
     all_starts: bool = False
     limit: int | None = None
-    estimator: str = "learned"
+    estimator: str = DEFAULT_ESTIMATOR
     am_rule: str = "information"
     compare_rules: tuple[str, ...] = ()  # occlusion: further AM rules on the same camera posterior
     cases: int | None = None  # occlusion: the suite's size (default FULL_SIZES; case i is the same in any size)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 
 from pipeline.loop.closed_loop import ClosedLoop, Episode, LoopConfig
-from pipeline.loop.registry import DETECTORS, ESTIMATORS
+from pipeline.loop.registry import DEFAULT_ESTIMATOR, DETECTORS, ESTIMATORS
 from pipeline.scene.spec import SceneSpec, SpecError, ViewSpec
 
 NUM_START_POSITIONS = 8          # the paper's start positions, 45° apart around the person
@@ -81,7 +81,7 @@ class EpisodeOptions:
     """
 
     detector: str = "simulated"
-    estimator: str = "learned"
+    estimator: str = DEFAULT_ESTIMATOR
     num_samples: int = 64
     touches: int = 3
     touch_base: str = "free"

@@ -136,7 +136,7 @@ def _fit_estimator(model, support: str):
 
 
 def _learned_estimator(model, support: str, weights=None, spread: str | None = None, refine_single_view: bool = True,
-                       starts: int = 1):
+                       starts: int = 1, refine: dict | None = None):
     from pipeline.estimation.estimator import CameraEstimator
     from pipeline.estimation.learned import DEFAULT_SPREAD, DEFAULT_WEIGHTS, LearnedEstimator
     from pipeline.estimation.prior import default_pose_prior
@@ -144,10 +144,23 @@ def _learned_estimator(model, support: str, weights=None, spread: str | None = N
 
     try:
         return LearnedEstimator(model, weights=DEFAULT_WEIGHTS if weights is None else weights,
-                                refine_views=CameraEstimator(model, prior=default_pose_prior(SUPPORT_GROUP[support])),
+                                refine_views=CameraEstimator(model, prior=default_pose_prior(SUPPORT_GROUP[support]),
+                                                             **(refine or {})),
                                 refine_single_view=refine_single_view, spread=spread or DEFAULT_SPREAD, starts=starts)
     except FileNotFoundError as e:
         raise RegistryError(str(e)) from None
+
+
+# the estimator demo and evaluate use unless told otherwise (session 15; "learned" before)
+DEFAULT_ESTIMATOR = "learned-converged"
+
+# the refinement's L-BFGS stages run to convergence (``benchmarks/fit_sensitivity.py``, docs/estimator.md
+# "The refinement is chaotic in its input"): tolerance 1e-7 per iteration, 20 / 80 / 200 iterations
+CONVERGED_REFINEMENT = {"lbfgs_tolerance_change": 1e-7, "coarse_iters": 80, "lbfgs_iters": 200}
+
+
+def _learned_converged(model, support: str):
+    return _learned_estimator(model, support, refine=CONVERGED_REFINEMENT)
 
 
 def _learned_mask(model, support: str, **kw):
@@ -182,7 +195,8 @@ def estimator_model_id(name: str) -> str | None:
 
     from pipeline.estimation import learned
 
-    path = {"learned": learned.DEFAULT_WEIGHTS, "learned-blazepose": learned.BLAZEPOSE_WEIGHTS}.get(
+    path = {"learned": learned.DEFAULT_WEIGHTS, "learned-converged": learned.DEFAULT_WEIGHTS,
+            "learned-blazepose": learned.BLAZEPOSE_WEIGHTS}.get(
         name, learned.MASK_WEIGHTS if name in LEARNED_MASK else None)
     if path is None or not path.is_file():
         return None
@@ -237,6 +251,10 @@ ESTIMATORS.register("fit", _fit_estimator, shared=True,
                     description="Anny fitted to keypoints and silhouette, Laplace posterior")
 ESTIMATORS.register("learned", _learned_estimator, shared=True,
                     description="conditional normalising flow trained on the studio's data (needs its weights)",
+                    unavailable=_learned_unavailable)
+ESTIMATORS.register("learned-converged", _learned_converged, shared=True,
+                    description="learned, its refinement's L-BFGS run to convergence (the default since session 15; 1.7x the fit time: "
+                                "start views 24 mm better on 20 robot episodes; docs/estimator.md)",
                     unavailable=_learned_unavailable)
 ESTIMATORS.register("learned-blazepose", _learned_blazepose, shared=True,
                     description="a flow trained on the BlazePose-like detector model (with the person mask), its "

@@ -22,12 +22,12 @@ STAGES = ["initial", "camera", "touch", "lidar", "final"]
 # 25.9 -> 11.7 and 1301.8 -> 52.4)
 # session 6 touches (guarded move, palm disc): the simulated demo's touch row 48.69 -> 47.21
 # re-pinned session 7 (machine, not method: test_evaluate.py); one entry per kind of machine (tests/pins.py)
-DEMO_SIMULATED = pins.expected({"AuthenticAMD": (62.67, 32.86, 35.11, 20.16, 20.16),
-                                "GenuineIntel/AVX512": (54.87, 47.76, 43.83, 31.66, 31.66)})
+# session 15: the default estimator is learned-converged; the AMD pins (of `learned`: 62.67, 32.86, 35.11, 20.16;
+# BlazePose 120.74, 205.63, 209.15, 198.52) are gone with it, to be pinned again on such a machine
+DEMO_SIMULATED = pins.expected({"GenuineIntel/AVX512": (45.22, 42.97, 38.97, 29.15, 29.15)})
 # re-pinned session 14 on a new machine (the session-13 code gives 120.74 / 205.63 / 218.21 / 188.07 here:
 # BlazePose's chosen view moved with the CPU, not the method), with the touch's spread x 6
-DEMO_BLAZEPOSE = pins.expected({"AuthenticAMD": (120.74, 205.63, 209.15, 198.52, 198.52),
-                                "GenuineIntel/AVX512": (120.74, 287.07, 276.20, 265.76, 265.76)})
+DEMO_BLAZEPOSE = pins.expected({"GenuineIntel/AVX512": (120.74, 285.50, 291.68, 262.22, 262.22)})
 FIGURES = {"errors.png", "lidar.png", "sigma.png", "skeletons.png", "view_scores.png", "views.png"}
 SMALL = ["--engine", "workbench", "--num-samples", "16", "--touches", "1"]
 

@@ -19,6 +19,27 @@ def test_built_in_names():
     assert isinstance(det, SimulatedDetector) and det.seed == 3
 
 
+def test_learned_converged_is_learned_with_its_refinement_run_to_convergence(body_model):
+    """``learned-converged``: the same flow and refinement as ``learned``, only the refinement's L-BFGS
+    settings differ (the settings ``benchmarks/fit_sensitivity.py`` measured as "converged")."""
+    import dataclasses
+    import importlib.util
+    import pathlib
+
+    from pipeline.loop.registry import CONVERGED_REFINEMENT, estimator_model_id
+
+    a = make_estimator("learned", body_model, "floor")
+    b = make_estimator("learned-converged", body_model, "floor")
+    assert dataclasses.replace(a.refine_views.config, **CONVERGED_REFINEMENT) == b.refine_views.config
+    assert b.refine_views.config != a.refine_views.config and b.refine_views.config.lbfgs_tolerance_change == 1e-7
+    assert estimator_model_id("learned-converged") == estimator_model_id("learned") is not None
+    path = pathlib.Path(__file__).resolve().parents[3] / "benchmarks" / "fit_sensitivity.py"
+    spec = importlib.util.spec_from_file_location("fit_sensitivity", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    assert bench.VARIANTS["converged"] == CONVERGED_REFINEMENT
+
+
 def test_unknown_name_is_one_line_naming_it_and_the_choices():
     with pytest.raises(RegistryError, match=r"unknown detector 'nope'; expected one of simulated, blazepose"):
         DETECTORS.create("nope", seed=0)
