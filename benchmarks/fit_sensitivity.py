@@ -1,16 +1,19 @@
 """How far the start view's estimate moves when its input moves by a rounding error.
 
 The robot suite's start views (simulated detector, ray casts: ``SimWorld``; the evidence and the fit
-exactly as ``hmr-studio evaluate robot`` makes them: the loop's ``_fit``, seed 0) are fitted twice:
+exactly as ``hmr-studio evaluate robot --estimator learned`` makes them: the loop's ``_fit``, seed 0)
+are fitted twice:
 as they are, and with every keypoint moved by ``--eps`` pixels (1e-9 px: far below anything a
 detector could tell apart; a stand-in for another CPU's float rounding). Per episode it prints the
 all-joint error [mm] of both fits and how far the estimated joints moved between them (mean over the
 17 joints [mm]); then the medians. Refinement variants (``CameraEstimator`` config overrides of the
 learned estimator's refinement) run on the same inputs:
 
-- ``default``: the committed settings (Anny in float32 during L-BFGS, tolerance 1e-4, 20/40/80 iterations);
+- ``default``: the ``learned`` estimator's refinement (Anny in float32 during L-BFGS, tolerance 1e-4,
+  20/40/80 iterations; the default estimator before session 15);
 - ``float64``: ``optimise_float32=False``;
-- ``converged``: tolerance 1e-7 and 20/80/200 iterations (the stages run to convergence).
+- ``converged``: tolerance 1e-7 and 20/80/200 iterations (the stages run to convergence): what
+  ``learned-converged``, the default estimator since session 15, refines with.
 
 The flow's mode itself does not move (0.0 mm at 1e-9 px): what moves is the L-BFGS refinement.
 
@@ -29,11 +32,12 @@ import time
 
 import numpy as np
 
-# "converged" is what ``--estimator learned-converged`` refines with (``pipeline.loop.registry``)
+from pipeline.loop.registry import CONVERGED_REFINEMENT  # what learned-converged refines with
+
 VARIANTS = {
     "default": {},
     "float64": {"optimise_float32": False},
-    "converged": {"lbfgs_tolerance_change": 1e-7, "coarse_iters": 80, "lbfgs_iters": 200},
+    "converged": dict(CONVERGED_REFINEMENT),
 }
 
 
@@ -46,17 +50,15 @@ def run(every: int, part: tuple[int, int], variants: list[str], eps: float, json
     from pipeline.sensing.simulated_detector import observation_evidence
     from studio import evaluate as E
 
+    from touch_outcomes import robot_episodes  # benchmarks/touch_outcomes.py
+
     torch.set_num_threads(1)
     cfg = E.RunConfig(suite="robot", every=every)
     model = E._model()
-    i, m = part
     out = []
-    for index in cfg.indices[i::m]:
-        case, resolved, _ = E._build(cfg, index)
-        if resolved is None:
-            continue
-        setup = set_up_episode(resolved, model, EpisodeOptions(detector="simulated", support="map", touch_base="free",
-                                                                lidar_only_stage=True), cache=E._CACHE)
+    for index, case, resolved in robot_episodes(cfg, part):
+        setup = set_up_episode(resolved, model, EpisodeOptions(detector="simulated", estimator="learned", support="map",
+                                                                touch_base="free", lidar_only_stage=True), cache=E._CACHE)
         obs = SimWorld(resolved, model).capture(setup.start_state)
         ev = observation_evidence(obs, setup.detector)
         moved = dataclasses.replace(ev, detection=dataclasses.replace(ev.detection,
@@ -108,7 +110,7 @@ def main() -> None:
     ap.add_argument("--jsonl", type=pathlib.Path, default=None, help="also append the records to this NEW file")
     ap.add_argument("--summarise", nargs="*", type=pathlib.Path, default=None, help="only summarise these files")
     args = ap.parse_args()
-    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))  # benchmarks/touch_outcomes.py
     if args.summarise is not None:
         recs = [json.loads(line) for f in args.summarise for line in f.read_text().splitlines() if line.strip()]
         print("\n".join(summary(recs)))

@@ -15,7 +15,7 @@ ML times this) to compare settings on the same episodes; ``--part i/m`` runs eve
 episodes from the i-th, so that m processes share the cores.
 
     OMP_NUM_THREADS=1 PYTHONPATH=. .venv/bin/python benchmarks/touch_outcomes.py --every 10 --scale 1 \\
-        [--part 0/2] [--jsonl NEW_FILE]
+        [--estimator learned] [--max-travel 0.45] [--ik-retries 2] [--part 0/2] [--jsonl NEW_FILE]
     .venv/bin/python benchmarks/touch_outcomes.py --summarise A.jsonl [B.jsonl ...]   # one table per file
 """
 from __future__ import annotations
@@ -93,8 +93,20 @@ def correspondence(plan: tuple, true_vertices: np.ndarray, parts: np.ndarray, po
             "d_target_vertex_m": float(d[vertex])}
 
 
+def robot_episodes(cfg, part: tuple[int, int]):
+    """(index, case, resolved scene) of the suite's episodes ``cfg.indices[i::m]`` (``part`` = (i, m))
+    that build, as ``hmr-studio evaluate`` builds them."""
+    from studio import evaluate as E
+
+    i, m = part
+    for index in cfg.indices[i::m]:
+        case, resolved, _ = E._build(cfg, index)
+        if resolved is not None:
+            yield index, case, resolved
+
+
 def run(every: int, scale: float, part: tuple[int, int], jsonl: pathlib.Path | None,
-        max_travel: float | None = None, ik_retries: int | None = None, estimator: str = "learned") -> list[dict]:
+        max_travel: float | None = None, ik_retries: int | None = None, estimator: str | None = None) -> list[dict]:
     import torch
 
     import pipeline.loop.episode as episode_module
@@ -116,20 +128,16 @@ def run(every: int, scale: float, part: tuple[int, int], jsonl: pathlib.Path | N
         return guarded(self, world, cur, choice, *a, **k)
 
     ClosedLoop._guarded_move = planned
-    cfg = E.RunConfig(suite="robot", every=every, estimator=estimator)
-    i, m = part
+    cfg = E.RunConfig(suite="robot", every=every, **({} if estimator is None else {"estimator": estimator}))
     out = []
-    for index in cfg.indices[i::m]:
-        case, resolved, _ = E._build(cfg, index)
-        if resolved is None:
-            continue
+    for index, case, resolved in robot_episodes(cfg, part):
         world = World(resolved, E._model())
         world.log = []
         world.part_of = np.asarray(E._model().vertex_parts)
         t = time.perf_counter()
         body = E._run_episode(case, resolved, world, "simulated", cfg)
         rows = {k: {"All": v["errors_mm"]["All"], "per_joint_mm": v["per_joint_mm"]} for k, v in body["rows"].items()}
-        rec = {"index": index, "group": case.group, "scale": scale, "max_travel_m": max_travel, "ik_retries": ik_retries, "estimator": estimator, "touches": world.log, "rows": rows,
+        rec = {"index": index, "group": case.group, "scale": scale, "max_travel_m": max_travel, "ik_retries": ik_retries, "estimator": cfg.estimator, "touches": world.log, "rows": rows,
                "seconds": time.perf_counter() - t}
         out.append(rec)
         print(index, case.group, f"{rec['seconds']:.0f} s", [r["outcome"] for r in world.log],
@@ -179,7 +187,7 @@ def main() -> None:
     ap.add_argument("--scale", type=float, default=None, help="LoopConfig.touch_spread_scale (default: the loop's)")
     ap.add_argument("--max-travel", type=float, default=None,
                     help="LoopConfig.touch_max_travel_m [m] (default: the loop's, 0.35)")
-    ap.add_argument("--estimator", default="learned", help="the estimator by name (default: learned)")
+    ap.add_argument("--estimator", default=None, help="the estimator by name (default: evaluate's, learned-converged)")
     ap.add_argument("--ik-retries", type=int, default=None,
                     help="LoopConfig.touch_ik_retries (default: the loop's, 0)")
     ap.add_argument("--part", default="0/1", help="i/m: every m-th of the episodes, from the i-th")
