@@ -26,6 +26,8 @@ import functools
 import platform
 import warnings
 
+import pytest
+
 
 @functools.lru_cache(maxsize=1)
 def machine() -> str:
@@ -52,7 +54,16 @@ def expected(table: dict):
     return table[max(hits, key=len)] if hits else None
 
 
-def unpinned(what: str, obtained) -> None:
+def unpinned(what: str, obtained, stacklevel: int = 2) -> None:
     """Warn that this machine has no pins for ``what``, with the values ``obtained``."""
     warnings.warn(f"no pinned numbers for machine {machine()!r} ({what}): obtained {obtained!r}; "
-                  "pin them in the test's table under this key", stacklevel=2)
+                  "pin them in the test's table under this key", stacklevel=stacklevel)
+
+
+def check(what: str, obtained, pin, band: dict) -> None:
+    """A sequence of numbers against this machine's pin (``expected(table)``): ``obtained ==
+    approx(pin, **band)``, or :func:`unpinned` where the pin is None."""
+    if pin is None:
+        unpinned(what, list(obtained), stacklevel=3)
+    else:
+        assert list(obtained) == pytest.approx(list(pin), **band), what

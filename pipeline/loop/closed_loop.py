@@ -97,12 +97,10 @@ class LoopConfig:
     seed: int = 0
 
     def __post_init__(self):
-        k = self.touch_spread_scale
-        if not (isinstance(k, (int, float)) and math.isfinite(k) and k > 0):
-            raise ValueError(f"LoopConfig.touch_spread_scale: must be a positive number (got {k!r})")
-        t = self.touch_max_travel_m
-        if not (isinstance(t, (int, float)) and math.isfinite(t) and t > 0):
-            raise ValueError(f"LoopConfig.touch_max_travel_m: must be a positive number of metres (got {t!r})")
+        for name in ("touch_spread_scale", "touch_max_travel_m"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"LoopConfig.{name}: must be a positive number (got {v!r})")
         r = self.touch_ik_retries
         if not (isinstance(r, int) and not isinstance(r, bool) and r >= 0):
             raise ValueError(f"LoopConfig.touch_ik_retries: must be an integer >= 0 (got {r!r})")

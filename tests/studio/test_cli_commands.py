@@ -9,8 +9,6 @@ from __future__ import annotations
 import json
 import re
 
-import pytest
-
 import pins
 from studio import cli
 
@@ -54,10 +52,7 @@ def test_demo_simulated(tmp_path, capsys):
     assert re.search(r"all-joint error: \d+ mm initial -> \d+ mm final \(MPJPE \d+ -> \d+ mm", out), out[-500:]
     assert m["meta"]["detector"] == "simulated" and m["meta"]["num_samples"] == 16
     errs = _all(m)
-    if DEMO_SIMULATED is None:
-        pins.unpinned("demo simulated", errs)
-    else:
-        assert errs == pytest.approx(list(DEMO_SIMULATED), **BAND)
+    pins.check("demo simulated", errs, DEMO_SIMULATED, BAND)
     assert errs[1] < errs[0] and errs[-1] < 0.7 * errs[0]  # the chosen view and the LiDAR lower it
     assert m["view_chosen"] is not None
 
@@ -70,10 +65,7 @@ def test_demo_blazepose(tmp_path, mediapipe):
     m = _demo(tmp_path / "demo_bp", "--detector", "blazepose")
     assert m["meta"]["detector"] == "blazepose"
     errs = _all(m)
-    if DEMO_BLAZEPOSE is None:
-        pins.unpinned("demo blazepose", errs)
-    else:
-        assert errs == pytest.approx(list(DEMO_BLAZEPOSE), **BAND)
+    pins.check("demo blazepose", errs, DEMO_BLAZEPOSE, BAND)
     assert errs[0] < 200.0 and max(errs) < 500.0
 
 

@@ -114,10 +114,7 @@ def test_episode_numbers(setup, simulated_episode):
     """The standing episode's errors, pinned; the active camera halves the start view's error
     (README: "the active camera lowers the error")."""
     errs = _all_joint_errors(setup, simulated_episode)
-    if SIMULATED_ALL is None:
-        pins.unpinned("closed-loop standing episode", errs)
-    else:
-        assert errs == pytest.approx(list(SIMULATED_ALL), **BAND)
+    pins.check("closed-loop standing episode", errs, SIMULATED_ALL, BAND)
     assert errs[1] < 0.6 * errs[0]
     assert errs[-1] <= errs[1] + 0.5  # the touches and the LiDAR do not undo it
 
@@ -160,10 +157,7 @@ def test_a_detector_that_finds_nobody_does_not_crash_the_loop(setup):
     assert len(ep.stages) == 5
     assert all(np.all(np.isfinite(s.joints)) for s in ep.stages)
     errs = _all_joint_errors(setup, ep)
-    if NOBODY_ALL is None:
-        pins.unpinned("closed-loop nobody-found episode", errs)
-    else:
-        assert errs == pytest.approx(list(NOBODY_ALL), **BAND)
+    pins.check("closed-loop nobody-found episode", errs, NOBODY_ALL, BAND)
     assert ep.stages[0].info["localised"]["source"] == "legs"
     assert errs[0] < 200.0 and errs[-1] < errs[0] + 5.0
     assert len(ep.free_space) == sum(not c["contact"].success and not str(c["contact"].reason).startswith("IK")

@@ -274,10 +274,7 @@ def test_standing_aid_suite_quick(tmp_path):
     res = json.loads((out / "results.json").read_text())
     rows = _rows(res, "sitting")
     assert list(rows) == ROWS
-    if STANDING_AID is None:
-        pins.unpinned("standing-aid quick", _all(rows))
-    else:
-        assert _all(rows) == pytest.approx(list(STANDING_AID), **FUSED_BAND)
+    pins.check("standing-aid quick", _all(rows), STANDING_AID, FUSED_BAND)
     assert _all(rows)[3] <= _all(rows)[1]  # no LiDAR leg is accepted here (chair legs are on the map)
     assert sc_accepted_not_human(res) == 0
     sc = res["tables"]["simulated"]["scenario"]
@@ -299,10 +296,7 @@ def test_blanket_suite_quick(tmp_path):
     assert sc["episodes"] == 1
     assert sc["blanket_clusters_accepted"] == 0  # the leg detector rejects the blanket
     rows = _rows(res, "lying")
-    if BLANKET is None:
-        pins.unpinned("blanket quick", _all(rows))
-    else:
-        assert _all(rows) == pytest.approx(list(BLANKET), **FUSED_BAND)
+    pins.check("blanket quick", _all(rows), BLANKET, FUSED_BAND)
     # the active camera: 189 -> 72 mm (floor only: 344 -> 87 here, 377 -> 71 on the session 6 machine;
     # 195 -> 80 on the Intel Xeon of session 15; 171 -> 90 there with learned-converged)
     assert _all(rows)[1] < 0.6 * _all(rows)[0]
