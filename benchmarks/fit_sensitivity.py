@@ -17,8 +17,13 @@ learned estimator's refinement) run on the same inputs:
 
 The flow's mode itself does not move (0.0 mm at 1e-9 px): what moves is the L-BFGS refinement.
 
+``--branches K`` (K > 2) fits K inputs, the keypoints moved by 0, eps, 2 eps, ... (K - 1) eps pixels, and
+also scores what an ensemble of the K branches would give: the mean of their joints, and the branch
+with the lowest fit loss (the refinement's own choice; no ground truth): how much of the error is the
+chaos's spread rather than the energy's optimum.
+
     OMP_NUM_THREADS=1 PYTHONPATH=. .venv/bin/python benchmarks/fit_sensitivity.py --every 8 [--part 0/2] \\
-        [--variants default,float64,converged] [--eps 1e-9] [--jsonl NEW_FILE]
+        [--variants default,float64,converged] [--eps 1e-9] [--branches 2] [--jsonl NEW_FILE]
     .venv/bin/python benchmarks/fit_sensitivity.py --summarise A.jsonl [B.jsonl ...]
 """
 from __future__ import annotations
@@ -41,7 +46,8 @@ VARIANTS = {
 }
 
 
-def run(every: int, part: tuple[int, int], variants: list[str], eps: float, jsonl: pathlib.Path | None) -> list[dict]:
+def run(every: int, part: tuple[int, int], variants: list[str], eps: float, jsonl: pathlib.Path | None,
+        branches: int = 2) -> list[dict]:
     import torch
 
     from pipeline.estimation.uncertainty import forward_samples
@@ -61,8 +67,8 @@ def run(every: int, part: tuple[int, int], variants: list[str], eps: float, json
                                                                 touch_base="free", lidar_only_stage=True), cache=E._CACHE)
         obs = SimWorld(resolved, model).capture(setup.start_state)
         ev = observation_evidence(obs, setup.detector)
-        moved = dataclasses.replace(ev, detection=dataclasses.replace(ev.detection,
-                                                                      keypoints_uv=ev.detection.keypoints_uv + eps))
+        inputs = [ev] + [dataclasses.replace(ev, detection=dataclasses.replace(
+            ev.detection, keypoints_uv=ev.detection.keypoints_uv + k * eps)) for k in range(1, branches)]
         gt = resolved.body.joints[0].double().numpy()
         refine = setup.loop.estimator.refine_views
         base = refine.config
@@ -71,11 +77,16 @@ def run(every: int, part: tuple[int, int], variants: list[str], eps: float, json
             for name in variants:
                 refine.config = dataclasses.replace(base, **VARIANTS[name])
                 t = time.perf_counter()
-                joints = [forward_samples(model, setup.loop._fit(e, seed_offset=1).ml).joints[0].double().numpy()
-                          for e in (ev, moved)]
-                rec[name] = {"all_mm": [float(1000 * np.linalg.norm(j - gt, axis=1).mean()) for j in joints],
+                dists = [setup.loop._fit(e, seed_offset=1) for e in inputs]
+                joints = [forward_samples(model, d.ml).joints[0].double().numpy() for d in dists]
+                err = lambda j: float(1000 * np.linalg.norm(j - gt, axis=1).mean())  # noqa: E731
+                rec[name] = {"all_mm": [err(j) for j in joints],
                              "moved_mm": float(1000 * np.linalg.norm(joints[0] - joints[1], axis=1).mean()),
-                             "seconds_per_fit": (time.perf_counter() - t) / 2}
+                             "seconds_per_fit": (time.perf_counter() - t) / len(inputs)}
+                if branches > 2:
+                    loss = [float(d.diagnostics["loss"]) for d in dists]
+                    rec[name].update(loss=loss, mean_joints_mm=err(np.mean(joints, 0)),
+                                     lowest_loss_mm=err(joints[int(np.argmin(loss))]))
         finally:
             refine.config = base
         out.append(rec)
@@ -98,7 +109,26 @@ def summary(recs: list[dict]) -> list[str]:
         s = np.mean([r[n]["seconds_per_fit"] for r in recs])
         lines.append(f"| {n} | {a[:, 0].mean():.1f} | {a[:, 1].mean():.1f} | {np.median(np.abs(a[:, 0] - a[:, 1])):.1f} | "
                      f"{np.median(mv):.1f} | {mv.max():.1f} | {s:.1f} |")
+    ens = [n for n in names if all("mean_joints_mm" in r[n] for r in recs)]
+    if ens:
+        k = len(recs[0][ens[0]]["all_mm"])
+        lines += ["", f"ensembles of the {k} branches (All [mm], mean over the views; paired against the first branch, "
+                      "bootstrap 95 %)",
+                  "| refinement | one branch | mean over branches of All | mean of the branches' joints | "
+                  "lowest-loss branch |", "|---|---|---|---|---|"]
+        for n in ens:
+            one = np.array([r[n]["all_mm"][0] for r in recs])
+            cols = [np.array([np.mean(r[n]["all_mm"]) for r in recs]),
+                    np.array([r[n]["mean_joints_mm"] for r in recs]),
+                    np.array([r[n]["lowest_loss_mm"] for r in recs])]
+            cells = [f"{c.mean():.1f} ({_paired(c - one)})" for c in cols]
+            lines.append(f"| {n} | {one.mean():.1f} | " + " | ".join(cells) + " |")
     return lines
+
+
+def _paired(d: np.ndarray, seed: int = 0) -> str:
+    m = d[np.random.default_rng(seed).integers(0, len(d), (2000, len(d)))].mean(1)
+    return f"{d.mean():+.1f} [{np.percentile(m, 2.5):+.1f}, {np.percentile(m, 97.5):+.1f}]"
 
 
 def main() -> None:
@@ -107,6 +137,7 @@ def main() -> None:
     ap.add_argument("--part", default="0/1", help="i/m: every m-th of the episodes, from the i-th")
     ap.add_argument("--variants", default="default,float64,converged", help=f"comma-separated, of {', '.join(VARIANTS)}")
     ap.add_argument("--eps", type=float, default=1e-9, help="pixels added to every keypoint's u and v")
+    ap.add_argument("--branches", type=int, default=2, help="inputs per view: keypoints moved by 0, eps, ..., (K-1) eps")
     ap.add_argument("--jsonl", type=pathlib.Path, default=None, help="also append the records to this NEW file")
     ap.add_argument("--summarise", nargs="*", type=pathlib.Path, default=None, help="only summarise these files")
     args = ap.parse_args()
@@ -121,8 +152,10 @@ def main() -> None:
         raise SystemExit(f"--variants: unknown {', '.join(bad)}; expected some of {', '.join(VARIANTS)}")
     if args.jsonl is not None and args.jsonl.exists():
         raise SystemExit(f"--jsonl: {args.jsonl} exists; this script writes only a new file")
+    if args.branches < 2:
+        raise SystemExit(f"--branches: {args.branches}; at least 2 (as is and moved)")
     i, _, m = args.part.partition("/")
-    recs = run(args.every, (int(i), int(m or 1)), variants, args.eps, args.jsonl)
+    recs = run(args.every, (int(i), int(m or 1)), variants, args.eps, args.jsonl, args.branches)
     print("\n".join(summary(recs)))
 
 
