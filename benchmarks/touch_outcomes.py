@@ -2,15 +2,18 @@
 ``hmr-studio evaluate robot`` runs them, with each touch attempt classified by what an unlimited
 palm sweep from the same start along the same axis would have met (ground truth, read only here):
 
-- ``person``: the palm felt the person; ``map``: it felt the floor or furniture (not fused);
-- ``short``: it met nothing within its travel, but the person lies further along the same line
-  (the guarded move stopped short: the samples put the surface nearer than it is);
+- ``person``: the palm felt the person; ``blanket``: it felt the blanket (``--suite blanket``; fused as the
+  person's surface; ``body_distance_m``, the felt point's distance to the true skin, says how far off);
+  ``map``: it felt the floor or furniture (not fused);
+- ``short``: it met nothing within its travel, but the person (or the blanket on them) lies further
+  along the same line (the guarded move stopped short: the samples put the surface nearer than it is);
 - ``lateral``: nothing along the line at all (the palm's path passes the person);
 - ``ik``: the world's touch IK refused the pre-touch pose (no move).
 
 Also per attempt: the target's distance to the true surface and the palm line's closest approach
 to the true body [m]. Per episode: the suite's rows (camera, + touch, + touch + LiDAR). Run it with
-``--scale`` (``LoopConfig.touch_spread_scale``: the touch plans with the samples' spread about the
+``--suite blanket`` runs the blanket suite's 8 episodes instead (Blender's cloth, cached after the first
+build). ``--scale`` (``LoopConfig.touch_spread_scale``: the touch plans with the samples' spread about the
 ML times this) to compare settings on the same episodes; ``--part i/m`` runs every m-th of the
 episodes from the i-th, so that m processes share the cores.
 
@@ -62,10 +65,13 @@ def make_world_class():
                 rec["line_distance_m"] = float(perp[ahead].min()) if ahead.any() else None
                 rec["target_error_m"] = float(np.linalg.norm(V - np.asarray(point, dtype=np.float64), axis=1).min())
                 if contact.success:
-                    rec["outcome"] = "person" if contact.hit_instance == INSTANCE_IDS["human"] else "map"
-                    if rec["outcome"] == "person" and getattr(self, "plan", None) is not None:
+                    rec["outcome"] = {INSTANCE_IDS["human"]: "person", INSTANCE_IDS["blanket"]: "blanket"}.get(
+                        contact.hit_instance, "map")
+                    # how far the felt point lies from the true skin (through a blanket: the cloth's gap)
+                    rec["body_distance_m"] = float(np.linalg.norm(V - contact.point_true, axis=1).min())
+                    if rec["outcome"] in ("person", "blanket") and getattr(self, "plan", None) is not None:
                         rec.update(correspondence(self.plan, V, self.part_of, contact.point))
-                elif far.success and far.hit_instance == INSTANCE_IDS["human"]:
+                elif far.success and far.hit_instance in (INSTANCE_IDS["human"], INSTANCE_IDS["blanket"]):
                     rec["outcome"] = "short"
                     rec["needed_travel_m"] = float(far.travel_m)
                 else:
@@ -106,7 +112,8 @@ def robot_episodes(cfg, part: tuple[int, int]):
 
 
 def run(every: int, scale: float, part: tuple[int, int], jsonl: pathlib.Path | None,
-        max_travel: float | None = None, ik_retries: int | None = None, estimator: str | None = None) -> list[dict]:
+        max_travel: float | None = None, ik_retries: int | None = None, estimator: str | None = None,
+        suite: str = "robot") -> list[dict]:
     import torch
 
     import pipeline.loop.episode as episode_module
@@ -128,7 +135,7 @@ def run(every: int, scale: float, part: tuple[int, int], jsonl: pathlib.Path | N
         return guarded(self, world, cur, choice, *a, **k)
 
     ClosedLoop._guarded_move = planned
-    cfg = E.RunConfig(suite="robot", every=every, **({} if estimator is None else {"estimator": estimator}))
+    cfg = E.RunConfig(suite=suite, every=every, **({} if estimator is None else {"estimator": estimator}))
     out = []
     for index, case, resolved in robot_episodes(cfg, part):
         world = World(resolved, E._model())
@@ -169,12 +176,18 @@ def summary(recs: list[dict]) -> list[str]:
 
 def correspondence_summary(recs: list[dict]) -> list[str]:
     """The person contacts' correspondences (records with ``true_part``)."""
+    lines = []
+    for kind in ("person", "blanket"):
+        d = [t["body_distance_m"] for r in recs for t in r["touches"] if t["outcome"] == kind and "body_distance_m" in t]
+        if d and kind == "blanket":
+            lines.append(f"{len(d)} blanket contacts: the felt point's distance to the true skin [cm] median "
+                         f"{100 * np.median(d):.1f}, 90 % {100 * np.percentile(d, 90):.1f}, max {100 * max(d):.1f}")
     c = [t for r in recs for t in r["touches"] if "true_part" in t]
     if not c:
-        return []
+        return lines
     frac = lambda f: 100.0 * float(np.mean([f(t) for t in c]))  # noqa: E731
     med = lambda k: 100.0 * float(np.median([t[k] for t in c]))  # noqa: E731
-    return [f"{len(c)} person contacts: on the target's part {frac(lambda t: t['true_part'] == t['target_part']):.0f} %, "
+    return lines + [f"{len(c)} person or blanket contacts: on the target's part {frac(lambda t: t['true_part'] == t['target_part']):.0f} %, "
             f"the ML's nearest vertex on the true part {frac(lambda t: t['nearest_part'] == t['true_part']):.0f} %; "
             f"median distance [cm] to the ML's nearest vertex {med('d_nearest_m'):.1f}, to its true part "
             f"{med('d_true_part_m'):.1f}, to its target's part {med('d_target_part_m'):.1f}, "
@@ -183,7 +196,8 @@ def correspondence_summary(recs: list[dict]) -> list[str]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--every", type=int, default=10, help="every k-th episode of the robot suite")
+    ap.add_argument("--suite", choices=("robot", "blanket"), default="robot", help="the episodes' suite")
+    ap.add_argument("--every", type=int, default=10, help="every k-th episode of the suite")
     ap.add_argument("--scale", type=float, default=None, help="LoopConfig.touch_spread_scale (default: the loop's)")
     ap.add_argument("--max-travel", type=float, default=None,
                     help="LoopConfig.touch_max_travel_m [m] (default: the loop's, 0.35)")
@@ -208,7 +222,8 @@ def main() -> None:
     from pipeline.loop.closed_loop import LoopConfig
 
     scale = LoopConfig().touch_spread_scale if args.scale is None else args.scale
-    recs = run(args.every, scale, (int(i), int(m or 1)), args.jsonl, args.max_travel, args.ik_retries, args.estimator)
+    recs = run(args.every, scale, (int(i), int(m or 1)), args.jsonl, args.max_travel, args.ik_retries, args.estimator,
+               args.suite)
     print("\n".join(summary(recs)))
 
 
