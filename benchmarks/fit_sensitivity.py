@@ -111,24 +111,21 @@ def summary(recs: list[dict]) -> list[str]:
                      f"{np.median(mv):.1f} | {mv.max():.1f} | {s:.1f} |")
     ens = [n for n in names if all("mean_joints_mm" in r[n] for r in recs)]
     if ens:
+        from pipeline.evaluation.stats import bootstrap_ci
+
         k = len(recs[0][ens[0]]["all_mm"])
-        lines += ["", f"ensembles of the {k} branches (All [mm], mean over the views; paired against the first branch, "
-                      "bootstrap 95 %)",
-                  "| refinement | one branch | mean over branches of All | mean of the branches' joints | "
-                  "lowest-loss branch |", "|---|---|---|---|---|"]
+        lines += ["", f"ensembles of the {k} branches (All [mm], mean over the views; each paired against one branch's "
+                      "expected error, the mean over the branches; bootstrap 95 %)",
+                  "| refinement | one branch (mean over the branches) | the first (as is) | mean of the branches' joints | "
+                  "lowest-loss branch | best branch (oracle) |", "|---|---|---|---|---|---|"]
         for n in ens:
-            one = np.array([r[n]["all_mm"][0] for r in recs])
-            cols = [np.array([np.mean(r[n]["all_mm"]) for r in recs]),
-                    np.array([r[n]["mean_joints_mm"] for r in recs]),
-                    np.array([r[n]["lowest_loss_mm"] for r in recs])]
-            cells = [f"{c.mean():.1f} ({_paired(c - one)})" for c in cols]
+            a = np.array([r[n]["all_mm"] for r in recs])
+            one = a.mean(1)
+            cols = [a[:, 0], np.array([r[n]["mean_joints_mm"] for r in recs]),
+                    np.array([r[n]["lowest_loss_mm"] for r in recs]), a.min(1)]
+            cells = [f"{c.mean():.1f} ({bootstrap_ci(c - one).fmt()})" for c in cols]
             lines.append(f"| {n} | {one.mean():.1f} | " + " | ".join(cells) + " |")
     return lines
-
-
-def _paired(d: np.ndarray, seed: int = 0) -> str:
-    m = d[np.random.default_rng(seed).integers(0, len(d), (2000, len(d)))].mean(1)
-    return f"{d.mean():+.1f} [{np.percentile(m, 2.5):+.1f}, {np.percentile(m, 97.5):+.1f}]"
 
 
 def main() -> None:
