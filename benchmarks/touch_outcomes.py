@@ -177,11 +177,10 @@ def summary(recs: list[dict]) -> list[str]:
 def correspondence_summary(recs: list[dict]) -> list[str]:
     """The person contacts' correspondences (records with ``true_part``)."""
     lines = []
-    for kind in ("person", "blanket"):
-        d = [t["body_distance_m"] for r in recs for t in r["touches"] if t["outcome"] == kind and "body_distance_m" in t]
-        if d and kind == "blanket":
-            lines.append(f"{len(d)} blanket contacts: the felt point's distance to the true skin [cm] median "
-                         f"{100 * np.median(d):.1f}, 90 % {100 * np.percentile(d, 90):.1f}, max {100 * max(d):.1f}")
+    d = [t["body_distance_m"] for r in recs for t in r["touches"] if t["outcome"] == "blanket"]
+    if d:
+        lines.append(f"{len(d)} blanket contacts: the felt point's distance to the true skin [cm] median "
+                     f"{100 * np.median(d):.1f}, 90 % {100 * np.percentile(d, 90):.1f}, max {100 * max(d):.1f}")
     c = [t for r in recs for t in r["touches"] if "true_part" in t]
     if not c:
         return lines
