@@ -31,7 +31,7 @@ import copy
 import dataclasses
 import math
 import time
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 import torch
@@ -81,6 +81,7 @@ class EstimatorConfig:
     num_samples: int = 64
     seed: int = 0
     fd_chunk: int = 46  # bodies per batched forward when differencing the Jacobian
+    pose_prior_weight: float = 1.0  # the pose prior's (mixture's) weight in the L-BFGS cost (the Laplace keeps 1)
 
 
 @dataclasses.dataclass
@@ -109,6 +110,9 @@ class _Context:
     views: list[_View]
     transl0: torch.Tensor  # (3,) centre of the transl prior
     support: Support | None
+    # an image-conditioned prior: (B, 69) float64 vectors -> (B,) -log density (e.g. the learned
+    # flow's, ``pipeline.estimation.learned.FlowImagePrior``); in the L-BFGS cost, not the Laplace
+    image_prior: Callable[[torch.Tensor], torch.Tensor] | None = None
 
     @property
     def num_keypoints(self) -> int:
@@ -210,8 +214,9 @@ class CameraEstimator:
             dt=dt, contour=contour,
         )
 
-    def _context(self, evidence: Sequence[Evidence], transl0: torch.Tensor, support: Support | None) -> _Context:
-        return _Context([self._view(ev) for ev in evidence], transl0, support)
+    def _context(self, evidence: Sequence[Evidence], transl0: torch.Tensor, support: Support | None,
+                 image_prior=None) -> _Context:
+        return _Context([self._view(ev) for ev in evidence], transl0, support, image_prior)
 
     def _project(self, view: _View, X: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, N, 3) world -> uv (B, N, 2), z (B, N)."""
@@ -297,6 +302,8 @@ class CameraEstimator:
         terms["pose_prior"] = self.prior.residuals(p.pose, prior_component)
         if cov_assign is None and prior_component is None:
             terms["_pose_nll"] = self.prior.neg_log_prob(p.pose)
+            if ctx.image_prior is not None:
+                terms["_image_nll"] = ctx.image_prior(x)
         terms["phenotype_prior"] = self.phenotype_prior.residuals(p.phenotype)
         terms.update(self._orientation_terms(p.global_orient))
         terms["transl_prior"] = (p.transl - ctx.transl0) / c.transl_sigma_m
@@ -337,9 +344,14 @@ class CameraEstimator:
         for k, r in terms.items():
             if k == "_pose_nll":
                 continue
+            if k == "_image_nll":
+                parts["image_prior"] = r
+                continue
             kind, vi = _split_key(k)
             if k == "pose_prior" and "_pose_nll" in terms:
                 parts[k] = terms["_pose_nll"] - self._pose_nll_floor
+                if self.config.pose_prior_weight != 1.0:
+                    parts[k] = parts[k] * self.config.pose_prior_weight
             elif kind == "keypoints":
                 s = (r * r).sum(-1)
                 parts[k] = 0.5 * (ctx.views[vi].kp_conf * c2 * torch.log1p(s / c2)).sum(-1)
@@ -456,6 +468,10 @@ class CameraEstimator:
             ``Support`` from the robot's map (``Support("chair", seat_top_m)``,
             ``Support("bed", mattress_top_m)``; ``Support("floor")`` is "floor").
         num_samples, seed: of the returned samples (default: the config's).
+        image_prior: an image-conditioned prior, (B, 69) float64 vectors -> (B,) -log density (the
+            learned flow's density given the views' detections, ProHMR's fitting prior:
+            ``pipeline.estimation.learned.FlowImagePrior``), added to the L-BFGS cost in every stage;
+            the Laplace posterior is the other terms' (the image prior holds no residual form).
         """
         n = self.config.num_threads
         if n is None:
@@ -469,7 +485,7 @@ class CameraEstimator:
 
     def _fit(
         self, evidence: Evidence | Sequence[Evidence], init: BodyParams | None = None, support_hint: str | None = None,
-        num_samples: int | None = None, seed: int | None = None,
+        num_samples: int | None = None, seed: int | None = None, image_prior=None,
     ) -> PoseDistribution:
         support = as_support(support_hint)
         evs = [evidence] if isinstance(evidence, Evidence) else list(evidence)
@@ -485,7 +501,7 @@ class CameraEstimator:
         timings: dict[str, float] = {}
         first = next((ev for ev in evs if ev.detection.person_found), evs[0])
         x0s = self._initial_vectors(first, init)
-        ctx = self._context(evs, x0s[0, SLICES["transl"]].clone(), support)
+        ctx = self._context(evs, x0s[0, SLICES["transl"]].clone(), support, image_prior)
         has_image = ctx.has_image
         scale = self._scale()
 

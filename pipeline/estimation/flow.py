@@ -106,14 +106,16 @@ class TargetCodec:
         self.lower = lim.lower.float()
         self.range = (lim.upper - lim.lower).float()
 
-    def encode(self, t: Targets) -> torch.Tensor:
+    def encode(self, t: Targets, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+        """(B, 72) targets of ``t`` in ``dtype`` (float32: the training's; float64 for a float64
+        flow's differentiable density)."""
         B = t.pose.shape[0]
-        pose = _logit((t.pose.float() - self.lower) / self.range).reshape(B, NUM_POSE)
-        r = t.rotation.float()
+        pose = _logit((t.pose.to(dtype) - self.lower.to(dtype)) / self.range.to(dtype)).reshape(B, NUM_POSE)
+        r = t.rotation.to(dtype)
         orient = torch.cat([r[..., :, 0], r[..., :, 1]], -1)
-        phen = _logit(t.phenotype.float())
-        z = t.root_cam[:, 2:3].float()
-        root = torch.cat([t.root_cam[:, :2].float() / z, torch.log(z)], -1)
+        phen = _logit(t.phenotype.to(dtype))
+        z = t.root_cam[:, 2:3].to(dtype)
+        root = torch.cat([t.root_cam[:, :2].to(dtype) / z, torch.log(z)], -1)
         return torch.cat([pose, orient, phen, root], -1)
 
     def decode(self, y: torch.Tensor) -> Targets:

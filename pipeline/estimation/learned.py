@@ -37,6 +37,7 @@ MASK_WEIGHTS = ASSETS_DIR / "estimators" / "learned-simulated-mask.pt"  # the se
 # trained on the BlazePose-like detector model (pipeline.estimation.detector_models), with the mask
 BLAZEPOSE_WEIGHTS = ASSETS_DIR / "estimators" / "learned-blazepose-mask.pt"
 SPREADS = ("laplace", "flow")
+FLOW_PRIOR_VIEWS = ("each", "first", "none")
 DEFAULT_SPREAD = "laplace"
 
 
@@ -90,6 +91,40 @@ def _root_spread(samples: BodyParams) -> float:
     return float(((t - t.mean(0)) ** 2).sum(-1).mean().sqrt())
 
 
+class FlowImagePrior:
+    """The flow's density given each view's detections as a prior of the refinement (ProHMR's
+    fitting prior): ``prior(x)`` -> (B,) ``weight`` x the mean over the views of -log p(y_v(x) | f_v),
+    x (B, 69) float64 world parameter vectors (``pipeline.estimation.distribution.SLICES``), y_v(x)
+    the body in view v's camera frame as the flow's targets (``TargetCodec.encode``: pose logits
+    within the joint limits, the 6D camera_from_body rotation, phenotype logits, the root's image
+    position and log depth), f_v the view's features (``evidence_features``). Differentiable in x
+    (a float64 copy of the flow, its weights frozen). Views where nobody was found are left out."""
+
+    def __init__(self, flow64: ConditionalFlow, evidence: Sequence[Evidence], weight: float = 1.0):
+        self.flow64 = flow64
+        self.codec = TargetCodec()
+        self.weight = float(weight)
+        grid = flow64.config.mask_grid
+        views = [ev for ev in evidence if ev.detection.person_found] or list(evidence[:1])
+        self.feats = [evidence_features(ev, grid).to(torch.float64) for ev in views]
+        self.T = [torch.as_tensor(np.asarray(ev.camera.world_from_camera), dtype=torch.float64) for ev in views]
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        from pipeline.estimation.distribution import vector_to_params
+        from pipeline.estimation.flow import Targets
+
+        p = vector_to_params(x)
+        R_w = axis_angle_to_matrix(p.global_orient)
+        nll = 0.0
+        for f, T in zip(self.feats, self.T):
+            R = T[:3, :3]
+            t_cam = (p.transl - T[:3, 3]) @ R  # R^T (t - c) per row
+            t_cam = torch.cat([t_cam[:, :2], t_cam[:, 2:3].clamp_min(0.05)], 1)
+            y = self.codec.encode(Targets(p.pose, R.T @ R_w, p.phenotype, t_cam), dtype=torch.float64)
+            nll = nll - self.flow64.log_prob(y, f.expand(x.shape[0], -1))
+        return self.weight * nll / len(self.feats)
+
+
 class FlowDistributionBuilder:
     """Builds the returned distribution of one view from the flow: a float64 copy of the flow made
     once, S samples and the mode decoded through ``flow_distribution`` (the flow's density and
@@ -114,7 +149,8 @@ class LearnedEstimator:
     name = "learned"
 
     def __init__(self, model: BodyModel, weights: str | pathlib.Path = DEFAULT_WEIGHTS, refine_views=None,
-                 refine_single_view: bool = True, spread: str = "laplace", starts: int = 1):
+                 refine_single_view: bool = True, spread: str = "laplace", starts: int = 1,
+                 flow_prior_weight: float = 0.0, flow_prior_views: str = "each", view_starts: bool = False):
         from pipeline.estimation.training import load_weights
 
         path = pathlib.Path(weights)
@@ -137,7 +173,35 @@ class LearnedEstimator:
             raise ValueError(f"LearnedEstimator: starts must be >= 1, got {starts!r}")
         # refinement starts: the flow's mode and the (starts - 1) of its samples it finds likeliest
         self.starts = int(starts)
+        # > 0: the refinement's cost adds this x the flow's -log density given the views
+        # (FlowImagePrior, ProHMR's fitting prior); 0: the refinement sees only its own priors
+        if not float(flow_prior_weight) >= 0.0:
+            raise ValueError(f"LearnedEstimator: flow_prior_weight must be >= 0, got {flow_prior_weight!r}")
+        self.flow_prior_weight = float(flow_prior_weight)
+        # with several views: "each" (the mean of every view's density), "first" (the first view's
+        # with a person found), "none" (only single-view refinements get the image prior)
+        if flow_prior_views not in FLOW_PRIOR_VIEWS:
+            raise ValueError(f"LearnedEstimator: flow_prior_views must be one of {FLOW_PRIOR_VIEWS}, got {flow_prior_views!r}")
+        self.flow_prior_views = flow_prior_views
+        # several views with an init: the other views' flow modes are starts too (the refinement
+        # places each and goes on from the one with the lowest loss)
+        self.view_starts = bool(view_starts)
+        self._flow64 = None  # float64 copy for the image prior, made on first use
         self._build = None  # FlowDistributionBuilder, made on first use
+
+    def _image_prior(self, evs: Sequence[Evidence]) -> dict:
+        """``{"image_prior": FlowImagePrior}`` for the refinement's fit, or {} (weight 0)."""
+        if self.flow_prior_weight <= 0.0:
+            return {}
+        if len(evs) > 1 and self.flow_prior_views != "each":
+            if self.flow_prior_views == "none":
+                return {}
+            evs = [next((ev for ev in evs if ev.detection.person_found), evs[0])]
+        if self._flow64 is None:
+            from pipeline.estimation.flow_distribution import float64_flow
+
+            self._flow64 = float64_flow(self.flow)
+        return {"image_prior": FlowImagePrior(self._flow64, evs, self.flow_prior_weight)}
 
     @torch.no_grad()
     def _flow_draws(self, ev: Evidence, num_samples: int, seed: int) -> tuple[BodyParams, BodyParams, torch.Tensor]:
@@ -172,8 +236,13 @@ class LearnedEstimator:
         det = evs[0].detection
         if self.refine_views is not None and len(evs) > 1:
             start = self._start(samples, ml, log_prob) if init is None else init
+            if self.view_starts:
+                modes = [self._flow_params(ev, 1, seed + k)[1] for k, ev in enumerate(evs) if ev.detection.person_found
+                         and (k > 0 or init is not None)]
+                start = BodyParams(*(torch.cat([a.float()] + [m_.float() for m_ in ms])
+                                     for a, *ms in zip(start.tensors(), *(m.tensors() for m in modes))))
             dist = self.refine_views.fit(evs, init=start, support_hint=support_hint,
-                                         num_samples=num_samples, seed=seed)
+                                         num_samples=num_samples, seed=seed, **self._image_prior(evs))
             dist.diagnostics["estimator"] = "learned+refined"
             if self.spread == "flow":
                 # the narrowest view's flow (in root position: what the views pin down least)
@@ -208,7 +277,8 @@ class LearnedEstimator:
         samples collapse their spread, docs/estimator.md); the Laplace posterior at the refined
         mode is the better calibrated of the two (measured: benchmarks/calibration.py)."""
         start = self._start(samples, ml, log_prob) if init is None else init
-        dist = self.refine_views.fit(ev, init=start, support_hint=support_hint, num_samples=num_samples, seed=seed)
+        dist = self.refine_views.fit(ev, init=start, support_hint=support_hint, num_samples=num_samples, seed=seed,
+                                     **self._image_prior([ev]))
         flow_t = ml.transl.float()[0]
         dist.diagnostics.update(estimator="learned+refined", person_found=True,
                                 flow_mode_transl=[float(v) for v in flow_t],

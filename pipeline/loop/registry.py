@@ -136,7 +136,8 @@ def _fit_estimator(model, support: str):
 
 
 def _learned_estimator(model, support: str, weights=None, spread: str | None = None, refine_single_view: bool = True,
-                       starts: int = 1, refine: dict | None = None):
+                       starts: int = 1, refine: dict | None = None, flow_prior_weight: float = 0.0,
+                       flow_prior_views: str = "each", view_starts: bool = False):
     from pipeline.estimation.estimator import CameraEstimator
     from pipeline.estimation.learned import DEFAULT_SPREAD, DEFAULT_WEIGHTS, LearnedEstimator
     from pipeline.estimation.prior import default_pose_prior
@@ -146,7 +147,9 @@ def _learned_estimator(model, support: str, weights=None, spread: str | None = N
         return LearnedEstimator(model, weights=DEFAULT_WEIGHTS if weights is None else weights,
                                 refine_views=CameraEstimator(model, prior=default_pose_prior(SUPPORT_GROUP[support]),
                                                              **(refine or {})),
-                                refine_single_view=refine_single_view, spread=spread or DEFAULT_SPREAD, starts=starts)
+                                refine_single_view=refine_single_view, spread=spread or DEFAULT_SPREAD, starts=starts,
+                                flow_prior_weight=flow_prior_weight, flow_prior_views=flow_prior_views,
+                                view_starts=view_starts)
     except FileNotFoundError as e:
         raise RegistryError(str(e)) from None
 
@@ -183,6 +186,23 @@ def _learned_mask_laplace(model, support: str):
     return _learned_mask(model, support, spread="laplace")
 
 
+# learned-flowprior: which views' densities a refinement of several views adds (LearnedEstimator.flow_prior_views)
+FLOW_PRIOR_VIEWS = "each"
+
+
+def _learned_flowprior(model, support: str):
+    """The second flow (with the person mask), its density given the views the refinement's prior,
+    for a person on the floor or a chair; on a bed (the robot's map says so, as it picks the pose
+    prior's group) the first flow as ``learned-converged``: the second flow is poor on lying people
+    (its mode and its density; docs/estimator.md)."""
+    from pipeline.scene.resolve import SUPPORT_GROUP
+
+    if SUPPORT_GROUP[support] == "lying":
+        return _learned_converged(model, support)
+    return _learned_mask(model, support, refine=CONVERGED_REFINEMENT, flow_prior_weight=1.0,
+                         flow_prior_views=FLOW_PRIOR_VIEWS)
+
+
 def _learned_mask_flow(model, support: str):
     return _learned_mask(model, support, refine_single_view=False)
 
@@ -195,12 +215,16 @@ def estimator_model_id(name: str) -> str | None:
 
     from pipeline.estimation import learned
 
-    path = {"learned": learned.DEFAULT_WEIGHTS, "learned-converged": learned.DEFAULT_WEIGHTS,
-            "learned-blazepose": learned.BLAZEPOSE_WEIGHTS}.get(
-        name, learned.MASK_WEIGHTS if name in LEARNED_MASK else None)
-    if path is None or not path.is_file():
+    if name == "learned-flowprior":  # the second flow, the first on a bed
+        paths = [learned.MASK_WEIGHTS, learned.DEFAULT_WEIGHTS]
+    else:
+        path = {"learned": learned.DEFAULT_WEIGHTS, "learned-converged": learned.DEFAULT_WEIGHTS,
+                "learned-blazepose": learned.BLAZEPOSE_WEIGHTS}.get(
+            name, learned.MASK_WEIGHTS if name in LEARNED_MASK else None)
+        paths = [path]
+    if any(p is None or not p.is_file() for p in paths):
         return None
-    return f"{path.name}@{hashlib.sha256(path.read_bytes()).hexdigest()[:12]}"
+    return "+".join(f"{p.name}@{hashlib.sha256(p.read_bytes()).hexdigest()[:12]}" for p in paths)
 
 
 LEARNED_MASK = ("learned-mask", "learned-mask-laplace", "learned-mask-flow")
@@ -232,6 +256,10 @@ def _mask_unavailable() -> str | None:
     if not MASK_WEIGHTS.is_file():
         return f"no trained weights at {MASK_WEIGHTS}; train them with `hmr-studio train-estimator --out DIR`"
     return None
+
+
+def _flowprior_unavailable() -> str | None:
+    return _mask_unavailable() or _learned_unavailable()
 
 
 def _blazepose_weights_unavailable() -> str | None:
@@ -267,6 +295,11 @@ ESTIMATORS.register("learned-mask", _learned_mask_spread, shared=True,
 ESTIMATORS.register("learned-mask-laplace", _learned_mask_laplace, shared=True,
                     description="the second flow's mode refined by fit, the refinement's Laplace posterior",
                     unavailable=_mask_unavailable)
+ESTIMATORS.register("learned-flowprior", _learned_flowprior, shared=True,
+                    description="the second flow's mode refined by fit with the flow's density given the views as the "
+                                "refinement's prior (ProHMR's fitting prior), L-BFGS to convergence, Laplace posterior; "
+                                "on a bed (the map) learned-converged",
+                    unavailable=_flowprior_unavailable)
 ESTIMATORS.register("learned-mask-flow", _learned_mask_flow, shared=True,
                     description="the second flow's own distribution for one view (no refinement)",
                     unavailable=_mask_unavailable)

@@ -103,3 +103,66 @@ def test_the_mask_model_reads_the_segmenters_mask_and_starts_from_several_sample
     assert start.batch_size == 3 and torch.allclose(start.transl[:1], ml.transl.float())
     dist = est.fit(evs[0], support_hint="floor", num_samples=8, seed=0)
     assert dist.diagnostics["estimator"] == "learned+refined+flow-spread" and dist.num_samples == 8
+
+
+def test_the_flow_image_prior_is_the_flows_density_of_the_body_in_each_camera(body_model, views):
+    """FlowImagePrior(x) = -log p_flow(y(x) | f) with y the body in the view's camera frame: the
+    same value where body and camera move by one yaw about the world's vertical (the camera's
+    height, pitch and roll, the features, are kept), lower at the flow's mode than 0.5 m deeper,
+    a finite gradient, the mean over the views, and the weight as a factor."""
+    import dataclasses
+
+    from pipeline.body.model import BodyParams
+    from pipeline.estimation.distribution import params_to_vector
+    from pipeline.estimation.learned import MASK_WEIGHTS, FlowImagePrior
+    from pipeline.rotations import axis_angle_to_matrix, matrix_to_axis_angle_stable
+
+    evs, _ = views
+    est = LearnedEstimator(body_model, weights=MASK_WEIGHTS, refine_views=_refiner(body_model), flow_prior_weight=1.0)
+    _, ml, _ = est._flow_draws(evs[0], 4, 0)
+    prior = est._image_prior([evs[0]])["image_prior"]
+    x = params_to_vector(ml.to(torch.float64)).detach()
+    v0 = prior(x)
+    assert v0.shape == (1,) and torch.isfinite(v0).all()
+    # 0.5 m further along the optical axis is less likely than the flow's mode
+    T = torch.as_tensor(evs[0].camera.world_from_camera, dtype=torch.float64)
+    deeper = x.clone()
+    deeper[0, 60:63] += 0.5 * T[:3, 2]
+    assert float(prior(deeper)[0]) > float(v0[0]) + 1.0
+    # yaw body and camera together about the world's z axis: the same density
+    c, s = np.cos(0.7), np.sin(0.7)
+    Rz = torch.tensor([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]], dtype=torch.float64)
+    Tm = np.eye(4)
+    Tm[:3, :3] = Rz.numpy()
+    cam2 = dataclasses.replace(evs[0].camera, world_from_camera=Tm @ evs[0].camera.world_from_camera)
+    moved = FlowImagePrior(prior.flow64, [dataclasses.replace(evs[0], camera=cam2)])
+    p = ml.to(torch.float64)
+    p2 = BodyParams(p.pose, matrix_to_axis_angle_stable(Rz @ axis_angle_to_matrix(p.global_orient)), p.transl @ Rz.T,
+                    p.phenotype)
+    assert float(moved(params_to_vector(p2))[0]) == pytest.approx(float(v0[0]), abs=1e-6)
+    # differentiable, the views' mean, the weight a factor
+    xg = x.clone().requires_grad_(True)
+    prior(xg).sum().backward()
+    assert torch.isfinite(xg.grad).all() and float(xg.grad.abs().sum()) > 0
+    both = FlowImagePrior(prior.flow64, evs[:2], weight=2.0)
+    one = [FlowImagePrior(prior.flow64, [e])(x) for e in evs[:2]]
+    assert float(both(x)[0]) == pytest.approx(float(one[0][0] + one[1][0]), rel=1e-9)
+
+
+def test_the_refinement_with_the_flow_prior_reports_it_and_zero_weight_changes_nothing(body_model, views):
+    from pipeline.estimation.learned import MASK_WEIGHTS
+
+    evs, _ = views
+    kw = dict(support_hint="floor", num_samples=8, seed=0)
+    make = lambda w: LearnedEstimator(body_model, weights=MASK_WEIGHTS, refine_views=_refiner(body_model),  # noqa: E731
+                                      flow_prior_weight=w)
+    plain = LearnedEstimator(body_model, weights=MASK_WEIGHTS, refine_views=_refiner(body_model)).fit(evs[0], **kw)
+    zero = make(0.0).fit(evs[0], **kw)
+    assert "image_prior" not in zero.diagnostics["terms"]
+    for a, b in zip(plain.ml.tensors(), zero.ml.tensors()):
+        assert torch.equal(a, b)
+    fp = make(1.0).fit(evs[0], **kw)
+    assert "image_prior" in fp.diagnostics["terms"] and np.isfinite(fp.diagnostics["terms"]["image_prior"])
+    assert not torch.equal(fp.ml.transl, plain.ml.transl)
+    with pytest.raises(ValueError, match="flow_prior_weight"):
+        make(-1.0)

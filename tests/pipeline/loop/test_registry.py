@@ -40,6 +40,28 @@ def test_learned_converged_is_learned_with_its_refinement_run_to_convergence(bod
     assert bench.VARIANTS["converged"] == CONVERGED_REFINEMENT
 
 
+def test_learned_flowprior_is_the_mask_flow_with_its_density_as_prior_and_the_first_flow_on_a_bed(body_model):
+    """``learned-flowprior``: on the floor or a chair the second flow (person mask), its density the
+    refinement's prior, the refinement run to convergence; on a bed exactly ``learned-converged``."""
+    import dataclasses
+
+    from pipeline.estimation.learned import DEFAULT_WEIGHTS, MASK_WEIGHTS
+    from pipeline.loop.registry import CONVERGED_REFINEMENT, estimator_model_id
+
+    conv = make_estimator("learned-converged", body_model, "chair")
+    for support in ("floor", "chair"):
+        fp = make_estimator("learned-flowprior", body_model, support)
+        assert fp.flow.config.mask_grid == (16, 12) and fp.flow_prior_weight == 1.0 and fp.spread == "laplace"
+        assert fp.refine_views.config == conv.refine_views.config  # the same refinement settings
+        assert fp.refine_views.prior.group == make_estimator("learned-converged", body_model, support).refine_views.prior.group
+    bed = make_estimator("learned-flowprior", body_model, "bed")
+    assert bed.flow.config.mask_grid is None and bed.flow_prior_weight == 0.0
+    assert dataclasses.replace(bed.refine_views.config) == dataclasses.replace(
+        make_estimator("learned", body_model, "bed").refine_views.config, **CONVERGED_REFINEMENT)
+    mid = estimator_model_id("learned-flowprior")
+    assert mid.startswith(MASK_WEIGHTS.name + "@") and ("+" + DEFAULT_WEIGHTS.name + "@") in mid
+
+
 def test_unknown_name_is_one_line_naming_it_and_the_choices():
     with pytest.raises(RegistryError, match=r"unknown detector 'nope'; expected one of simulated, blazepose"):
         DETECTORS.create("nope", seed=0)
