@@ -38,13 +38,17 @@ OCC_SAMPLES = "16"
 # segmenter's degraded mask, poses around the held-out test poses (changed in one commit, session 5)
 # occlusion --quick, S = 16: per case MPJPE [mm] of camera only and AM+SF n = 30
 # session 15: the default estimator is learned-converged; the AMD EPYC pins (of `learned`) are gone with it
-# (git history: tests/studio/test_evaluate.py at 715be82), to be pinned again on such a machine
-OCC_CASES = pins.expected({"GenuineIntel/AVX512": {0: (59.25, 31.64), 1: (88.45, 64.53), 2: (219.14, 163.90)}})
+# (git history: tests/studio/test_evaluate.py at 715be82); pinned again there in session 18 (8a531d0's code,
+# `learned-converged`): the AMD EPYC (AVX2) entries below
+OCC_CASES = pins.expected({"AuthenticAMD": {0: (59.46, 27.68), 1: (88.41, 67.28), 2: (178.11, 146.15)},
+                           "GenuineIntel/AVX512": {0: (59.25, 31.64), 1: (88.45, 64.53), 2: (219.14, 163.90)}})
 # ... and the suite's means (Table I rows at n = 30)
-OCC_SUITE = pins.expected({"GenuineIntel/AVX512": {("camera", 0): 122.28, ("AM+SF", 30): 86.69, ("RM+SF", 30): 110.11,
+OCC_SUITE = pins.expected({"AuthenticAMD": {("camera", 0): 108.66, ("AM+SF", 30): 80.37, ("RM+SF", 30): 92.68,
+                                            ("AM+CS", 30): 94.10},
+                           "GenuineIntel/AVX512": {("camera", 0): 122.28, ("AM+SF", 30): 86.69, ("RM+SF", 30): 110.11,
                                                    ("AM+CS", 30): 104.49}})
 # occlusion-far --quick --limit 1, S = 16: far0000 (standing, 3.85 m, a tall box hides most of the body)
-FAR_CASE0 = pins.expected({"GenuineIntel/AVX512": (89.18, 75.72)})
+FAR_CASE0 = pins.expected({"AuthenticAMD": (89.20, 80.81), "GenuineIntel/AVX512": (89.18, 75.72)})
 ROWS = ["camera_start", "active_camera", "touch", "lidar", "touch_lidar"]
 # episode suites, S = 64, 3 touches: all-joint error [mm] per row
 # sitting and lying since session 8 with the map's seat / mattress height (--support map, the seat in the fit's
@@ -52,16 +56,20 @@ ROWS = ["camera_start", "active_camera", "touch", "lidar", "touch_lidar"]
 # 86.3; blanket 344.2 -> 188.9 / 96.8 -> 90.7 (with --support floor the old numbers)
 # session 14: the touch plans with the samples' spread x 6 (LoopConfig.touch_spread_scale): standing final
 # 29.9 -> 31.6, sitting touch 53.55 -> 47.89, final 47.15 -> 49.99
-ROBOT = pins.expected({"GenuineIntel/AVX512": {"standing": (32.83, 32.59, 29.96, 29.28, 27.75),
+ROBOT = pins.expected({"AuthenticAMD": {"standing": (48.15, 31.03, 31.22, 28.81, 28.79),
+                                        "sitting": (92.49, 112.30, 111.69, 107.53, 107.02)},
+                       "GenuineIntel/AVX512": {"standing": (32.83, 32.59, 29.96, 29.28, 27.75),
                                                "sitting": (103.44, 130.53, 130.62, 122.02, 123.25)}})
-STANDING_AID = pins.expected({"GenuineIntel/AVX512": (99.85, 103.31, 98.83, 103.31, 98.83)})
+STANDING_AID = pins.expected({"AuthenticAMD": (76.98, 93.22, 88.62, 93.22, 88.62), "GenuineIntel/AVX512": (99.85, 103.31, 98.83, 103.31, 98.83)})
 # blanket touch rows 69.7 -> 80.9 (session 6): the 4 cm palm disc meets the blanket's folds first (centre ray
 # alone: 69.5), and a blanket contact is fused as a body point; session 14 (the touch's spread x 6): 90.68 -> 80.98
-BLANKET = pins.expected({"GenuineIntel/AVX512": (170.59, 89.65, 88.90, 89.65, 88.90)})
+BLANKET = pins.expected({"AuthenticAMD": (164.92, 94.86, 96.45, 94.86, 96.45), "GenuineIntel/AVX512": (170.59, 89.65, 88.90, 89.65, 88.90)})
 # occlusion --quick --detector blazepose --limit 1, S = 16: occ0000 (BlazePose finds nobody at 0.6 m;
 # the selfie segmenter's mask is all the estimator has)
 # (the AMD machines with `learned`: 298.0, 309.9, 300.6, 278.1)
-BLAZEPOSE_OCC0 = pins.expected({"GenuineIntel/AVX512": {("camera", 0): 298.01, ("AM+SF", 30): 309.46, ("RM+SF", 30): 300.57,
+BLAZEPOSE_OCC0 = pins.expected({"AuthenticAMD": {("camera", 0): 298.01, ("AM+SF", 30): 309.89, ("RM+SF", 30): 300.57,
+                                                  ("AM+CS", 30): 278.10},
+                                "GenuineIntel/AVX512": {("camera", 0): 298.01, ("AM+SF", 30): 309.46, ("RM+SF", 30): 300.57,
                                                          ("AM+CS", 30): 278.10}})
 
 
