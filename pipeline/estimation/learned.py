@@ -150,7 +150,7 @@ class LearnedEstimator:
 
     def __init__(self, model: BodyModel, weights: str | pathlib.Path = DEFAULT_WEIGHTS, refine_views=None,
                  refine_single_view: bool = True, spread: str = "laplace", starts: int = 1,
-                 flow_prior_weight: float = 0.0, flow_prior_views: str = "each", view_starts: bool = False):
+                 flow_prior_weight: float = 0.0, flow_prior_views: str = "each"):
         from pipeline.estimation.training import load_weights
 
         path = pathlib.Path(weights)
@@ -183,9 +183,6 @@ class LearnedEstimator:
         if flow_prior_views not in FLOW_PRIOR_VIEWS:
             raise ValueError(f"LearnedEstimator: flow_prior_views must be one of {FLOW_PRIOR_VIEWS}, got {flow_prior_views!r}")
         self.flow_prior_views = flow_prior_views
-        # several views with an init: the other views' flow modes are starts too (the refinement
-        # places each and goes on from the one with the lowest loss)
-        self.view_starts = bool(view_starts)
         self._flow64 = None  # float64 copy for the image prior, made on first use
         self._build = None  # FlowDistributionBuilder, made on first use
 
@@ -236,11 +233,6 @@ class LearnedEstimator:
         det = evs[0].detection
         if self.refine_views is not None and len(evs) > 1:
             start = self._start(samples, ml, log_prob) if init is None else init
-            if self.view_starts:
-                modes = [self._flow_params(ev, 1, seed + k)[1] for k, ev in enumerate(evs) if ev.detection.person_found
-                         and (k > 0 or init is not None)]
-                start = BodyParams(*(torch.cat([a.float()] + [m_.float() for m_ in ms])
-                                     for a, *ms in zip(start.tensors(), *(m.tensors() for m in modes))))
             dist = self.refine_views.fit(evs, init=start, support_hint=support_hint,
                                          num_samples=num_samples, seed=seed, **self._image_prior(evs))
             dist.diagnostics["estimator"] = "learned+refined"

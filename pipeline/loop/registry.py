@@ -137,7 +137,7 @@ def _fit_estimator(model, support: str):
 
 def _learned_estimator(model, support: str, weights=None, spread: str | None = None, refine_single_view: bool = True,
                        starts: int = 1, refine: dict | None = None, flow_prior_weight: float = 0.0,
-                       flow_prior_views: str = "each", view_starts: bool = False):
+                       flow_prior_views: str = "each"):
     from pipeline.estimation.estimator import CameraEstimator
     from pipeline.estimation.learned import DEFAULT_SPREAD, DEFAULT_WEIGHTS, LearnedEstimator
     from pipeline.estimation.prior import default_pose_prior
@@ -148,8 +148,7 @@ def _learned_estimator(model, support: str, weights=None, spread: str | None = N
                                 refine_views=CameraEstimator(model, prior=default_pose_prior(SUPPORT_GROUP[support]),
                                                              **(refine or {})),
                                 refine_single_view=refine_single_view, spread=spread or DEFAULT_SPREAD, starts=starts,
-                                flow_prior_weight=flow_prior_weight, flow_prior_views=flow_prior_views,
-                                view_starts=view_starts)
+                                flow_prior_weight=flow_prior_weight, flow_prior_views=flow_prior_views)
     except FileNotFoundError as e:
         raise RegistryError(str(e)) from None
 
