@@ -215,6 +215,15 @@ class LearnedEstimator:
         ml = to_world(camera_frame_params(self.codec.decode(y0)), T)
         return samples, ml, self.flow.log_prob(ys, f.expand(len(ys), -1))
 
+    def flow_mode_depth(self, ev: Evidence) -> float:
+        """The root depth [m] of the flow's mode for ``ev`` in its camera (OpenCV z): what
+        ``pipeline.estimation.gated.DepthGatedEstimator`` reads."""
+        from pipeline.estimation.training import camera_frame_params
+
+        with torch.no_grad():
+            y0 = self.flow.mode(evidence_features(ev, self.flow.config.mask_grid))
+        return float(camera_frame_params(self.codec.decode(y0)).transl[0, 2])
+
     def _flow_params(self, ev: Evidence, num_samples: int, seed: int) -> tuple[BodyParams, BodyParams]:
         return self._flow_draws(ev, num_samples, seed)[:2]
 

@@ -189,17 +189,27 @@ def _learned_mask_laplace(model, support: str):
 FLOW_PRIOR_VIEWS = "each"
 
 
+# learned-flowprior: the density prior only where the mask flow's mode for the first view is at most
+# this deep in its camera [m] (the flows' training views: 0.4-1.5 m; pipeline.estimation.gated)
+FLOW_PRIOR_MAX_DEPTH_M = 1.75
+
+
 def _learned_flowprior(model, support: str):
     """The second flow (with the person mask), its density given the views the refinement's prior,
-    for a person on the floor or a chair; on a bed (the robot's map says so, as it picks the pose
-    prior's group) the first flow as ``learned-converged``: the second flow is poor on lying people
-    (its mode and its density; docs/estimator.md)."""
+    for a person on the floor or a chair seen from close range (the flow's mode for the first view
+    at most FLOW_PRIOR_MAX_DEPTH_M deep; farther, ``learned-converged``: ``DepthGatedEstimator``);
+    on a bed (the robot's map says so, as it picks the pose prior's group) the first flow as
+    ``learned-converged``: the second flow is poor on lying people (its mode and its density;
+    docs/estimator.md)."""
     from pipeline.scene.resolve import SUPPORT_GROUP
+
+    from pipeline.estimation.gated import DepthGatedEstimator
 
     if SUPPORT_GROUP[support] == "lying":
         return _learned_converged(model, support)
-    return _learned_mask(model, support, refine=CONVERGED_REFINEMENT, flow_prior_weight=1.0,
+    near = _learned_mask(model, support, refine=CONVERGED_REFINEMENT, flow_prior_weight=1.0,
                          flow_prior_views=FLOW_PRIOR_VIEWS)
+    return DepthGatedEstimator(near, _learned_converged(model, support), FLOW_PRIOR_MAX_DEPTH_M)
 
 
 def _learned_mask_flow(model, support: str):
@@ -297,7 +307,8 @@ ESTIMATORS.register("learned-mask-laplace", _learned_mask_laplace, shared=True,
 ESTIMATORS.register("learned-flowprior", _learned_flowprior, shared=True,
                     description="the second flow's mode refined by fit with the flow's density given the views as the "
                                 "refinement's prior (ProHMR's fitting prior), L-BFGS to convergence, Laplace posterior; "
-                                "on a bed (the map) learned-converged",
+                                "on a bed (the map), or when the flow puts the person beyond 1.75 m (outside its training "
+                                "distances), learned-converged",
                     unavailable=_flowprior_unavailable)
 ESTIMATORS.register("learned-mask-flow", _learned_mask_flow, shared=True,
                     description="the second flow's own distribution for one view (no refinement)",

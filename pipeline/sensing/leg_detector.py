@@ -29,7 +29,11 @@ Method (docs/conventions.md, "Sensors"):
    static surroundings (furniture, walls; :func:`map_ranges` casts the beams against the map's
    meshes). A cluster most of whose returns lie on the mapped surface (no nearer than
    ``map_tolerance_m``) is a known obstacle (a chair leg, a bed leg), scored ``map_score``; a leg in
-   front of a chair leg returns nearer than the map and is kept.
+   front of a chair leg returns nearer than the map and is kept. A cluster with fewer map returns
+   than that (a leg that wraps around a chair leg in front of it, or a leg in front of a mapped
+   post, segmented together) is a leg candidate made of its other returns only: the map's returns
+   are dropped from it before its features, so neither its shape nor the points the loop fuses
+   carry the known obstacle.
 """
 from __future__ import annotations
 
@@ -235,12 +239,27 @@ def map_ranges(scan: LidarScan, meshes) -> np.ndarray:
     return RayCaster(meshes).cast(T[:3, 3], d).t
 
 
+def _map_explained(scan: LidarScan, idx: np.ndarray, ranges_map: np.ndarray, params: LegDetectorParams) -> np.ndarray:
+    """(len(idx),) bool: the return lies on the mapped surface (no nearer than it minus the tolerance)."""
+    return np.asarray(scan.ranges)[idx] >= np.asarray(ranges_map)[idx] - params.map_tolerance_m
+
+
 def _on_map(scan: LidarScan, idx: np.ndarray, ranges_map: np.ndarray | None, params: LegDetectorParams) -> bool:
     if ranges_map is None:
         return False
-    r = np.asarray(scan.ranges)[idx]
-    explained = r >= np.asarray(ranges_map)[idx] - params.map_tolerance_m
-    return bool(explained.mean() >= params.map_fraction)
+    return bool(_map_explained(scan, idx, ranges_map, params).mean() >= params.map_fraction)
+
+
+def _without_map_returns(scan: LidarScan, idx: np.ndarray, ranges_map: np.ndarray | None,
+                         params: LegDetectorParams) -> np.ndarray:
+    """``idx`` without the returns the map explains, for a cluster that is not itself on the map
+    (fewer than ``map_fraction`` of its returns on it); ``idx`` unchanged otherwise."""
+    if ranges_map is None:
+        return idx
+    explained = _map_explained(scan, idx, ranges_map, params)
+    if explained.mean() >= params.map_fraction or not explained.any():
+        return idx
+    return idx[~explained]
 
 
 def _cluster_features(scan: LidarScan, idx: np.ndarray, params: LegDetectorParams,
@@ -301,7 +320,8 @@ def detect_legs(scan: LidarScan, params: LegDetectorParams = LegDetectorParams()
     """Every cluster of the scan with its features and confidence; accepted ones are legs.
 
     map_ranges: optional (N,) ranges of the robot's map along the scan's beams (:func:`map_ranges`):
-    clusters on the mapped surroundings are known obstacles, not legs."""
+    clusters on the mapped surroundings are known obstacles, not legs; the map's returns inside any
+    other cluster are dropped from it."""
     if map_ranges is not None:
         map_ranges = np.asarray(map_ranges, dtype=np.float64).reshape(-1)
         if map_ranges.shape[0] != scan.num_beams:
@@ -309,6 +329,7 @@ def detect_legs(scan: LidarScan, params: LegDetectorParams = LegDetectorParams()
     clusters = []
     mask = np.zeros(scan.num_beams, dtype=bool)
     for idx in segment_scan(scan, params):
+        idx = _without_map_returns(scan, idx, map_ranges, params)
         if len(idx) < 3:
             continue  # too few for any feature; never a leg (min_points >= 3 in practice)
         c = _cluster_features(scan, idx, params, map_ranges)

@@ -42,18 +42,28 @@ def test_learned_converged_is_learned_with_its_refinement_run_to_convergence(bod
 
 def test_learned_flowprior_is_the_mask_flow_with_its_density_as_prior_and_the_first_flow_on_a_bed(body_model):
     """``learned-flowprior``: on the floor or a chair the second flow (person mask), its density the
-    refinement's prior, the refinement run to convergence; on a bed exactly ``learned-converged``."""
+    refinement's prior, the refinement run to convergence, gated by depth (far: ``learned-converged``);
+    on a bed exactly ``learned-converged``."""
     import dataclasses
 
     from pipeline.estimation.learned import DEFAULT_WEIGHTS, MASK_WEIGHTS
     from pipeline.loop.registry import CONVERGED_REFINEMENT, estimator_model_id
 
+    from pipeline.estimation.gated import DepthGatedEstimator
+    from pipeline.loop.registry import FLOW_PRIOR_MAX_DEPTH_M
+
     conv = make_estimator("learned-converged", body_model, "chair")
     for support in ("floor", "chair"):
-        fp = make_estimator("learned-flowprior", body_model, support)
+        gated = make_estimator("learned-flowprior", body_model, support)
+        # close range: the flow prior; beyond the flows' training distances: learned-converged
+        assert isinstance(gated, DepthGatedEstimator) and gated.max_depth_m == FLOW_PRIOR_MAX_DEPTH_M == 1.75
+        fp, far = gated.near, gated.far
         assert fp.flow.config.mask_grid == (16, 12) and fp.flow_prior_weight == 1.0 and fp.spread == "laplace"
         assert fp.refine_views.config == conv.refine_views.config  # the same refinement settings
         assert fp.refine_views.prior.group == make_estimator("learned-converged", body_model, support).refine_views.prior.group
+        assert far.flow.config.mask_grid is None and far.flow_prior_weight == 0.0
+        assert far.refine_views.config == conv.refine_views.config
+        assert far.refine_views.prior.group == fp.refine_views.prior.group
     bed = make_estimator("learned-flowprior", body_model, "bed")
     assert bed.flow.config.mask_grid is None and bed.flow_prior_weight == 0.0
     assert dataclasses.replace(bed.refine_views.config) == dataclasses.replace(

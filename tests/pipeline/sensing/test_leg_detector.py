@@ -331,6 +331,31 @@ def test_a_leg_sized_mapped_post_is_not_a_leg_but_a_leg_in_front_of_it_is():
         detect_legs(make_scan(shapes, 0), map_ranges=np.zeros(3))
 
 
+def test_a_leg_behind_a_mapped_chair_leg_is_a_leg_made_of_its_own_returns():
+    """A chair leg (mapped, 4 cm) 7 cm in front of a person's leg (12 cm; standing-aid episode 3 of
+    session 18): one segment, about half its returns on the chair leg, so not a known obstacle; the
+    map's returns are dropped from it, the rest is the person's leg, centred on it."""
+    from pipeline.sensing.leg_detector import map_ranges
+
+    chair, leg = np.array([0.83, 0.0]), np.array([0.96, 0.0])
+    shapes = [circle_poly(chair, 0.02), circle_poly(leg, 0.06), BACK_WALL]
+    wall = np.array([[3.0, -6.0, -1.0], [3.0, 6.0, -1.0], [3.0, 6.0, 1.0], [3.0, -6.0, 1.0]])
+    mapped = [_prism(chair, 0.02, -0.5, 0.5, 720), (wall, np.array([[0, 1, 2], [0, 2, 3]]))]
+    mixed = 0
+    for seed in range(10):
+        scan = make_scan(shapes, seed, sigma=0.01)
+        m = map_ranges(scan, mapped)
+        on_chair = np.abs(scan.ranges - m) < 0.04
+        det = detect_legs(scan, map_ranges=m)
+        near = [c for c in det.clusters if np.linalg.norm(c.center_xy - leg) < 0.1]
+        assert near, [c.summary() for c in det.clusters]
+        for c in near:
+            assert not on_chair[c.indices].any()  # no chair-leg return in the leg's cluster
+        mixed += any(c.accepted for c in near)
+        assert not any(np.linalg.norm(c.center_xy - chair) < 0.03 for c in det.legs)
+    assert mixed >= 7  # the leg itself is found
+
+
 def test_real_sitting_scene_with_the_map_keeps_both_shins(sitting_scans):
     from pipeline.scene.resolve import resolve_scene
     from pipeline.scene.spec import load_scene
