@@ -200,7 +200,7 @@ def main() -> None:
     ap.add_argument("--scale", type=float, default=None, help="LoopConfig.touch_spread_scale (default: the loop's)")
     ap.add_argument("--max-travel", type=float, default=None,
                     help="LoopConfig.touch_max_travel_m [m] (default: the loop's, 0.35)")
-    ap.add_argument("--estimator", default=None, help="the estimator by name (default: evaluate's, learned-converged)")
+    ap.add_argument("--estimator", default=None, help="the estimator by name (default: evaluate's, learned-flowprior)")
     ap.add_argument("--ik-retries", type=int, default=None,
                     help="LoopConfig.touch_ik_retries (default: the loop's, 0)")
     ap.add_argument("--part", default="0/1", help="i/m: every m-th of the episodes, from the i-th")

@@ -589,9 +589,10 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--start", type=int, default=0, help="start position 0..7 (azimuth 45 deg x K around the person)")
     d.add_argument("--start-height", type=float, default=1.0, help="start camera height [m]")
     d.add_argument("--estimator", choices=_registry_names("estimator"), default=DEFAULT_ESTIMATOR,
-                   help="the pose estimator (learned-converged, the default: the trained flow, its mode refined by the fit "
-                        "run to convergence; learned: the same refinement stopped early, the default before session 15; "
-                        "fit: the optimisation fit from two yaw guesses)")
+                   help="the pose estimator (learned-flowprior, the default since session 19: the second flow's mode "
+                        "refined by the fit with the flow's density as a prior, learned-converged on a bed or beyond 1.75 m; "
+                        "learned-converged: the first flow, its mode refined by the fit run to convergence, the default "
+                        "in sessions 15-18; fit: the optimisation fit from two yaw guesses)")
     d.add_argument("--touches", type=int, default=3, help="number of touches")
     d.add_argument("--num-samples", type=int, default=64, help="pose samples S")
     d.add_argument("--no-background-render", dest="background_render", action="store_false",
@@ -613,9 +614,10 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--num-samples", type=int, default=64, help="pose samples S")
     e.add_argument("--touches", type=int, default=3, help="touches per episode (episode suites)")
     e.add_argument("--estimator", choices=_registry_names("estimator"), default=DEFAULT_ESTIMATOR,
-                   help="the pose estimator (learned-converged, the default: the trained flow, its mode refined by the fit "
-                        "run to convergence; learned: the same refinement stopped early, the default before session 15; "
-                        "fit: the optimisation fit from two yaw guesses)")
+                   help="the pose estimator (learned-flowprior, the default since session 19: the second flow's mode "
+                        "refined by the fit with the flow's density as a prior, learned-converged on a bed or beyond 1.75 m; "
+                        "learned-converged: the first flow, its mode refined by the fit run to convergence, the default "
+                        "in sessions 15-18; fit: the optimisation fit from two yaw guesses)")
     e.add_argument("--all-starts", action="store_true", help="robot suite: every pose from all 8 starts")
     e.add_argument("--limit", type=int, default=None, help="only the first N cases")
     e.add_argument("--every", type=int, default=None, metavar="K",

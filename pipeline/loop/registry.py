@@ -153,8 +153,9 @@ def _learned_estimator(model, support: str, weights=None, spread: str | None = N
         raise RegistryError(str(e)) from None
 
 
-# the estimator demo and evaluate use unless told otherwise (session 15; "learned" before)
-DEFAULT_ESTIMATOR = "learned-converged"
+# the estimator demo and evaluate use unless told otherwise (session 19; "learned-converged" in sessions
+# 15-18, "learned" before): results/README.md "Session 19"
+DEFAULT_ESTIMATOR = "learned-flowprior"
 
 # the refinement's L-BFGS stages run to convergence (``benchmarks/fit_sensitivity.py``, docs/estimator.md
 # "The refinement is chaotic in its input"): tolerance 1e-7 per iteration, 20 / 80 / 200 iterations
@@ -290,7 +291,7 @@ ESTIMATORS.register("learned", _learned_estimator, shared=True,
                     description="conditional normalising flow trained on the studio's data (needs its weights)",
                     unavailable=_learned_unavailable)
 ESTIMATORS.register("learned-converged", _learned_converged, shared=True,
-                    description="learned, its refinement's L-BFGS run to convergence (the default since session 15; 1.7x the fit time: "
+                    description="learned, its refinement's L-BFGS run to convergence (the default in sessions 15-18; 1.7x the fit time: "
                                 "start views 24 mm better on 20 robot episodes; docs/estimator.md)",
                     unavailable=_learned_unavailable)
 ESTIMATORS.register("learned-blazepose", _learned_blazepose, shared=True,
@@ -308,7 +309,7 @@ ESTIMATORS.register("learned-flowprior", _learned_flowprior, shared=True,
                     description="the second flow's mode refined by fit with the flow's density given the views as the "
                                 "refinement's prior (ProHMR's fitting prior), L-BFGS to convergence, Laplace posterior; "
                                 "on a bed (the map), or when the flow puts the person beyond 1.75 m (outside its training "
-                                "distances), learned-converged",
+                                "distances), learned-converged (the default since session 19)",
                     unavailable=_flowprior_unavailable)
 ESTIMATORS.register("learned-mask-flow", _learned_mask_flow, shared=True,
                     description="the second flow's own distribution for one view (no refinement)",
