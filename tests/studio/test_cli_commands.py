@@ -22,10 +22,13 @@ STAGES = ["initial", "camera", "touch", "lidar", "final"]
 # re-pinned session 7 (machine, not method: test_evaluate.py); one entry per kind of machine (tests/pins.py)
 # session 15: the default estimator is learned-converged; the AMD pins (of `learned`: 62.67, 32.86, 35.11, 20.16;
 # BlazePose 120.74, 205.63, 209.15, 198.52) are gone with it; pinned again there in session 18 (8a531d0)
-DEMO_SIMULATED = pins.expected({"AuthenticAMD": (48.52, 38.67, 38.25, 29.92, 29.92), "GenuineIntel/AVX512": (45.22, 42.97, 38.97, 29.15, 29.15)})
+# session 19: the default is learned-flowprior; pinned on the AMD EPYC (learned-converged there: 48.52, 38.67,
+# 38.25, 29.92, 29.92; BlazePose 120.74, 301.19, 307.92, 264.08, 264.08); the Intel Xeon's entries of
+# learned-converged are gone with it (git history at 5c8c3ce): an Intel machine warns until pinned there
+DEMO_SIMULATED = pins.expected({"AuthenticAMD": (68.18, 35.96, 35.49, 36.75, 36.75)})
 # re-pinned session 14 on a new machine (the session-13 code gives 120.74 / 205.63 / 218.21 / 188.07 here:
 # BlazePose's chosen view moved with the CPU, not the method), with the touch's spread x 6
-DEMO_BLAZEPOSE = pins.expected({"AuthenticAMD": (120.74, 301.19, 307.92, 264.08, 264.08), "GenuineIntel/AVX512": (120.74, 285.50, 291.68, 262.22, 262.22)})
+DEMO_BLAZEPOSE = pins.expected({"AuthenticAMD": (120.74, 266.93, 267.14, 220.41, 220.41)})
 FIGURES = {"errors.png", "lidar.png", "sigma.png", "skeletons.png", "view_scores.png", "views.png"}
 SMALL = ["--engine", "workbench", "--num-samples", "16", "--touches", "1"]
 
