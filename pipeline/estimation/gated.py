@@ -13,9 +13,11 @@ trained on head-camera views 0.4-1.5 m from the person; at 2.5-4 m (the far suit
 the body given the view pulls the refinement towards the depths it was trained on, and
 ``learned-flowprior`` was worse there than ``learned-converged`` (12 far cases: camera MPJPE
 +12.7 mm). The flow's own depth estimate extrapolates poorly too (the mask flow's mode is
-1.5-2.7 m on far views whose true root depth is 2.5-4 m) but it separates the two regimes: on
-the close-range suites it stays below 1.6 m, on the far suite it is above 1.75 m on 20 of 24
-views (``benchmarks/flow_prior_gate.py`` prints both distributions).
+1.5-2.7 m on far views whose true root depth is 2.5-4 m) but it separates the two regimes: it
+is at most 1.75 m on 279 of the occlusion suite's 280 views off the beds (the other: a view of
+one keypoint at 0.48 m that the flow puts at 1.98 m) and on all 54 robot start views measured,
+above 1.75 m on 20 of the far suite's 24 views (``benchmarks/flow_prior_gate.py`` prints the
+distributions; docs/estimator.md, "The density prior outside the flow's training distances").
 """
 from __future__ import annotations
 
