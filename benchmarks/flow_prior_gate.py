@@ -39,7 +39,11 @@ def first_view_evidence(suite: str, index: int):
         return None
     world = E._world(resolved, "simulated")
     if suite in E.IMAGE_SUITES:
-        obs = world.observe_view(case.spec.views[0].name)
+        view = case.spec.views[0].name
+        if case.occluder == "arm":  # the robot's arm placed in the view as the suite places it
+            obs, _ = E._arm_in_view(world, resolved, view, np.random.default_rng([case.spec.seed, 77]))
+        else:
+            obs = world.observe_view(view)
         detector = E._detector("simulated", case.spec.seed)
     else:
         setup = set_up_episode(resolved, E._model(), EpisodeOptions(), cache=E._CACHE)

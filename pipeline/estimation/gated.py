@@ -14,8 +14,8 @@ the body given the view pulls the refinement towards the depths it was trained o
 ``learned-flowprior`` was worse there than ``learned-converged`` (12 far cases: camera MPJPE
 +12.7 mm). The flow's own depth estimate extrapolates poorly too (the mask flow's mode is
 1.5-2.7 m on far views whose true root depth is 2.5-4 m) but it separates the two regimes: it
-is at most 1.75 m on 279 of the occlusion suite's 280 views off the beds (the other: a view of
-one keypoint at 0.48 m that the flow puts at 1.98 m) and on all 54 robot start views measured,
+is at most 1.75 m on 278 of the occlusion suite's 280 views off the beds (the others: a view of
+one keypoint at 0.48 m that the flow puts at 1.98 m, and one with the robot's arm in view) and on all 54 robot start views measured,
 above 1.75 m on 20 of the far suite's 24 views (``benchmarks/flow_prior_gate.py`` prints the
 distributions; docs/estimator.md, "The density prior outside the flow's training distances").
 """

@@ -202,9 +202,8 @@ def _learned_flowprior(model, support: str):
     on a bed (the robot's map says so, as it picks the pose prior's group) the first flow as
     ``learned-converged``: the second flow is poor on lying people (its mode and its density;
     docs/estimator.md)."""
-    from pipeline.scene.resolve import SUPPORT_GROUP
-
     from pipeline.estimation.gated import DepthGatedEstimator
+    from pipeline.scene.resolve import SUPPORT_GROUP
 
     if SUPPORT_GROUP[support] == "lying":
         return _learned_converged(model, support)
