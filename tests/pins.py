@@ -19,10 +19,15 @@ machine, the test calls :func:`unpinned`, which warns with the values obtained (
 can pin them, with the commit that produced them) and checks nothing exact: each test's own
 invariants (the chosen view lowers the error, the fused rows beat camera-only, ...) still run
 everywhere.
+
+Re-pinning after a change of method: ``HMR_PINS=report pytest -W always <the pinned tests>`` makes every
+table look empty, so each pinned test warns with all the values it obtains in one run (instead of
+stopping at its first mismatch) and still checks its invariants; copy the values into the tables.
 """
 from __future__ import annotations
 
 import functools
+import os
 import platform
 import warnings
 
@@ -48,7 +53,10 @@ def machine() -> str:
 
 
 def expected(table: dict):
-    """The value of ``table`` for this machine (longest matching key prefix), or None."""
+    """The value of ``table`` for this machine (longest matching key prefix), or None (always None
+    with ``HMR_PINS=report``: see the module's docstring)."""
+    if os.environ.get("HMR_PINS") == "report":
+        return None
     key = machine()
     hits = [k for k in table if key == k or key.startswith(k + "/")]
     return table[max(hits, key=len)] if hits else None

@@ -60,6 +60,13 @@ class EstimatorConfig:
     n_contour: int = 150
     tilt_sigma_deg: float = 10.0
     lying_tilt_sigma_deg: float = 25.0
+    # standing / sitting: a hinge on the angle of the body's up axis from the world's up beyond this
+    # angle (the Gaussian tilt term above saturates at 90 deg and cannot hold a fit that the keypoints
+    # or the flow's density pull over). Every training body (pipeline.estimation.training_data) and every
+    # placed floor/chair body (pipeline.scene.placement: yaw only) has 0 deg; 20 leaves room for a real
+    # person's pelvis tilt. None: off.
+    upright_free_deg: float | None = 20.0
+    upright_sigma: float = 0.02  # of the hinge on cos(angle): 30 deg costs (cos 20 - cos 30)/0.02 = 3.7 sigma
     transl_sigma_m: float = 1.0
     orient_sigma_rad: float = math.pi
     floor_sigma_m: float = 0.01
@@ -264,7 +271,8 @@ class CameraEstimator:
         cov_assign: per view, (C,) index (into the coverage vertices) of each contour point's nearest
         vertex, held fixed (for the finite-difference Jacobian: the min's derivative is its argmin's);
         prior_component likewise holds the pose prior's responsible component fixed.
-        "_pose_nll" (B,) is the pose prior's exact -log p (the mixture), used by the cost."""
+        "_pose_nll" (B,) is the pose prior's exact -log p (the mixture), used by the cost; "_upright" (B, 1)
+        the upright hinge, in the cost only (keys with "_" stay out of the Laplace Hessian)."""
         c = self.config
         p = vector_to_params(x)
         vertices, keypoints = self._body(x, model, local)
@@ -328,6 +336,11 @@ class CameraEstimator:
         group = self.prior.group
         if group in ("standing", "sitting"):
             out["tilt"] = R[:, :2, 2] / math.sin(math.radians(c.tilt_sigma_deg))  # body up -> world up
+            if c.upright_free_deg is not None:  # monotonic to 180 deg, unlike the sine above
+                hinge = torch.relu(math.cos(math.radians(c.upright_free_deg)) - R[:, 2, 2])
+                # "_": in the cost, not in the Laplace Hessian (JᵀJ): a one-sided bound has no curvature
+                # on the side it allows, and a fit resting on it must not look certain of its tilt
+                out["_upright"] = (hinge / c.upright_sigma)[:, None]
         elif group == "lying":
             out["tilt"] = -R[:, :2, 1] / math.sin(math.radians(c.lying_tilt_sigma_deg))  # body front -> world up
         return out
@@ -346,6 +359,9 @@ class CameraEstimator:
                 continue
             if k == "_image_nll":
                 parts["image_prior"] = r
+                continue
+            if k == "_upright":
+                parts["upright"] = 0.5 * (r * r).sum(-1)
                 continue
             kind, vi = _split_key(k)
             if k == "pose_prior" and "_pose_nll" in terms:

@@ -25,10 +25,12 @@ STAGES = ["initial", "camera", "touch", "lidar", "final"]
 # session 19: the default is learned-flowprior; pinned on the AMD EPYC (learned-converged there: 48.52, 38.67,
 # 38.25, 29.92, 29.92; BlazePose 120.74, 301.19, 307.92, 264.08, 264.08); the Intel Xeon's entries of
 # learned-converged are gone with it (git history at 5c8c3ce): an Intel machine warns until pinned there
-DEMO_SIMULATED = pins.expected({"AuthenticAMD": (68.18, 35.96, 35.49, 36.75, 36.75)})
+# session 20, the upright hinge (EstimatorConfig.upright_free_deg): 68.18, 35.96, 35.49, 36.75, 36.75 -> below;
+# BlazePose 120.74, 266.93, 267.14, 220.41, 220.41 -> below
+DEMO_SIMULATED = pins.expected({"AuthenticAMD": (55.86, 34.37, 34.51, 35.10, 35.10)})
 # re-pinned session 14 on a new machine (the session-13 code gives 120.74 / 205.63 / 218.21 / 188.07 here:
 # BlazePose's chosen view moved with the CPU, not the method), with the touch's spread x 6
-DEMO_BLAZEPOSE = pins.expected({"AuthenticAMD": (120.74, 266.93, 267.14, 220.41, 220.41)})
+DEMO_BLAZEPOSE = pins.expected({"AuthenticAMD": (120.74, 212.27, 212.18, 201.29, 201.29)})
 FIGURES = {"errors.png", "lidar.png", "sigma.png", "skeletons.png", "view_scores.png", "views.png"}
 SMALL = ["--engine", "workbench", "--num-samples", "16", "--touches", "1"]
 

@@ -191,3 +191,24 @@ def test_the_nearest_in_frame_point_is_that_of_the_masked_distance_table():
         if trial % 7 == 0:
             inside[0] = False  # nothing of the first body in frame
         assert torch.equal(_nearest(contour, uv, inside), masked_table(contour, uv, inside)), trial
+
+
+def test_upright_hinge_is_zero_near_upright_and_grows_to_a_body_upside_down(body_model):
+    """Standing/sitting: the body's up axis may lean ``upright_free_deg`` freely, beyond it the hinge grows
+    monotonically to 180 deg (the Gaussian "tilt" term on the sine falls back to 0 there)."""
+    from pipeline.estimation.prior import default_pose_prior
+
+    est = CameraEstimator(body_model, prior=default_pose_prior("standing"))
+    deg = torch.tensor([0.0, 15.0, 25.0, 50.0, 90.0, 135.0, 179.0], dtype=torch.float64)
+    rotvec = torch.zeros(len(deg), 3, dtype=torch.float64)
+    rotvec[:, 0] = torch.deg2rad(deg)  # about the world x axis
+    terms = est._orientation_terms(rotvec)
+    hinge = terms["_upright"][:, 0]
+    assert hinge[:2].abs().max() == 0.0  # within 20 deg: free
+    assert (hinge[2:].diff() > 0).all() and hinge[2] > 0
+    assert terms["tilt"][-1].norm() < terms["tilt"][4].norm()  # the sine term alone would accept upside down
+    lying = CameraEstimator(body_model, prior=default_pose_prior("lying"))
+    assert "_upright" not in lying._orientation_terms(rotvec)
+    off = CameraEstimator(body_model, prior=default_pose_prior("standing"),
+                          config=dataclasses.replace(est.config, upright_free_deg=None))
+    assert "_upright" not in off._orientation_terms(rotvec)
