@@ -1,33 +1,24 @@
-"""`hmr-studio` with an evaluate suite filtered to chosen case indices (for paired subset runs).
+"""The subset runs of sessions 19-20, as they were typed: ``SEL`` / ``EXCL`` become ``evaluate``'s
+``--indices`` / ``--exclude`` (session 21), which record the selection in the run's run.json.
 
     SEL=0:160:2 PYTHONPATH=. .venv/bin/python scripts/suite_subset.py evaluate robot --workers 2 --out DIR
-    SEL=0,4,11 PYTHONPATH=. .venv/bin/python scripts/suite_subset.py evaluate occlusion --cases 400 --out DIR
+    # is now:  hmr-studio evaluate robot --indices 0:160:2 --workers 2 --out DIR
 
-SEL: "a:b:k" (range(a, b, k)) or a comma list; EXCL: a comma list to leave out. The run folder is an
+SEL: "a:b:k" or a comma list of indices and ranges; EXCL: the same, left out. The run folder is an
 ordinary one: the plain command later grows it to the whole suite (and aggregates every record in it).
 """
 import os
 import sys
 
-import studio.evaluate as ev
-
-
-def _indices(sel: str) -> set[int]:
-    if ":" in sel:
-        a, b, k = (int(v) for v in sel.split(":"))
-        return set(range(a, b, k))
-    return {int(v) for v in sel.split(",") if v}
-
-
-# at import (not only under __main__): worker processes that re-import this module see the same filter
-if "SEL" in os.environ:
-    _keep = _indices(os.environ["SEL"]) - _indices(os.environ.get("EXCL", ""))
-    _orig = ev.RunConfig.indices.fget
-    ev.RunConfig.indices = property(lambda self: [i for i in _orig(self) if i in _keep])
-
 if __name__ == "__main__":
-    if "SEL" not in os.environ:
-        sys.exit("scripts/suite_subset.py: set SEL (\"a:b:k\" or a comma list of case indices)")
+    if "SEL" not in os.environ and "EXCL" not in os.environ:
+        sys.exit("scripts/suite_subset.py: set SEL (\"a:b:k\" or a comma list of case indices) or EXCL; "
+                 "or use `hmr-studio evaluate SUITE --indices SPEC [--exclude SPEC]`")
     from studio import cli
 
-    sys.exit(cli.main(sys.argv[1:]))
+    argv = sys.argv[1:]
+    if "SEL" in os.environ:
+        argv += ["--indices", os.environ["SEL"]]
+    if "EXCL" in os.environ:
+        argv += ["--exclude", os.environ["EXCL"]]
+    sys.exit(cli.main(argv))

@@ -623,6 +623,10 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--every", type=int, default=None, metavar="K",
                    help="only every K-th case (0, K, 2K, ...; before --limit): a subset that spans the suite "
                         "(robot: K = 9 also cycles the 8 starts)")
+    e.add_argument("--indices", default=None, metavar="SPEC",
+                   help="only these case indices: comma-separated indices and ranges a:b[:k] (e.g. 0:160:2 or "
+                        "0,4,11); a selection like --every: the same cases, so a run may grow to the whole suite later")
+    e.add_argument("--exclude", default=None, metavar="SPEC", help="leave out these case indices (the syntax of --indices)")
     e.add_argument("--cases", type=int, default=None, metavar="N",
                    help="occlusion: the suite's size (default 100); case i is the same in any size, so a run may grow")
     e.add_argument("--compare-rules", default="", metavar="RULE[,RULE]",

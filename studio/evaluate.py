@@ -59,6 +59,8 @@ class RunConfig:
     estimator_model: str | None = None  # the estimator's trained weights (file@sha256 prefix), where it has any
     support: str = "map"  # the support the estimator is told: the map's seat/mattress height, or "floor" only
     every: int | None = None  # only every k-th case of the suite (0, k, 2k, ...), before ``limit``
+    select: str | None = None  # only these case indices (``parse_index_spec``: "0:160:2", "0,4,11"), before ``every``
+    exclude: str | None = None  # ... and not these (the same syntax)
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -80,9 +82,43 @@ class RunConfig:
             idx = list(range(self.cases))
         else:
             idx = suite_indices(self.suite, self.quick, self.all_starts)
+        if self.select is not None:
+            keep = set(parse_index_spec(self.select, "--indices"))
+            idx = [i for i in idx if i in keep]
+        if self.exclude is not None:
+            drop = set(parse_index_spec(self.exclude, "--exclude"))
+            idx = [i for i in idx if i not in drop]
         if self.every is not None:
             idx = idx[:: self.every]
         return idx if self.limit is None else idx[: self.limit]
+
+
+def parse_index_spec(text: str, option: str = "--indices") -> list[int]:
+    """Case indices from ``text``: comma-separated items, each an index ``i`` or a range ``a:b`` /
+    ``a:b:k`` (``range(a, b, k)``); e.g. "0:160:2", "0,4,11", "0:40,100:140". Sorted, without
+    repeats; raises RunError naming ``option`` and the item that does not parse."""
+    out: set[int] = set()
+    items = [t.strip() for t in str(text).split(",")]
+    if not any(items):
+        raise RunError(f"{option}: no case index given (got {text!r})")
+    for item in items:
+        if not item:
+            raise RunError(f"{option}: an empty item in {text!r}")
+        parts = item.split(":")
+        try:
+            nums = [int(v) for v in parts]
+        except ValueError:
+            raise RunError(f"{option}: {item!r} is not an index or a range a:b[:k] (got {text!r})") from None
+        if any(v < 0 for v in nums) or len(nums) > 3 or (len(nums) == 3 and nums[2] < 1):
+            raise RunError(f"{option}: {item!r} is not an index >= 0 or a range a:b[:k] with k >= 1 (got {text!r})")
+        if len(nums) == 1:
+            out.add(nums[0])
+        else:
+            r = range(nums[0], nums[1], nums[2] if len(nums) == 3 else 1)
+            if len(r) == 0:
+                raise RunError(f"{option}: the range {item!r} is empty (got {text!r})")
+            out.update(r)
+    return sorted(out)
 
 
 # ---------------------------------------------------------------------------------------------- per process
@@ -344,9 +380,9 @@ RUN_FILE = "run.json"
 
 # settings added after runs were committed, and the value those runs had
 _ADDED_LATER = {"estimator": "fit", "am_rule": "argmax", "compare_rules": [], "cases": None, "estimator_model": None,
-                "support": "floor", "every": None}
+                "support": "floor", "every": None, "select": None, "exclude": None}
 # settings that only select cases (case i is the same whatever they are): a run may grow or shrink
-_SELECTS_CASES = ("limit", "cases", "every")
+_SELECTS_CASES = ("limit", "cases", "every", "select", "exclude")
 
 
 def _run_check(out: pathlib.Path, cfg: RunConfig):
@@ -572,6 +608,23 @@ def _parse_rules(text: str, primary: str) -> tuple[str, ...]:
     return rules
 
 
+def _check_selection(cfg: RunConfig) -> None:
+    """``--indices`` / ``--exclude``: every named index is a case of the suite, and some case is left."""
+    if cfg.select is None and cfg.exclude is None:
+        return
+    full = dataclasses.replace(cfg, select=None, exclude=None, every=None, limit=None).indices
+    known = set(full)
+    for spec, option in ((cfg.select, "--indices"), (cfg.exclude, "--exclude")):
+        if spec is None:
+            continue
+        bad = [i for i in parse_index_spec(spec, option) if i not in known]
+        if bad:
+            size = "--quick's cases" if cfg.quick else f"cases {min(full)}..{max(full)}"
+            raise RunError(f"{option}: {bad[0]} is not a case of the {cfg.suite} suite ({size}; got {spec!r})")
+    if not cfg.indices:
+        raise RunError(f"--indices/--exclude: no case is left (got --indices {cfg.select!r}, --exclude {cfg.exclude!r})")
+
+
 def main_evaluate(args) -> int:
     """The CLI's ``evaluate`` command (arguments from ``studio.cli``)."""
     from pipeline.evaluation.cases import SUITES
@@ -594,6 +647,7 @@ def main_evaluate(args) -> int:
             raise RunError(f"--every: must be >= 1 (got {every})")
         if args.seed < 0:
             raise RunError(f"--seed: must be >= 0 (got {args.seed})")
+        select, exclude = getattr(args, "indices", None), getattr(args, "exclude", None)
         if args.touches < 0:
             raise RunError(f"--touches: must be >= 0 (got {args.touches})")
         engine = getattr(args, "engine", "local")
@@ -631,7 +685,8 @@ def main_evaluate(args) -> int:
 
         cfg = RunConfig(args.suite, args.quick, dets, args.seed, args.num_samples, args.touches, args.all_starts,
                         args.limit, args.estimator, am_rule, compare, cases, estimator_model_id(args.estimator),
-                        getattr(args, "support", "map"), every)
+                        getattr(args, "support", "map"), every, select, exclude)
+        _check_selection(cfg)
         check_out_dir(args.out, cfg)
     except (RunError, OutputDirError) as e:
         print(f"hmr-studio: error: {e}", file=sys.stderr)

@@ -522,6 +522,33 @@ def test_every_selects_a_spread_subset_and_a_run_may_change_it(tmp_path, capsys)
     assert not (tmp_path / "new").exists()
 
 
+def test_indices_and_exclude_select_cases_and_bad_ones_are_refused(tmp_path, capsys):
+    """``--indices SPEC`` / ``--exclude SPEC`` (indices and ranges a:b[:k]) select cases before
+    ``--every`` and ``--limit``; like them they only select, so a subset run may grow into the whole
+    suite. An index that is no case of the suite, a spec that does not parse, or a selection that
+    leaves nothing is refused, naming the option, before anything is written."""
+    from studio.evaluate import RunConfig, check_out_dir, claim_out_dir, parse_index_spec
+
+    assert parse_index_spec("0:10:4,7,4") == [0, 4, 7, 8]
+    assert RunConfig("robot", select="0:160:2").indices == list(range(0, 160, 2))
+    beds = ",".join(str(i) for i in range(400) if i % 10 in (6, 7, 8))
+    occ = RunConfig("occlusion", cases=400, exclude=beds).indices
+    assert len(occ) == 280 and all(i % 10 not in (6, 7, 8) for i in occ)
+    assert RunConfig("robot", select="0:40", exclude="1:40:2", every=2, limit=3).indices == [0, 4, 8]
+    out = tmp_path / "run"
+    with claim_out_dir(out, RunConfig("robot", select="0,4,11")):
+        pass
+    check_out_dir(out, RunConfig("robot"))  # the whole suite may resume the subset's records
+    for argv, msg in (
+        (("--indices", "0,160"), "--indices: 160 is not a case of the robot suite (cases 0..159; got '0,160')"),
+        (("--exclude", "x"), "--exclude: 'x' is not an index or a range a:b[:k] (got 'x')"),
+        (("--indices", "3", "--exclude", "3"), "--indices/--exclude: no case is left"),
+    ):
+        assert _evaluate("robot", "--out", str(tmp_path / "new"), *argv) == 2
+        assert msg in capsys.readouterr().err
+    assert not (tmp_path / "new").exists()
+
+
 def test_am_rule_argument_is_checked(capsys):
     with pytest.raises(SystemExit):
         _evaluate("occlusion", "--out", "X", "--am-rule", "max")
