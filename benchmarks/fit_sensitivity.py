@@ -130,7 +130,9 @@ def summary(recs: list[dict]) -> list[str]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--every", type=int, default=8, help="every k-th episode of the robot suite")
+    ap.add_argument("--every", type=int, default=8, help="every k-th episode of the robot suite (its pose and start are both index %% 8: "
+                    "8, the default of the documented runs, sees standing/neutral and sitting/upright from start 0 "
+                    "only; an odd k such as 9 sees every pose)")
     ap.add_argument("--part", default="0/1", help="i/m: every m-th of the episodes, from the i-th")
     ap.add_argument("--variants", default="default,float64,converged", help=f"comma-separated, of {', '.join(VARIANTS)}")
     ap.add_argument("--eps", type=float, default=1e-9, help="pixels added to every keypoint's u and v")

@@ -196,7 +196,8 @@ def correspondence_summary(recs: list[dict]) -> list[str]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--suite", choices=("robot", "blanket"), default="robot", help="the episodes' suite")
-    ap.add_argument("--every", type=int, default=10, help="every k-th episode of the suite")
+    ap.add_argument("--every", type=int, default=10, help="every k-th episode of the suite (robot: its pose and start are both "
+                    "index %% 8, so an even k sees only some poses (10: the even ones); an odd k sees all)")
     ap.add_argument("--scale", type=float, default=None, help="LoopConfig.touch_spread_scale (default: the loop's)")
     ap.add_argument("--max-travel", type=float, default=None,
                     help="LoopConfig.touch_max_travel_m [m] (default: the loop's, 0.35)")
