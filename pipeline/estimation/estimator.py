@@ -522,8 +522,21 @@ class CameraEstimator:
         scale = self._scale()
 
         best_hyp = 0
+        settled = False
         if has_image:
             x, best_hyp, n_iter = self._optimise(x0s, ctx, scale)
+            timings["optimise"] = time.perf_counter() - t0
+        elif init is not None and self.prior.group in ("standing", "sitting"):
+            # nobody seen, but the caller says where the person is (the LiDAR's legs, the mapped
+            # seat: pipeline.loop.localise): the priors' own body there (their mean pose and
+            # phenotype at init's place and heading), settled onto the support (the feet on the
+            # floor, a seat under the pelvis and thighs) by the same staged optimisation over the
+            # priors and support terms alone. (Lying: init as given.)
+            x0 = x0s[:1].clone()
+            x0[:, SLICES["pose"]] = self.prior.mean_pose.to(_DT).flatten()
+            x0[:, SLICES["phenotype"]] = self.phenotype_prior.mean.to(_DT)
+            x, best_hyp, n_iter = self._optimise(x0, dataclasses.replace(ctx, image_prior=None), scale)
+            settled = True
             timings["optimise"] = time.perf_counter() - t0
         else:
             # prior only: the optimum of the priors is (nearly) the initialisation
@@ -583,6 +596,7 @@ class CameraEstimator:
             "lbfgs_iterations": n_iter,
             "timings": timings,
             "prior_only": not has_image,
+            "settled": settled,
             "message": evs[0].detection.message if len(evs) == 1 else " | ".join(ev.detection.message for ev in evs),
             "num_views": len(evs),
             "views": views,

@@ -283,10 +283,13 @@ class ClosedLoop:
                       + ("" if det.person_found else f" ({det.message})") + "; fitting")
         init, info = None, {"person_found": det.person_found, "message": det.message}
         if not det.person_found and self.config.localise:
-            loc = localise_person(ep.world, start_state, np.random.default_rng([self.config.seed, 23]))
+            loc = localise_person(ep.world, start_state, np.random.default_rng([self.config.seed, 23]),
+                                  support=self.config.support_hint)
             if loc is not None:
                 init = placed_body(loc, obs.camera.world_from_camera[:2, 3])
                 info["localised"] = {"source": loc.source, "xy": loc.xy.round(3).tolist(), **loc.detail}
+                if loc.facing is not None:
+                    info["localised"]["facing"] = loc.facing.round(3).tolist()
                 self.progress(f"initial view: nobody found; the person localised by {loc.source} at "
                               f"({loc.xy[0]:.2f}, {loc.xy[1]:.2f}) m")
         ep.dist = self._timed_fit(ep, ev, init=init, seed_offset=1)

@@ -30,7 +30,10 @@ STAGES = ["initial", "camera", "touch", "lidar", "final"]
 DEMO_SIMULATED = pins.expected({"AuthenticAMD": (55.86, 34.37, 34.51, 35.10, 35.10)})
 # re-pinned session 14 on a new machine (the session-13 code gives 120.74 / 205.63 / 218.21 / 188.07 here:
 # BlazePose's chosen view moved with the CPU, not the method), with the touch's spread x 6
-DEMO_BLAZEPOSE = pins.expected({"AuthenticAMD": (120.74, 212.27, 212.18, 201.29, 201.29)})
+# session 22: nobody seen, the estimator settles its priors' body at the localised place (the standing prior's
+# mean pose, the feet on the floor) instead of returning the neutral body the loop placed: 120.74, 212.27, 212.18,
+# 201.29, 201.29 -> below (the chosen view's BlazePose refit no longer makes it worse)
+DEMO_BLAZEPOSE = pins.expected({"AuthenticAMD": (71.53, 71.53, 79.83, 78.30, 78.30)})
 FIGURES = {"errors.png", "lidar.png", "sigma.png", "skeletons.png", "view_scores.png", "views.png"}
 SMALL = ["--engine", "workbench", "--num-samples", "16", "--touches", "1"]
 
@@ -63,10 +66,9 @@ def test_demo_simulated(tmp_path, capsys):
 
 
 def test_demo_blazepose(tmp_path, mediapipe):
-    """At 0.7 m BlazePose finds no person: the loop localises the person by the LiDAR's legs first
-    (121 mm off instead of 1.3 m); the chosen view's refit with BlazePose's keypoints and the selfie
-    segmenter's mask makes it worse (287 mm: a measured weakness, see the notes); no stage ends more
-    than 0.5 m off."""
+    """At 0.7 m BlazePose finds no person: the loop localises the person by the LiDAR's legs first and
+    the estimator settles its priors' body there (72 mm off instead of 1.3 m; 121 mm before session 22,
+    when the refit of the chosen view made it worse, 212 mm); no stage ends more than 0.5 m off."""
     m = _demo(tmp_path / "demo_bp", "--detector", "blazepose")
     assert m["meta"]["detector"] == "blazepose"
     errs = _all(m)

@@ -66,8 +66,10 @@ STAGES = ["initial", "camera", "touch", "lidar", "final"]
 SIMULATED_ALL = pins.expected({"AuthenticAMD": (107.32, 36.48, 37.31, 38.45, 38.45)})
 # nobody found: the loop localises the person by the LiDAR's legs first (1.3 m off without)
 # (its touch misses: the swept palm paths are free space, fused: +12 mm at the touch row here)
-NOBODY_ALL = pins.expected({"AuthenticAMD": (120.74, 120.74, 132.44, 121.74, 121.74),
-                            "GenuineIntel/AVX512": (120.74, 120.74, 132.44, 121.22, 121.22)})
+# session 22: the estimator settles its priors' body at the localised place (the standing prior's mean pose, the feet
+# on the floor) instead of keeping the neutral body the loop placed: AMD (120.74, 120.74, 132.44, 121.74, 121.74) ->
+# below; the Intel Xeon's (120.74, 120.74, 132.44, 121.22, 121.22) were without it and are removed (it warns there)
+NOBODY_ALL = pins.expected({"AuthenticAMD": (72.95, 72.82, 88.99, 77.73, 77.73)})
 BAND = {"rel": 0.03, "abs": 1.0}  # float differences between machines, not a change of method
 
 
@@ -153,8 +155,9 @@ def test_the_chosen_view_maximises_the_exact_view_score(setup, simulated_episode
 
 def test_a_detector_that_finds_nobody_does_not_crash_the_loop(setup):
     """Prior only (no keypoints, no silhouette), but the loop localises the person by the LiDAR's legs
-    and the map before it fits: the estimate starts ~0.12 m off instead of 1.3 m (the prior in
-    front of the camera), and the rest of the loop does not undo it."""
+    and the map before it fits, and the estimator settles its priors' body there: the estimate starts
+    73 mm off (all joints) instead of 1.3 m (the prior in front of the camera; 121 mm before session
+    22), and the rest of the loop does not undo it (the missed touch's free space costs a little)."""
     ep = _run(setup, NobodyDetector(), num_touches=1)
     assert not ep.detections["initial"].person_found
     assert ep.stages[0].info["person_found"] is False
@@ -163,7 +166,8 @@ def test_a_detector_that_finds_nobody_does_not_crash_the_loop(setup):
     errs = _all_joint_errors(setup, ep)
     pins.check("closed-loop nobody-found episode", errs, NOBODY_ALL, BAND)
     assert ep.stages[0].info["localised"]["source"] == "legs"
-    assert errs[0] < 200.0 and errs[-1] < errs[0] + 5.0
+    # session 22: 72.9 -> 77.7 mm (the touch misses; its free space and the LiDAR move the settled body a little)
+    assert errs[0] < 200.0 and errs[-1] < errs[0] + 10.0
     assert len(ep.free_space) == sum(not c["contact"].success and not str(c["contact"].reason).startswith("IK")
                                      for c in ep.contacts)
 

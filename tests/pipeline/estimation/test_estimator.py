@@ -110,6 +110,36 @@ def test_no_person_gives_prior_only(body_model, far_fit):
     assert torch.isfinite(v).all()
 
 
+def test_nobody_seen_but_placed_settles_the_priors_body_onto_the_support(body_model, far_fit):
+    """No image evidence, but a place (the loop's localisation: a neutral standing body at a made-up
+    height): a sitting estimator returns the sitting prior's body there, its seat vertices on the
+    seat's top and its feet on the floor; lying keeps the place as given."""
+    from pipeline.body.model import BodyParams
+    from pipeline.estimation.prior import default_pose_prior
+    from pipeline.sensing.detections import Support
+
+    _, ev, _, _ = far_fit
+    empty = Evidence(Detection2D.empty("simulated", (640, 480)), ev.camera)
+    init = BodyParams.neutral(1, torch.float64)
+    init.global_orient = torch.tensor([[0.0, 0.0, 0.7]], dtype=torch.float64)
+    init.transl = torch.tensor([[0.3, -0.2, 0.95]], dtype=torch.float64)
+    seat_top = 0.45
+    est = CameraEstimator(body_model, prior=default_pose_prior("sitting"))
+    d = est.fit(empty, init=init, support_hint=Support("chair", seat_top))
+    assert d.diagnostics["prior_only"] and d.diagnostics["settled"]
+    with torch.no_grad():
+        v = est.model(d.ml.to(torch.float64)).vertices[0]
+    assert abs(float(v[est._seat_idx, 2].min()) - seat_top) < 0.02
+    assert float(v[est._foot_idx, 2].min()) < 0.02
+    knee = skeleton.POSE_JOINT_NAMES.index("knee.L")
+    assert abs(float(d.ml.pose[0, knee, 0] - est.prior.mean_pose[knee, 0])) < 0.3  # the sitting prior's knee
+    np.testing.assert_allclose(d.ml.transl[0, :2].double().numpy(), [0.3, -0.2], atol=0.05)  # stays at the place
+    lying = CameraEstimator(body_model, prior=default_pose_prior("lying"))
+    dl = lying.fit(empty, init=init, support_hint=Support("bed", 0.5))
+    assert not dl.diagnostics["settled"]
+    np.testing.assert_allclose(dl.ml.transl.double().numpy(), init.transl.numpy(), atol=1e-6)
+
+
 def test_one_view_list_is_the_single_evidence_fit(far_fit):
     r, ev, est, dist = far_fit
     d = est.fit([ev], support_hint="floor")

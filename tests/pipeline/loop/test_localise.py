@@ -100,3 +100,59 @@ def test_a_touch_that_misses_becomes_free_space(scene, body_model):
     final = ep.stage("touch").vertices
     assert min(cap.distance(final).min() for cap in ep.free_space) >= min(
             cap.distance(runs[False].stage("touch").vertices).min() for cap in ep.free_space) - 1e-6
+
+
+@pytest.fixture(scope="module")
+def sitting(body_model):
+    return attach_robot(resolve_scene(episode_spec(load_scene("sitting"), start=0), body_model))
+
+
+def _front(joints):
+    names = skeleton.EVAL_JOINT_NAMES
+    lr = joints[names.index("L Hip")] - joints[names.index("R Hip")]
+    f = np.cross(lr, [0, 0, 1.0])[:2]  # (left - right) x up: the way the person faces
+    return f / np.linalg.norm(f)
+
+
+def test_on_a_chair_the_seat_localises_the_person_facing_away_from_the_backrest(sitting, body_model):
+    """Told by the map that the person sits on a chair, the loop takes the chair's seat (not the legs:
+    a seated person's shins stand in front of the seat) and the person faces away from the backrest;
+    without that support the legs are used, as for a standing person."""
+    from pipeline.sensing.detections import Support
+
+    world = SimWorld(sitting, body_model)
+    state = sitting.robot_states[sitting.spec.views[0].name]
+    gt = sitting.body.joints[0].double().numpy()
+    on_chair = localise_person(world, state, np.random.default_rng(0), support=Support("chair", 0.45))
+    assert on_chair is not None and on_chair.source == "seat" and on_chair.detail["mesh"] == "chair_seat"
+    assert np.linalg.norm(on_chair.xy - _pelvis(gt)[:2]) < 0.15, (on_chair.xy, _pelvis(gt))
+    assert float(on_chair.facing @ _front(gt)) > 0.95, (on_chair.facing, _front(gt))
+    legs = localise_person(world, state, np.random.default_rng(0))
+    assert legs is not None and legs.source == "legs" and legs.facing is None
+    # the shins: farther from the pelvis than the seat is
+    assert np.linalg.norm(legs.xy - _pelvis(gt)[:2]) > np.linalg.norm(on_chair.xy - _pelvis(gt)[:2])
+    # the placed body faces the chair's front, not the robot
+    p = placed_body(on_chair, robot_xy=np.asarray(state.base[:2]))
+    j = body_model(p.to(body_model.dtype)).joints[0].double().numpy()
+    assert float(_front(j) @ on_chair.facing) > 0.999
+
+
+def test_a_seated_person_nobody_sees_starts_as_the_priors_body_on_the_seat(sitting, body_model):
+    """Nobody found at the start, the map's chair localises the person and the estimator settles its
+    priors' body there (the sitting prior's mean pose on the seat, the feet on the floor): the start
+    estimate is within a body part of the person, far nearer than without localising."""
+    errs = {}
+    for on in (True, False):
+        setup = set_up_episode(sitting, body_model, EpisodeOptions(num_samples=8, touches=0))
+        setup = dataclasses.replace(setup, detector=NobodyDetector())
+        setup.loop.config = dataclasses.replace(setup.loop.config, localise=on, active_camera=False, use_lidar=False)
+        ep = setup.run(SimWorld(sitting, body_model))
+        st = ep.stage("initial")
+        gt = sitting.body.joints[0].double().numpy()
+        errs[on] = float(1000 * np.linalg.norm(st.joints - gt, axis=1).mean())
+        if on:
+            assert st.info["localised"]["source"] == "seat"
+            assert np.linalg.norm(_pelvis(st.joints) - _pelvis(gt)) < 0.15
+            feet = [skeleton.EVAL_JOINT_NAMES.index(n) for n in ("L Ankle", "R Ankle")]
+            assert st.joints[feet, 2].max() < 0.2  # the feet on the floor, not hanging at a standing root's height
+    assert errs[True] < 200 and errs[True] < 0.5 * errs[False], errs
