@@ -72,6 +72,7 @@ def localise_person(world, state, rng: np.random.Generator, max_range_m: float =
     legs = [c for c in legs if np.linalg.norm(c.center_world[:2] - robot_xy) <= max_range_m]
     best = sorted(legs, key=lambda c: -c.confidence)[:2]
     legs_xy = np.mean([c.center_world[:2] for c in best], axis=0) if best else None
+    centres = [c.center_world[:2].round(3).tolist() for c in best]
     seats = _mapped(world, robot_xy, max_range_m)
     sup = as_support(support)
     chairs = [s for s in seats if s[1] == "seat"]
@@ -79,11 +80,11 @@ def localise_person(world, state, rng: np.random.Generator, max_range_m: float =
         ref = robot_xy if legs_xy is None else legs_xy
         d, kind, name, c = min(chairs, key=lambda s: float(np.linalg.norm(s[3] - ref)))
         detail = {"mesh": name, "distance_m": round(d, 3)}
-        if legs_xy is not None:
-            detail["legs"] = [c_.center_world[:2].round(3).tolist() for c_ in best]
+        if centres:
+            detail["legs"] = centres
         return Localisation(c, kind, detail, _chair_facing(world, c))
     if legs_xy is not None:
-        return Localisation(legs_xy, "legs", {"centres": [c.center_world[:2].round(3).tolist() for c in best]})
+        return Localisation(legs_xy, "legs", {"centres": centres})
     if seats:
         d, kind, name, c = min(seats, key=lambda s: s[0])
         return Localisation(c, kind, {"mesh": name, "distance_m": round(d, 3)})
