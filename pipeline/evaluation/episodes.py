@@ -131,12 +131,16 @@ def episode_record(episode, gt_joints: np.ndarray, gt_vertices: np.ndarray | Non
             c["what"] = int(c["what"])
     det = {k: {"detector": d.detector, "person_found": bool(d.person_found),
                "keypoints": int((np.asarray(d.confidence) > 0).sum())} for k, d in episode.detections.items()}
+    # the map's check of each detection (pipeline.loop.closed_loop: ClosedLoop._contradicted)
+    checks = {k: v for st in ("initial", "camera") if st in stages
+              for k, v in stages[st].info.get("detection_check", {}).items()}
     return {
         "rows": rows,
         "loop": {"chosen_view": cam.get("chosen"), "views_reachable": cam.get("reachable"),
                  "contacts": contacts, "num_contacts": int(sum(c["success"] for c in contacts)),
                  "touch_counts": touch_counts(episode.contacts),
-                 "legs": leg_report(episode.scan, episode.legs), "detections": det},
+                 "legs": leg_report(episode.scan, episode.legs), "detections": det,
+                 **({"detection_check": checks} if checks else {})},
         "timings": {k: [float(x) for x in v] for k, v in episode.timings.items()},
         "final_ml": params_record(stages["final"].ml),
         "calibration": calib,

@@ -3,7 +3,10 @@
 One episode (the paper's order, one placement at a time):
 
 1. **initial**: the robot looks from its start pose; the detector and the camera estimator give
-   p(θ, β | I) as S samples; σ_mesh (eq. 4–5) on the samples.
+   p(θ, β | I) as S samples; σ_mesh (eq. 4–5) on the samples. The LiDAR's legs or the mapped
+   seat localise the person first (``pipeline.loop.localise``): nobody found, the estimator starts
+   there; a detection whose fit lands farther than ``detection_gate_m`` from that place is refitted
+   from it and, still off, dropped (a confident wrong detection; the chosen view's likewise).
 2. **camera**: score the candidate viewpoints (8 directions × 3 heights at 0.7 m around the
    estimated person, each reachable by the camera IK) by Σ σ_i f_visible_i on the ML mesh (eq. 6),
    take the best, capture it, re-estimate from both images (initialised at the previous ML; the
@@ -44,6 +47,7 @@ from pipeline.robot import BASE_DOFS
 from pipeline.robot.collision import Obstacles
 from pipeline.robot.ik import touch_reachability
 from pipeline.loop.localise import localise_person, placed_body, static_map
+from pipeline.sensing.detections import Detection2D
 from pipeline.sensing.leg_detector import detect_legs, map_ranges
 from pipeline.sensing.measurements import FreeSpaceCapsule, SurfacePoints
 from pipeline.sensing.simulated_detector import observation_evidence
@@ -58,6 +62,9 @@ MAP_CONTACT_M = 0.03
 # each seen at its image position with this noise [px]
 VIEW_SPACING_M = 0.05
 VIEW_PIXEL_NOISE = 10.0
+# the localisations that place the pelvis within ~0.2 m, against which a detection is checked (a
+# mattress is 2 m long: a lying person's pelvis may lie anywhere along it)
+GATED_SOURCES = ("legs", "seat")
 TOUCH_NOISE_M = 0.02
 
 
@@ -80,6 +87,10 @@ class LoopConfig:
     lidar_only_stage: bool = False     # also fuse the LiDAR points alone (the tables' "+ LiDAR" row)
     touch_path_clearance: bool = False # only targets whose palm path past them stays clear of the map
     localise: bool = True              # nobody in the start view: localise the person by LiDAR legs / the map first
+    # a detection whose fit puts the pelvis farther than this [m] (horizontally) from where the LiDAR
+    # legs or the mapped seat place the person is rejected (a confident wrong detection: docs/robot.md
+    # "A detection the map contradicts"); None: every detection is trusted
+    detection_gate_m: float | None = 0.4
     miss_free_space: bool = True       # a touch that met nothing: its swept palm path is free space in fusion
     palm_radius_m: float = 0.04        # half the HSR palm's width: the radius of that swept volume
     guarded_move: bool = True          # each touch's standoff and travel cover its samples' depth interval
@@ -179,6 +190,14 @@ def _stage(name, model, dist, info, t0) -> Stage:
     )
 
 
+def _moved_to(ml: BodyParams, joints: np.ndarray, xy: np.ndarray) -> BodyParams:
+    """``ml`` (batch 1) translated horizontally so that its pelvis (of ``joints``, (J, 3)) is over ``xy`` (2,)."""
+    shift = np.asarray(xy, dtype=np.float64) - joints[skeleton.EVAL_JOINT_NAMES.index("Pelvis")][:2]
+    transl = ml.transl.clone()
+    transl[:, :2] += torch.as_tensor(shift, dtype=transl.dtype)
+    return dataclasses.replace(ml, transl=transl)
+
+
 def _heading(ml_joints: np.ndarray) -> float:
     """The estimated person's yaw (0 = facing world −Y), from the hip line (left − right)."""
     names = skeleton.EVAL_JOINT_NAMES
@@ -226,6 +245,7 @@ class _EpisodeState:
     view_scores: np.ndarray | None = None
     view_reachable: np.ndarray | None = None
     view_chosen: int | None = None
+    localisation: object = None                  # localise_person's answer at the start (None: none)
     timings: dict = dataclasses.field(default_factory=lambda: {
         "active_camera_ms": [], "active_touch_ms": [], "fusion_ms": [], "fit_s": []})
 
@@ -282,26 +302,70 @@ class ClosedLoop:
         self.progress(f"initial view: {det.detector} found {int((det.confidence > 0).sum())} keypoints"
                       + ("" if det.person_found else f" ({det.message})") + "; fitting")
         init, info = None, {"person_found": det.person_found, "message": det.message}
-        if not det.person_found and self.config.localise:
-            loc = localise_person(ep.world, start_state, np.random.default_rng([self.config.seed, 23]),
-                                  support=self.config.support_hint)
-            if loc is not None:
-                init = placed_body(loc, obs.camera.world_from_camera[:2, 3])
-                info["localised"] = {"source": loc.source, "xy": loc.xy.round(3).tolist(), **loc.detail}
-                if loc.facing is not None:
-                    info["localised"]["facing"] = loc.facing.round(3).tolist()
-                self.progress(f"initial view: nobody found; the person localised by {loc.source} at "
-                              f"({loc.xy[0]:.2f}, {loc.xy[1]:.2f}) m")
+        cfg = self.config
+        loc = None
+        if cfg.localise and (not det.person_found or cfg.detection_gate_m is not None):
+            loc = localise_person(ep.world, start_state, np.random.default_rng([cfg.seed, 23]),
+                                  support=cfg.support_hint)
+        ep.localisation = loc
+        if loc is not None:
+            info["localised"] = {"source": loc.source, "xy": loc.xy.round(3).tolist(), **loc.detail}
+            if loc.facing is not None:
+                info["localised"]["facing"] = loc.facing.round(3).tolist()
+        if not det.person_found and loc is not None:
+            init = placed_body(loc, obs.camera.world_from_camera[:2, 3])
+            self.progress(f"initial view: nobody found; the person localised by {loc.source} at "
+                          f"({loc.xy[0]:.2f}, {loc.xy[1]:.2f}) m")
         ep.dist = self._timed_fit(ep, ev, init=init, seed_offset=1)
-        ep.stages.append(_stage("initial", self.model, ep.dist, info, t0))
+        stage = _stage("initial", self.model, ep.dist, info, t0)
+        if self._contradicted(ep, stage, info, "initial", reject=False):
+            # 1. the same detection, the fit started where the person is (its pose and heading,
+            # moved onto the place): a depth the keypoints left ambiguous settles near the place
+            ep.dist = self._timed_fit(ep, ev, init=_moved_to(ep.dist.ml, stage.joints, loc.xy), seed_offset=1)
+            stage = _stage("initial", self.model, ep.dist, info, t0)
+            # 2. still elsewhere: the keypoints are not the person's there (a confident wrong
+            # detection): the localised prior's body instead
+            if self._contradicted(ep, stage, info, "initial", again=True):
+                init = placed_body(loc, obs.camera.world_from_camera[:2, 3])
+                ep.dist = self._timed_fit(ep, ep.evidence[-1], init=init, seed_offset=1)
+                stage = _stage("initial", self.model, ep.dist, info, t0)
+        ep.stages.append(stage)
         ep.camera_state = start_state
+
+    def _contradicted(self, ep: _EpisodeState, stage: Stage, info: dict, view: str, reject: bool = True,
+                      again: bool = False) -> bool:
+        """Whether the detection of ``view`` (the last evidence) is contradicted by the start's
+        localisation: its fit (``stage``) puts the pelvis more than ``detection_gate_m`` from the
+        place (horizontally; only where the legs or a seat placed the person, ``GATED_SOURCES``).
+        The distance goes into ``info["detection_check"][view]`` (``again``: as the refit's,
+        "distance_refit_m"). With ``reject``, a contradicted detection is dropped: the evidence and
+        ``ep.detections[view]`` become "nobody found"."""
+        cfg, loc = self.config, ep.localisation
+        det = ep.detections[view]
+        if cfg.detection_gate_m is None or loc is None or not det.person_found or loc.source not in GATED_SOURCES:
+            return False
+        pelvis = stage.joints[skeleton.EVAL_JOINT_NAMES.index("Pelvis")]
+        d = float(np.linalg.norm(pelvis[:2] - loc.xy))
+        off = d > cfg.detection_gate_m
+        check = info.setdefault("detection_check", {}).setdefault(view, {})
+        check.update({"distance_refit_m" if again else "distance_m": round(d, 3), "source": loc.source,
+                      "keypoints": int(det.detected.sum()), "rejected": off and reject})
+        if not (off and reject):
+            return off
+        msg = (f"rejected: {int(det.detected.sum())} keypoints whose fit puts the pelvis {d:.2f} m from the "
+               f"{loc.source} (gate {cfg.detection_gate_m:.2f} m)")
+        self.progress(f"{view} view: detection {msg}")
+        empty = Detection2D.empty(det.detector, det.image_size, msg)
+        ep.evidence[-1] = dataclasses.replace(ep.evidence[-1], detection=empty, silhouette=None, occluders=None)
+        ep.detections[view] = empty
+        return True
 
     def _active_camera(self, ep: _EpisodeState) -> None:
         """2. Score the candidate views on the ML mesh (eq. 6), capture the best reachable one and
         refit both images."""
         cfg, world = self.config, ep.world
         t0 = time.perf_counter()
-        reachable = None
+        reachable, cam_check = None, None
         if cfg.active_camera:
             cur = ep.stages[-1]
             names = skeleton.EVAL_JOINT_NAMES
@@ -335,12 +399,20 @@ class ClosedLoop:
                 ep.detections["camera"] = ev2.detection
                 ep.evidence.append(ev2)
                 # both images: the chosen view adds evidence, it does not replace the first view's
-                ep.dist = self._timed_fit(ep, list(ep.evidence), init=ep.dist.ml, seed_offset=2)
+                prev = ep.dist
+                ep.dist = self._timed_fit(ep, list(ep.evidence), init=prev.ml, seed_offset=2)
+                check = {}
+                if self._contradicted(ep, _stage("camera", self.model, ep.dist, check, t0), check, "camera"):
+                    # the chosen view's keypoints put the person where the map says nobody is: the
+                    # start's estimate stands (its view is the only evidence left)
+                    ep.dist = prev
+                cam_check = check.get("detection_check")
             else:
                 self.progress("active camera: no candidate view is reachable; keeping the start view")
         ep.stages.append(_stage("camera", self.model, ep.dist, {
             "chosen": None if ep.view_chosen is None else ep.view_candidates[ep.view_chosen].name,
             "reachable": None if reachable is None else int(reachable.sum()),
+            **({"detection_check": cam_check} if cam_check else {}),
         }, t0))
 
     def _person_found(self, ep: _EpisodeState) -> bool:

@@ -1,0 +1,90 @@
+"""A detection the map contradicts is not fitted: BlazePose at 0.7 m sometimes reports a whole,
+confident skeleton of a person who is not where it is drawn (the body hallucinated small, as if
+2-3 m away). The loop checks each detection's fit against where the LiDAR legs / the mapped seat
+place the person and, when the pelvis lands more than ``LoopConfig.detection_gate_m`` away, refits
+the start view from that place; still away, it drops the detection (the start view: the localised
+prior's body; the chosen view: the start's estimate)."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from pipeline.body import skeleton
+from pipeline.loop.episode import EpisodeOptions, episode_spec, set_up_episode
+from pipeline.scene.resolve import resolve_scene
+from pipeline.scene.robot_views import attach_robot
+from pipeline.scene.sim_world import SimWorld
+from pipeline.scene.spec import load_scene
+from pipeline.sensing.detections import Detection2D, NUM_KEYPOINTS
+
+GHOST_EXTRA_DEPTH_M = 2.0
+
+
+class GhostDetector:
+    """Finds the person, but draws all 17 keypoints where the body would project were it
+    ``GHOST_EXTRA_DEPTH_M`` farther from the camera (the whole body, small, confident): the failure
+    BlazePose shows on close-range views (results/robot-blazepose-seat, rob0038)."""
+
+    name = "ghost"
+
+    def detect(self, observation):
+        cam = observation.camera
+        w, h = cam.intrinsics.width, cam.intrinsics.height
+        kp = observation.keypoints
+        c = np.array([cam.intrinsics.cx, cam.intrinsics.cy])
+        z = np.maximum(kp.depth, 0.05)[:, None]
+        uv = c + (kp.uv - c) * z / (z + GHOST_EXTRA_DEPTH_M)
+        inside = (uv[:, 0] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= h - 1)
+        conf = np.where(inside, 0.9, 0.0)
+        assert conf.shape == (NUM_KEYPOINTS,)
+        return Detection2D(self.name, uv, conf, bool(inside.any()), "ok", (w, h))
+
+
+@pytest.fixture(scope="module")
+def scene(body_model):
+    return attach_robot(resolve_scene(episode_spec(load_scene("standing"), start=0), body_model))
+
+
+def _pelvis(joints):
+    return joints[skeleton.EVAL_JOINT_NAMES.index("Pelvis")]
+
+
+def _start(scene, body_model, gate):
+    setup = set_up_episode(scene, body_model, EpisodeOptions(num_samples=8, touches=0))
+    setup = dataclasses.replace(setup, detector=GhostDetector())
+    setup.loop.config = dataclasses.replace(setup.loop.config, detection_gate_m=gate, active_camera=False,
+                                            use_lidar=False)
+    return setup.run(SimWorld(scene, body_model))
+
+
+def test_a_detection_the_legs_contradict_is_rejected_and_the_localised_prior_fitted(scene, body_model):
+    gt = _pelvis(scene.body.joints[0].double().numpy())
+    trusted = _start(scene, body_model, None)
+    st = trusted.stage("initial")
+    assert trusted.detections["initial"].person_found and "detection_check" not in st.info
+    off = float(np.linalg.norm(_pelvis(st.joints)[:2] - gt[:2]))
+    assert off > 0.6, off  # fitted as drawn, the ghost puts the person metres away
+
+    gated = _start(scene, body_model, 0.4)
+    st = gated.stage("initial")
+    check = st.info["detection_check"]["initial"]
+    assert check["rejected"] and check["source"] == "legs" and check["distance_m"] > 0.4
+    assert check["distance_refit_m"] > 0.4  # refitted from the legs' place, the ghost pulls it away again
+    assert check["keypoints"] == int((GhostDetector().detect(gated.observations["initial"]).confidence > 0).sum())
+    det = gated.detections["initial"]
+    assert not det.person_found and det.message.startswith("rejected:")
+    err = float(np.linalg.norm(_pelvis(st.joints)[:2] - gt[:2]))
+    assert err < 0.15, err
+    assert len(gated.timings["fit_s"]) == 3  # the ghost's fit, from the legs' place, the localised prior's
+
+
+def test_a_detection_the_map_agrees_with_is_kept(scene, body_model):
+    """The simulated detector's keypoints of the real person pass the check unchanged."""
+    setup = set_up_episode(scene, body_model, EpisodeOptions(num_samples=8, touches=0))
+    setup.loop.config = dataclasses.replace(setup.loop.config, active_camera=False, use_lidar=False)
+    ep = setup.run(SimWorld(scene, body_model))
+    check = ep.stage("initial").info["detection_check"]["initial"]
+    assert ep.detections["initial"].person_found and not check["rejected"]
+    assert check["distance_m"] < 0.4 and len(ep.timings["fit_s"]) == 1
