@@ -5,8 +5,9 @@ One episode (the paper's order, one placement at a time):
 1. **initial**: the robot looks from its start pose; the detector and the camera estimator give
    p(θ, β | I) as S samples; σ_mesh (eq. 4–5) on the samples. The LiDAR's legs or the mapped
    seat localise the person first (``pipeline.loop.localise``): nobody found, the estimator starts
-   there; a detection whose fit lands farther than ``detection_gate_m`` from that place is refitted
-   from it and, still off, dropped (a confident wrong detection; the chosen view's likewise).
+   there; a detection whose fit lands farther than ``detection_gate_m`` (a seat: ``seat_gate_m``)
+   from that place is refitted from it and, still off, dropped (a confident wrong detection; the
+   chosen view's likewise).
 2. **camera**: score the candidate viewpoints (8 directions × 3 heights at 0.7 m around the
    estimated person, each reachable by the camera IK) by Σ σ_i f_visible_i on the ML mesh (eq. 6),
    take the best, capture it, re-estimate from both images (initialised at the previous ML; the
@@ -91,6 +92,9 @@ class LoopConfig:
     # legs or the mapped seat place the person is rejected (a confident wrong detection: docs/robot.md
     # "A detection the map contradicts"); None: every detection is trusted
     detection_gate_m: float | None = 0.4
+    # the same on a mapped seat [m] (a seated pelvis lies 3-10 cm from the seat's centre; session 23:
+    # set after seeing seated fits 0.25-0.4 m off the seat, results/README.md)
+    seat_gate_m: float = 0.25
     miss_free_space: bool = True       # a touch that met nothing: its swept palm path is free space in fusion
     palm_radius_m: float = 0.04        # half the HSR palm's width: the radius of that swept volume
     guarded_move: bool = True          # each touch's standoff and travel cover its samples' depth interval
@@ -335,8 +339,9 @@ class ClosedLoop:
     def _contradicted(self, ep: _EpisodeState, stage: Stage, info: dict, view: str, reject: bool = True,
                       again: bool = False) -> bool:
         """Whether the detection of ``view`` (the last evidence) is contradicted by the start's
-        localisation: its fit (``stage``) puts the pelvis more than ``detection_gate_m`` from the
-        place (horizontally; only where the legs or a seat placed the person, ``GATED_SOURCES``).
+        localisation: its fit (``stage``) puts the pelvis more than the gate (``detection_gate_m``;
+        from a seat at most ``seat_gate_m``) from the place (horizontally; only where the legs or a
+        seat placed the person, ``GATED_SOURCES``).
         The distance goes into ``info["detection_check"][view]`` (``again``: as the refit's,
         "distance_refit_m"). With ``reject``, a contradicted detection is dropped: the evidence and
         ``ep.detections[view]`` become "nobody found"."""
@@ -346,14 +351,15 @@ class ClosedLoop:
             return False
         pelvis = stage.joints[skeleton.EVAL_JOINT_NAMES.index("Pelvis")]
         d = float(np.linalg.norm(pelvis[:2] - loc.xy))
-        off = d > cfg.detection_gate_m
+        gate = min(cfg.detection_gate_m, cfg.seat_gate_m) if loc.source == "seat" else cfg.detection_gate_m
+        off = d > gate
         check = info.setdefault("detection_check", {}).setdefault(view, {})
         check.update({"distance_refit_m" if again else "distance_m": round(d, 3), "source": loc.source,
                       "keypoints": int(det.detected.sum()), "rejected": off and reject})
         if not (off and reject):
             return off
         msg = (f"rejected: {int(det.detected.sum())} keypoints whose fit puts the pelvis {d:.2f} m from the "
-               f"{loc.source} (gate {cfg.detection_gate_m:.2f} m)")
+               f"{loc.source} (gate {gate:.2f} m)")
         self.progress(f"{view} view: detection {msg}")
         empty = Detection2D.empty(det.detector, det.image_size, msg)
         ep.evidence[-1] = dataclasses.replace(ep.evidence[-1], detection=empty, silhouette=None, occluders=None)

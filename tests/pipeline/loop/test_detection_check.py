@@ -88,3 +88,25 @@ def test_a_detection_the_map_agrees_with_is_kept(scene, body_model):
     check = ep.stage("initial").info["detection_check"]["initial"]
     assert ep.detections["initial"].person_found and not check["rejected"]
     assert check["distance_m"] < 0.4 and len(ep.timings["fit_s"]) == 1
+
+
+@pytest.fixture(scope="module")
+def sitting(body_model):
+    return attach_robot(resolve_scene(episode_spec(load_scene("sitting"), start=0), body_model))
+
+
+def test_a_seated_persons_detection_is_checked_against_the_seat_with_the_seats_gate(sitting, body_model):
+    """On a chair the map's seat is the place, and the tighter seat gate applies (a seated pelvis
+    lies within ~0.1 m of the seat's centre): the ghost's seated body is dropped for the seat's."""
+    setup = set_up_episode(sitting, body_model, EpisodeOptions(num_samples=8, touches=0))
+    setup = dataclasses.replace(setup, detector=GhostDetector())
+    setup.loop.config = dataclasses.replace(setup.loop.config, active_camera=False, use_lidar=False)
+    assert setup.loop.config.seat_gate_m < setup.loop.config.detection_gate_m
+    ep = setup.run(SimWorld(sitting, body_model))
+    st = ep.stage("initial")
+    check = st.info["detection_check"]["initial"]
+    assert check["source"] == "seat" and check["rejected"]
+    assert check["distance_refit_m"] > setup.loop.config.seat_gate_m
+    assert f"(gate {setup.loop.config.seat_gate_m:.2f} m)" in ep.detections["initial"].message
+    gt = _pelvis(sitting.body.joints[0].double().numpy())
+    assert float(np.linalg.norm(_pelvis(st.joints)[:2] - gt[:2])) < 0.15
