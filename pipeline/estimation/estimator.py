@@ -23,7 +23,9 @@ Energy (all terms are whitened residuals r, cost 1/2 |r|^2, except the keypoints
 * support (``support_hint``: "floor" or a ``pipeline.sensing.Support`` from the robot's map): on the
   floor the soft-min height of the feet is 0 (the floor plane z = 0); on a chair the feet are on the
   floor and the soft-min height of the pelvis and thighs is the seat's top; on a bed the soft-min
-  height of the whole body is the mattress's top.
+  height of the whole body is the mattress's top;
+* place (``Support.place_xy``, where the robot localised the person: its LiDAR's legs or the mapped
+  seat): ``(transl_xy - place_xy) / place_sigma_m``, the root's horizontal position.
 """
 from __future__ import annotations
 
@@ -315,6 +317,9 @@ class CameraEstimator:
         terms["phenotype_prior"] = self.phenotype_prior.residuals(p.phenotype)
         terms.update(self._orientation_terms(p.global_orient))
         terms["transl_prior"] = (p.transl - ctx.transl0) / c.transl_sigma_m
+        if ctx.support is not None and ctx.support.place_xy is not None:
+            place = torch.tensor(ctx.support.place_xy, dtype=p.transl.dtype)
+            terms["place"] = (p.transl[:, :2] - place) / ctx.support.place_sigma_m
         kind = None if ctx.support is None else ctx.support.kind
         if kind == "floor" or (kind == "chair" and c.chair_feet_on_floor):
             zf = vertices[:, self._foot_idx, 2]
@@ -591,7 +596,7 @@ class CameraEstimator:
             "num_keypoints": ctx.num_keypoints,
             "silhouette": any(v.dt is not None for v in ctx.views),
             "support_hint": None if support is None else (
-                support.kind if support.kind == "floor" else dataclasses.asdict(support)),
+                support.kind if support.kind == "floor" and support.place_xy is None else dataclasses.asdict(support)),
             "hypothesis": best_hyp,
             "lbfgs_iterations": n_iter,
             "timings": timings,

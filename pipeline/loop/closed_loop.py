@@ -7,7 +7,8 @@ One episode (the paper's order, one placement at a time):
    seat localise the person first (``pipeline.loop.localise``): nobody found, the estimator starts
    there; a detection whose fit lands farther than ``detection_gate_m`` (a seat: ``seat_gate_m``)
    from that place is refitted from it and, still off, dropped (a confident wrong detection; the
-   chosen view's likewise).
+   chosen view's likewise). That place also enters every fit of the episode as a soft prior on the
+   root's horizontal position (``place_sigma_m``: ``Support.place_xy``).
 2. **camera**: score the candidate viewpoints (8 directions × 3 heights at 0.7 m around the
    estimated person, each reachable by the camera IK) by Σ σ_i f_visible_i on the ML mesh (eq. 6),
    take the best, capture it, re-estimate from both images (initialised at the previous ML; the
@@ -48,7 +49,7 @@ from pipeline.robot import BASE_DOFS
 from pipeline.robot.collision import Obstacles
 from pipeline.robot.ik import touch_reachability
 from pipeline.loop.localise import localise_person, placed_body, static_map
-from pipeline.sensing.detections import Detection2D
+from pipeline.sensing.detections import Detection2D, as_support
 from pipeline.sensing.leg_detector import detect_legs, map_ranges
 from pipeline.sensing.measurements import FreeSpaceCapsule, SurfacePoints
 from pipeline.sensing.simulated_detector import observation_evidence
@@ -95,6 +96,11 @@ class LoopConfig:
     # the same on a mapped seat [m] (a seated pelvis lies 3-10 cm from the seat's centre; session 23:
     # set after seeing seated fits 0.25-0.4 m off the seat, results/README.md)
     seat_gate_m: float = 0.25
+    # the legs' or seat's place enters every fit as a Gaussian prior on the root's horizontal
+    # position with this std [m] per axis (``Support.place_xy``; needs a ``support_hint``; None: off).
+    # Set before any run (session 24): a standing pelvis lies within ~0.2 m of its legs' centre, a
+    # seated one 3-10 cm from the studio's seat centre (docs/robot.md "The place as a prior")
+    place_sigma_m: float | None = 0.1
     miss_free_space: bool = True       # a touch that met nothing: its swept palm path is free space in fusion
     palm_radius_m: float = 0.04        # half the HSR palm's width: the radius of that swept volume
     guarded_move: bool = True          # each touch's standoff and travel cover its samples' depth interval
@@ -116,6 +122,9 @@ class LoopConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"LoopConfig.{name}: must be a positive number (got {v!r})")
+        s = self.place_sigma_m
+        if s is not None and (isinstance(s, bool) or not isinstance(s, (int, float)) or not (math.isfinite(s) and s > 0)):
+            raise ValueError(f"LoopConfig.place_sigma_m: must be None or a positive number of metres (got {s!r})")
         r = self.touch_ik_retries
         if not (isinstance(r, int) and not isinstance(r, bool) and r >= 0):
             raise ValueError(f"LoopConfig.touch_ik_retries: must be an integer >= 0 (got {r!r})")
@@ -250,6 +259,7 @@ class _EpisodeState:
     view_reachable: np.ndarray | None = None
     view_chosen: int | None = None
     localisation: object = None                  # localise_person's answer at the start (None: none)
+    support: object = None                       # the support hint the fits get (with the place prior)
     timings: dict = dataclasses.field(default_factory=lambda: {
         "active_camera_ms": [], "active_touch_ms": [], "fusion_ms": [], "fit_s": []})
 
@@ -266,14 +276,14 @@ class ClosedLoop:
         self.progress = progress or (lambda msg: None)
         self.faces = np.asarray(model.faces)
 
-    def _fit(self, evidence, init=None, seed_offset=0):
+    def _fit(self, evidence, init=None, seed_offset=0, support=None):
         cfg = self.config
-        return self.estimator.fit(evidence, init=init, support_hint=cfg.support_hint,
+        return self.estimator.fit(evidence, init=init, support_hint=cfg.support_hint if support is None else support,
                                   num_samples=cfg.num_samples, seed=cfg.seed * 1000 + seed_offset)
 
     def _timed_fit(self, ep: _EpisodeState, evidence, init=None, seed_offset=0) -> PoseDistribution:
         tf = time.perf_counter()
-        dist = self._fit(evidence, init=init, seed_offset=seed_offset)
+        dist = self._fit(evidence, init=init, seed_offset=seed_offset, support=ep.support)
         ep.timings["fit_s"].append(time.perf_counter() - tf)
         return dist
 
@@ -308,14 +318,17 @@ class ClosedLoop:
         init, info = None, {"person_found": det.person_found, "message": det.message}
         cfg = self.config
         loc = None
-        if cfg.localise and (not det.person_found or cfg.detection_gate_m is not None):
+        if cfg.localise and (not det.person_found or cfg.detection_gate_m is not None or cfg.place_sigma_m is not None):
             loc = localise_person(ep.world, start_state, np.random.default_rng([cfg.seed, 23]),
                                   support=cfg.support_hint)
         ep.localisation = loc
+        ep.support = self._support_with_place(loc)
         if loc is not None:
             info["localised"] = {"source": loc.source, "xy": loc.xy.round(3).tolist(), **loc.detail}
             if loc.facing is not None:
                 info["localised"]["facing"] = loc.facing.round(3).tolist()
+            if ep.support is not None and getattr(ep.support, "place_xy", None) is not None:
+                info["localised"]["place_sigma_m"] = ep.support.place_sigma_m
         if not det.person_found and loc is not None:
             init = placed_body(loc, obs.camera.world_from_camera[:2, 3])
             self.progress(f"initial view: nobody found; the person localised by {loc.source} at "
@@ -335,6 +348,17 @@ class ClosedLoop:
                 stage = _stage("initial", self.model, ep.dist, info, t0)
         ep.stages.append(stage)
         ep.camera_state = start_state
+
+    def _support_with_place(self, loc):
+        """The support hint every fit of the episode gets: ``support_hint`` with the localisation's
+        place as ``Support.place_xy`` (legs or a seat, ``GATED_SOURCES``; ``place_sigma_m`` set and
+        a support hint given), else ``support_hint`` as it is."""
+        cfg = self.config
+        sup = as_support(cfg.support_hint)
+        if cfg.place_sigma_m is None or sup is None or loc is None or loc.source not in GATED_SOURCES:
+            return cfg.support_hint
+        return dataclasses.replace(sup, place_xy=(float(loc.xy[0]), float(loc.xy[1])),
+                                   place_sigma_m=cfg.place_sigma_m)
 
     def _contradicted(self, ep: _EpisodeState, stage: Stage, info: dict, view: str, reject: bool = True,
                       again: bool = False) -> bool:

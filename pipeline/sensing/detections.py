@@ -7,6 +7,7 @@ detected). ``Evidence``: a detection, an optional person silhouette and the (kno
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Protocol
 
 import numpy as np
@@ -108,13 +109,20 @@ class Support:
               thighs on the seat's top, the feet on the floor) or "bed" (lying: the body's lowest
               surface on the mattress's top)
     height_m: the world height [m] of the seat's or mattress's top surface, read from the map's
-              furniture (0 for the floor). Only the height: the furniture's place in the room is
-              not given to the estimator (the studio centres the bed under the body, so its
-              footprint would tell where the person is).
+              furniture (0 for the floor). Only the height: the furniture's footprint is not given
+              to the estimator (the studio centres the bed under the body, so its footprint would
+              tell where the person is).
+    place_xy: None, or (2,) world (x, y) [m] where the robot localised the person before the
+              image was read (``pipeline.loop.localise``: the LiDAR's legs, or the mapped seat of
+              a chair the person sits on): the estimator's soft prior on the root's horizontal
+              position, a Gaussian of ``place_sigma_m`` per axis (the "place" term).
+    place_sigma_m: that Gaussian's std [m].
     """
 
     kind: str
     height_m: float = 0.0
+    place_xy: tuple[float, float] | None = None
+    place_sigma_m: float = 0.1
 
     def __post_init__(self):
         if self.kind not in SUPPORT_KINDS:
@@ -125,6 +133,15 @@ class Support:
         if self.kind == "floor" and h != 0.0:
             raise ValueError(f"Support.height_m: the floor is at 0, got {h}")
         object.__setattr__(self, "height_m", h)
+        if self.place_xy is not None:
+            xy = np.asarray(self.place_xy, dtype=np.float64)
+            if xy.shape != (2,) or not np.isfinite(xy).all():
+                raise ValueError(f"Support.place_xy must be a finite world (x, y) in metres, got {self.place_xy!r}")
+            object.__setattr__(self, "place_xy", (float(xy[0]), float(xy[1])))
+        s = self.place_sigma_m
+        if isinstance(s, bool) or not isinstance(s, (int, float)) or not (math.isfinite(s) and s > 0):
+            raise ValueError(f"Support.place_sigma_m must be a positive number of metres, got {s!r}")
+        object.__setattr__(self, "place_sigma_m", float(s))
 
 
 def as_support(hint) -> Support | None:
