@@ -140,6 +140,32 @@ def test_nobody_seen_but_placed_settles_the_priors_body_onto_the_support(body_mo
     np.testing.assert_allclose(dl.ml.transl.double().numpy(), init.transl.numpy(), atol=1e-6)
 
 
+def test_the_localised_place_is_a_soft_prior_on_the_roots_horizontal_position(body_model, far_fit):
+    """``Support.place_xy`` (the robot's localisation) pulls the root of a fit the keypoints leave
+    free (two keypoints: the depth along their rays is open) to the place, as the Gaussian "place"
+    term of ``place_sigma_m``; without a place the same fit stays where the keypoints put it."""
+    from pipeline.sensing.detections import Support
+
+    r, ev, est, _ = far_fit
+    det = ev.detection
+    keep = np.isin(np.arange(len(det.confidence)), [skeleton.COCO_KEYPOINT_NAMES.index(n)
+                                                   for n in ("left_shoulder", "right_shoulder")])
+    few = Evidence(dataclasses.replace(det, confidence=np.where(keep, det.confidence, 0.0)), ev.camera)
+    truth = r.body.joints[0].double().numpy()[skeleton.EVAL_JOINT_NAMES.index("Pelvis")]
+    cam_xy = ev.camera.world_from_camera[:2, 3]
+    away = truth[:2] + 0.5 * (truth[:2] - cam_xy) / np.linalg.norm(truth[:2] - cam_xy)  # 0.5 m deeper
+    free = est.fit(few, support_hint="floor")
+    placed = est.fit(few, support_hint=Support("floor", place_xy=tuple(away), place_sigma_m=0.05))
+    assert "place" not in free.diagnostics["terms"]
+    t = placed.ml.transl[0, :2].double().numpy()
+    assert np.linalg.norm(t - away) < 0.5 * np.linalg.norm(free.ml.transl[0, :2].double().numpy() - away)
+    expected = 0.5 * float((((t - away) / 0.05) ** 2).sum())
+    assert placed.diagnostics["terms"]["place"] == pytest.approx(expected, rel=1e-3)
+    assert placed.diagnostics["support_hint"]["place_xy"] == pytest.approx(tuple(away))
+    # the Laplace posterior knows the place: the root's horizontal spread is at most the prior's
+    assert float(placed.std_params().transl[0, :2].max()) <= 0.05 + 1e-6
+
+
 def test_one_view_list_is_the_single_evidence_fit(far_fit):
     r, ev, est, dist = far_fit
     d = est.fit([ev], support_hint="floor")

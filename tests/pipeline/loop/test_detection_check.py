@@ -88,6 +88,10 @@ def test_a_detection_the_map_agrees_with_is_kept(scene, body_model):
     check = ep.stage("initial").info["detection_check"]["initial"]
     assert ep.detections["initial"].person_found and not check["rejected"]
     assert check["distance_m"] < 0.4 and len(ep.timings["fit_s"]) == 1
+    # the legs' place went into the fit as the root's prior (LoopConfig.place_sigma_m)
+    assert ep.stage("initial").info["localised"]["place_sigma_m"] == setup.loop.config.place_sigma_m == 0.1
+    with pytest.raises(ValueError, match="place_sigma_m"):
+        dataclasses.replace(setup.loop.config, place_sigma_m=-0.1)
 
 
 @pytest.fixture(scope="module")

@@ -116,8 +116,12 @@ def test_support_validates_and_reads_the_floor_string():
     s = Support("bed", 0.5)
     assert as_support(s) is s and s.height_m == 0.5
     for bad in (dict(kind="sofa"), dict(kind="chair", height_m=float("nan")), dict(kind="bed", height_m=-0.1),
-                dict(kind="floor", height_m=0.3)):
+                dict(kind="floor", height_m=0.3), dict(kind="floor", place_xy=(0.1, float("inf"))),
+                dict(kind="chair", height_m=0.45, place_xy=(1.0, 2.0, 3.0)),
+                dict(kind="floor", place_xy=(0.0, 0.0), place_sigma_m=0.0)):
         with pytest.raises(ValueError, match="Support"):
             Support(**bad)
+    placed = Support("chair", 0.45, place_xy=np.array([1, 2]), place_sigma_m=0.05)
+    assert placed.place_xy == (1.0, 2.0) and isinstance(placed.place_xy[0], float)
     with pytest.raises(ValueError, match="support_hint"):
         as_support("chair")  # a chair needs its seat's height: a Support, not a string
