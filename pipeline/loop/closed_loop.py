@@ -48,7 +48,7 @@ from pipeline.loop import information as info
 from pipeline.robot import BASE_DOFS
 from pipeline.robot.collision import Obstacles
 from pipeline.robot.ik import touch_reachability
-from pipeline.loop.localise import localise_person, placed_body, static_map
+from pipeline.loop.localise import ROOT_HEIGHT_M, localise_person, placed_body, static_map
 from pipeline.sensing.detections import Detection2D, as_support
 from pipeline.sensing.leg_detector import detect_legs, map_ranges
 from pipeline.sensing.measurements import FreeSpaceCapsule, SurfacePoints
@@ -96,6 +96,11 @@ class LoopConfig:
     # the same on a mapped seat [m] (a seated pelvis lies 3-10 cm from the seat's centre; session 23:
     # set after seeing seated fits 0.25-0.4 m off the seat, results/README.md)
     seat_gate_m: float = 0.25
+    # ... and a fit whose pelvis lies more than this [m] above or below the localisation's root
+    # height (``localise.ROOT_HEIGHT_M``: 0.95 m over the legs, 0.55 m on a seat; a standing adult's
+    # pelvis is at 0.8-1.05 m) is contradicted too (session 24: a BlazePose chosen view's 17 keypoints
+    # lifted a standing fit's pelvis to 1.42 m, 0.37 m from the legs; results/README.md); None: off
+    height_gate_m: float | None = 0.3
     # the legs' or seat's place enters every fit as a Gaussian prior on the root's horizontal
     # position with this std [m] per axis (``Support.place_xy``; needs a ``support_hint``; None: off).
     # Set before any run (session 24): a standing pelvis lies within ~0.2 m of its legs' centre, a
@@ -122,6 +127,9 @@ class LoopConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"LoopConfig.{name}: must be a positive number (got {v!r})")
+        h = self.height_gate_m
+        if h is not None and (isinstance(h, bool) or not isinstance(h, (int, float)) or not (math.isfinite(h) and h > 0)):
+            raise ValueError(f"LoopConfig.height_gate_m: must be None or a positive number of metres (got {h!r})")
         s = self.place_sigma_m
         if s is not None and (isinstance(s, bool) or not isinstance(s, (int, float)) or not (math.isfinite(s) and s > 0)):
             raise ValueError(f"LoopConfig.place_sigma_m: must be None or a positive number of metres (got {s!r})")
@@ -365,7 +373,8 @@ class ClosedLoop:
         """Whether the detection of ``view`` (the last evidence) is contradicted by the start's
         localisation: its fit (``stage``) puts the pelvis more than the gate (``detection_gate_m``;
         from a seat at most ``seat_gate_m``) from the place (horizontally; only where the legs or a
-        seat placed the person, ``GATED_SOURCES``).
+        seat placed the person, ``GATED_SOURCES``), or more than ``height_gate_m`` above or below
+        the height a pelvis has there (``ROOT_HEIGHT_M``).
         The distance goes into ``info["detection_check"][view]`` (``again``: as the refit's,
         "distance_refit_m"). With ``reject``, a contradicted detection is dropped: the evidence and
         ``ep.detections[view]`` become "nobody found"."""
@@ -376,14 +385,19 @@ class ClosedLoop:
         pelvis = stage.joints[skeleton.EVAL_JOINT_NAMES.index("Pelvis")]
         d = float(np.linalg.norm(pelvis[:2] - loc.xy))
         gate = min(cfg.detection_gate_m, cfg.seat_gate_m) if loc.source == "seat" else cfg.detection_gate_m
-        off = d > gate
+        dz = float(pelvis[2] - ROOT_HEIGHT_M[loc.source])
+        high = cfg.height_gate_m is not None and abs(dz) > cfg.height_gate_m
+        off = d > gate or high
         check = info.setdefault("detection_check", {}).setdefault(view, {})
-        check.update({"distance_refit_m" if again else "distance_m": round(d, 3), "source": loc.source,
+        check.update({"distance_refit_m" if again else "distance_m": round(d, 3),
+                      "height_offset_refit_m" if again else "height_offset_m": round(dz, 3), "source": loc.source,
                       "keypoints": int(det.detected.sum()), "rejected": off and reject})
         if not (off and reject):
             return off
-        msg = (f"rejected: {int(det.detected.sum())} keypoints whose fit puts the pelvis {d:.2f} m from the "
-               f"{loc.source} (gate {gate:.2f} m)")
+        where = (f"{d:.2f} m from the {loc.source} (gate {gate:.2f} m)" if d > gate else
+                 f"{dz:+.2f} m off the height a person has there ({ROOT_HEIGHT_M[loc.source]:.2f} m; gate "
+                 f"{cfg.height_gate_m:.2f} m)")
+        msg = f"rejected: {int(det.detected.sum())} keypoints whose fit puts the pelvis {where}"
         self.progress(f"{view} view: detection {msg}")
         empty = Detection2D.empty(det.detector, det.image_size, msg)
         ep.evidence[-1] = dataclasses.replace(ep.evidence[-1], detection=empty, silhouette=None, occluders=None)

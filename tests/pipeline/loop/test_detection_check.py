@@ -114,3 +114,35 @@ def test_a_seated_persons_detection_is_checked_against_the_seat_with_the_seats_g
     assert f"(gate {setup.loop.config.seat_gate_m:.2f} m)" in ep.detections["initial"].message
     gt = _pelvis(sitting.body.joints[0].double().numpy())
     assert float(np.linalg.norm(_pelvis(st.joints)[:2] - gt[:2])) < 0.15
+
+
+def test_a_fit_at_the_place_but_at_a_height_no_person_has_there_is_contradicted(body_model):
+    """The rule alone (no episode): the pelvis over the legs' place is kept at a standing height and
+    rejected 0.5 m above it (a BlazePose view's keypoints once lifted a standing fit to 1.42 m, 0.37
+    m from the legs: inside the horizontal gate); the record names the height offset."""
+    from types import SimpleNamespace
+
+    from pipeline.loop.closed_loop import ClosedLoop, LoopConfig
+    from pipeline.loop.localise import ROOT_HEIGHT_M, Localisation
+
+    loop = ClosedLoop(body_model, estimator=None, config=LoopConfig())
+    det = Detection2D("simulated", np.full((NUM_KEYPOINTS, 2), 300.0), np.full(NUM_KEYPOINTS, 0.9), True, "ok",
+                      (640, 480))
+
+    def check(pelvis_z):
+        ep = SimpleNamespace(localisation=Localisation(np.array([1.0, 2.0]), "legs", {}),
+                             detections={"camera": det}, evidence=[SimpleNamespace(detection=det)])
+        joints = np.zeros((len(skeleton.EVAL_JOINT_NAMES), 3))
+        joints[skeleton.EVAL_JOINT_NAMES.index("Pelvis")] = [1.1, 2.0, pelvis_z]
+        info = {}
+        off = loop._contradicted(ep, SimpleNamespace(joints=joints), info, "camera", reject=False)
+        return off, info["detection_check"]["camera"]
+
+    off, rec = check(ROOT_HEIGHT_M["legs"] - 0.1)
+    assert not off and rec["distance_m"] == pytest.approx(0.1) and rec["height_offset_m"] == pytest.approx(-0.1)
+    off, rec = check(ROOT_HEIGHT_M["legs"] + 0.5)
+    assert off and rec["height_offset_m"] == pytest.approx(0.5) and not rec["rejected"]
+    loop.config = dataclasses.replace(loop.config, height_gate_m=None)
+    assert not check(ROOT_HEIGHT_M["legs"] + 0.5)[0]
+    with pytest.raises(ValueError, match="height_gate_m"):
+        LoopConfig(height_gate_m=0.0)
