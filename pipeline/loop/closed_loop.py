@@ -7,8 +7,8 @@ One episode (the paper's order, one placement at a time):
    seat localise the person first (``pipeline.loop.localise``): nobody found, the estimator starts
    there; a detection whose fit lands farther than ``detection_gate_m`` (a seat: ``seat_gate_m``)
    from that place is refitted from it and, still off, dropped (a confident wrong detection; the
-   chosen view's likewise). That place also enters every fit of the episode as a soft prior on the
-   root's horizontal position (``place_sigma_m``: ``Support.place_xy``).
+   chosen view's likewise). With ``place_sigma_m`` set, that place also enters every fit of the
+   episode as a soft prior on the root's horizontal position (``Support.place_xy``; off by default).
 2. **camera**: score the candidate viewpoints (8 directions × 3 heights at 0.7 m around the
    estimated person, each reachable by the camera IK) by Σ σ_i f_visible_i on the ML mesh (eq. 6),
    take the best, capture it, re-estimate from both images (initialised at the previous ML; the
@@ -101,11 +101,11 @@ class LoopConfig:
     # pelvis is at 0.8-1.05 m) is contradicted too (session 24: a BlazePose chosen view's 17 keypoints
     # lifted a standing fit's pelvis to 1.42 m, 0.37 m from the legs; results/README.md); None: off
     height_gate_m: float | None = 0.3
-    # the legs' or seat's place enters every fit as a Gaussian prior on the root's horizontal
-    # position with this std [m] per axis (``Support.place_xy``; needs a ``support_hint``; None: off).
-    # Set before any run (session 24): a standing pelvis lies within ~0.2 m of its legs' centre, a
-    # seated one 3-10 cm from the studio's seat centre (docs/robot.md "The place as a prior")
-    place_sigma_m: float | None = 0.1
+    # a number: the legs' or seat's place enters every fit as a Gaussian prior on the root's
+    # horizontal position with this std [m] per axis (``Support.place_xy``; needs a ``support_hint``).
+    # None (the default): off. Measured in session 24 with 0.1 m on 32 robot episodes: no gain (start
+    # +4.7 mm [-7.4, +19.1], final +0.0; docs/robot.md "The place as a prior", results/README.md)
+    place_sigma_m: float | None = None
     miss_free_space: bool = True       # a touch that met nothing: its swept palm path is free space in fusion
     palm_radius_m: float = 0.04        # half the HSR palm's width: the radius of that swept volume
     guarded_move: bool = True          # each touch's standoff and travel cover its samples' depth interval

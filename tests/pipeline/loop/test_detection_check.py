@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from pipeline.body import skeleton
+from pipeline.loop.closed_loop import LoopConfig
 from pipeline.loop.episode import EpisodeOptions, episode_spec, set_up_episode
 from pipeline.scene.resolve import resolve_scene
 from pipeline.scene.robot_views import attach_robot
@@ -83,13 +84,15 @@ def test_a_detection_the_legs_contradict_is_rejected_and_the_localised_prior_fit
 def test_a_detection_the_map_agrees_with_is_kept(scene, body_model):
     """The simulated detector's keypoints of the real person pass the check unchanged."""
     setup = set_up_episode(scene, body_model, EpisodeOptions(num_samples=8, touches=0))
-    setup.loop.config = dataclasses.replace(setup.loop.config, active_camera=False, use_lidar=False)
+    setup.loop.config = dataclasses.replace(setup.loop.config, active_camera=False, use_lidar=False,
+                                            place_sigma_m=0.1)
     ep = setup.run(SimWorld(scene, body_model))
     check = ep.stage("initial").info["detection_check"]["initial"]
     assert ep.detections["initial"].person_found and not check["rejected"]
     assert check["distance_m"] < 0.4 and len(ep.timings["fit_s"]) == 1
-    # the legs' place went into the fit as the root's prior (LoopConfig.place_sigma_m)
-    assert ep.stage("initial").info["localised"]["place_sigma_m"] == setup.loop.config.place_sigma_m == 0.1
+    # with LoopConfig.place_sigma_m set, the legs' place went into the fit as the root's prior
+    assert ep.stage("initial").info["localised"]["place_sigma_m"] == 0.1
+    assert LoopConfig().place_sigma_m is None  # off by default (session 24: no gain measured)
     with pytest.raises(ValueError, match="place_sigma_m"):
         dataclasses.replace(setup.loop.config, place_sigma_m=-0.1)
 
@@ -122,7 +125,7 @@ def test_a_fit_at_the_place_but_at_a_height_no_person_has_there_is_contradicted(
     m from the legs: inside the horizontal gate); the record names the height offset."""
     from types import SimpleNamespace
 
-    from pipeline.loop.closed_loop import ClosedLoop, LoopConfig
+    from pipeline.loop.closed_loop import ClosedLoop
     from pipeline.loop.localise import ROOT_HEIGHT_M, Localisation
 
     loop = ClosedLoop(body_model, estimator=None, config=LoopConfig())
