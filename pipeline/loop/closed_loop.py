@@ -96,10 +96,11 @@ class LoopConfig:
     # the same on a mapped seat [m] (a seated pelvis lies 3-10 cm from the seat's centre; session 23:
     # set after seeing seated fits 0.25-0.4 m off the seat, results/README.md)
     seat_gate_m: float = 0.25
-    # ... and a fit whose pelvis lies more than this [m] above or below the localisation's root
-    # height (``localise.ROOT_HEIGHT_M``: 0.95 m over the legs, 0.55 m on a seat; a standing adult's
-    # pelvis is at 0.8-1.05 m) is contradicted too (session 24: a BlazePose chosen view's 17 keypoints
-    # lifted a standing fit's pelvis to 1.42 m, 0.37 m from the legs; results/README.md); None: off
+    # ... and a fit whose pelvis lies more than this [m] above the localisation's root height
+    # (``localise.ROOT_HEIGHT_M``: 0.95 m over the legs, 0.55 m on a seat; a standing adult's pelvis
+    # is at 0.8-1.05 m) is contradicted too: no one's pelvis floats, while a person may crouch or
+    # slump, so only above (session 24: a BlazePose chosen view's 17 keypoints lifted a standing
+    # fit's pelvis to 1.42 m, 0.37 m from the legs; results/README.md); None: off
     height_gate_m: float | None = 0.3
     # a number: the legs' or seat's place enters every fit as a Gaussian prior on the root's
     # horizontal position with this std [m] per axis (``Support.place_xy``; needs a ``support_hint``).
@@ -373,8 +374,8 @@ class ClosedLoop:
         """Whether the detection of ``view`` (the last evidence) is contradicted by the start's
         localisation: its fit (``stage``) puts the pelvis more than the gate (``detection_gate_m``;
         from a seat at most ``seat_gate_m``) from the place (horizontally; only where the legs or a
-        seat placed the person, ``GATED_SOURCES``), or more than ``height_gate_m`` above or below
-        the height a pelvis has there (``ROOT_HEIGHT_M``).
+        seat placed the person, ``GATED_SOURCES``), or more than ``height_gate_m`` above the
+        height a pelvis has there (``ROOT_HEIGHT_M``; below is left alone: a person may crouch).
         The distance goes into ``info["detection_check"][view]`` (``again``: as the refit's,
         "distance_refit_m"). With ``reject``, a contradicted detection is dropped: the evidence and
         ``ep.detections[view]`` become "nobody found"."""
@@ -386,7 +387,7 @@ class ClosedLoop:
         d = float(np.linalg.norm(pelvis[:2] - loc.xy))
         gate = min(cfg.detection_gate_m, cfg.seat_gate_m) if loc.source == "seat" else cfg.detection_gate_m
         dz = float(pelvis[2] - ROOT_HEIGHT_M[loc.source])
-        high = cfg.height_gate_m is not None and abs(dz) > cfg.height_gate_m
+        high = cfg.height_gate_m is not None and dz > cfg.height_gate_m
         off = d > gate or high
         check = info.setdefault("detection_check", {}).setdefault(view, {})
         check.update({"distance_refit_m" if again else "distance_m": round(d, 3),
@@ -395,7 +396,7 @@ class ClosedLoop:
         if not (off and reject):
             return off
         where = (f"{d:.2f} m from the {loc.source} (gate {gate:.2f} m)" if d > gate else
-                 f"{dz:+.2f} m off the height a person has there ({ROOT_HEIGHT_M[loc.source]:.2f} m; gate "
+                 f"{dz:.2f} m above the height a person has there ({ROOT_HEIGHT_M[loc.source]:.2f} m; gate "
                  f"{cfg.height_gate_m:.2f} m)")
         msg = f"rejected: {int(det.detected.sum())} keypoints whose fit puts the pelvis {where}"
         self.progress(f"{view} view: detection {msg}")

@@ -121,8 +121,9 @@ def test_a_seated_persons_detection_is_checked_against_the_seat_with_the_seats_g
 
 def test_a_fit_at_the_place_but_at_a_height_no_person_has_there_is_contradicted(body_model):
     """The rule alone (no episode): the pelvis over the legs' place is kept at a standing height and
-    rejected 0.5 m above it (a BlazePose view's keypoints once lifted a standing fit to 1.42 m, 0.37
-    m from the legs: inside the horizontal gate); the record names the height offset."""
+    crouched 0.5 m below it, and rejected 0.5 m above it (a BlazePose view's keypoints once lifted a
+    standing fit to 1.42 m, 0.37 m from the legs: inside the horizontal gate); the record names the
+    height offset."""
     from types import SimpleNamespace
 
     from pipeline.loop.closed_loop import ClosedLoop
@@ -143,6 +144,7 @@ def test_a_fit_at_the_place_but_at_a_height_no_person_has_there_is_contradicted(
 
     off, rec = check(ROOT_HEIGHT_M["legs"] - 0.1)
     assert not off and rec["distance_m"] == pytest.approx(0.1) and rec["height_offset_m"] == pytest.approx(-0.1)
+    assert not check(ROOT_HEIGHT_M["legs"] - 0.5)[0]
     off, rec = check(ROOT_HEIGHT_M["legs"] + 0.5)
     assert off and rec["height_offset_m"] == pytest.approx(0.5) and not rec["rejected"]
     loop.config = dataclasses.replace(loop.config, height_gate_m=None)
