@@ -128,12 +128,10 @@ class LoopConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"LoopConfig.{name}: must be a positive number (got {v!r})")
-        h = self.height_gate_m
-        if h is not None and (isinstance(h, bool) or not isinstance(h, (int, float)) or not (math.isfinite(h) and h > 0)):
-            raise ValueError(f"LoopConfig.height_gate_m: must be None or a positive number of metres (got {h!r})")
-        s = self.place_sigma_m
-        if s is not None and (isinstance(s, bool) or not isinstance(s, (int, float)) or not (math.isfinite(s) and s > 0)):
-            raise ValueError(f"LoopConfig.place_sigma_m: must be None or a positive number of metres (got {s!r})")
+        for name in ("height_gate_m", "place_sigma_m"):
+            v = getattr(self, name)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0)):
+                raise ValueError(f"LoopConfig.{name}: must be None or a positive number of metres (got {v!r})")
         r = self.touch_ik_retries
         if not (isinstance(r, int) and not isinstance(r, bool) and r >= 0):
             raise ValueError(f"LoopConfig.touch_ik_retries: must be an integer >= 0 (got {r!r})")
