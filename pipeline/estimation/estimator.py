@@ -320,6 +320,12 @@ class CameraEstimator:
         if ctx.support is not None and ctx.support.place_xy is not None:
             place = torch.tensor(ctx.support.place_xy, dtype=p.transl.dtype)
             terms["place"] = (p.transl[:, :2] - place) / ctx.support.place_sigma_m
+        if ctx.support is not None and ctx.support.facing_xy is not None:
+            # the body's front (-Y at yaw 0, docs/conventions.md) on the floor plane, against the map's facing
+            front = -axis_angle_to_matrix(p.global_orient)[:, :2, 1]
+            front = front / front.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+            facing = torch.tensor(ctx.support.facing_xy, dtype=front.dtype)
+            terms["facing"] = (front - facing) / ctx.support.facing_sigma_rad
         kind = None if ctx.support is None else ctx.support.kind
         if kind == "floor" or (kind == "chair" and c.chair_feet_on_floor):
             zf = vertices[:, self._foot_idx, 2]
@@ -596,7 +602,8 @@ class CameraEstimator:
             "num_keypoints": ctx.num_keypoints,
             "silhouette": any(v.dt is not None for v in ctx.views),
             "support_hint": None if support is None else (
-                support.kind if support.kind == "floor" and support.place_xy is None else dataclasses.asdict(support)),
+                support.kind if support.kind == "floor" and support.place_xy is None and support.facing_xy is None
+                else dataclasses.asdict(support)),
             "hypothesis": best_hyp,
             "lbfgs_iterations": n_iter,
             "timings": timings,

@@ -403,6 +403,13 @@ class FusionConfig:
                 genuine measurements)
     free_space_sigma_m: the free-space term's scale [m] (a float > 0, default 0.01): a kept
                 surface vertex at depth e inside a free-space capsule costs e^2 / 2 sigma^2
+    support_sigma_m: the support term's scale [m] (a float > 0, default 0.01, the estimator's
+                ``floor_sigma_m`` / ``seat_sigma_m``): with ``fuse(..., support=...)`` every
+                candidate pays (h - h0)^2 / 2 sigma^2 for each support it rests on, h the soft-min
+                height of its kept foot vertices (the floor, h0 = 0: standing, and on a chair), of
+                its kept pelvis and thigh vertices (a chair's seat, h0 = the seat's top) or of all
+                its kept vertices (a bed, h0 = the mattress's top): :func:`support_cost`
+    support_softmin_m: the soft-min's temperature [m] (a float > 0, default 0.005)
     space:      where the samples are optimised: "auto" (default: the distribution's latent space
                 where it has one, else the Gaussian's whitened parameters), "params" or "latent"
     latent_free_offset: True (default): in the latent space the global offset is not charged to
@@ -440,6 +447,8 @@ class FusionConfig:
     robust: str = "none"
     robust_scale_m: float = 0.10
     free_space_sigma_m: float = 0.01
+    support_sigma_m: float = 0.01
+    support_softmin_m: float = 0.005
     space: str = "auto"
     latent_free_offset: bool = True
     latent_align: bool = True
@@ -451,7 +460,7 @@ class FusionConfig:
             value = getattr(self, name)
             if value not in allowed:
                 raise ValueError(f"FusionConfig.{name}: unknown value {value!r}; expected one of {allowed}")
-        for name in ("robust_scale_m", "free_space_sigma_m"):
+        for name in ("robust_scale_m", "free_space_sigma_m", "support_sigma_m", "support_softmin_m"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"FusionConfig.{name}: expected a finite float > 0 (got {value!r})")
@@ -538,6 +547,7 @@ class _Objective:
     data_term, alpha, robust, robust_scale: see :class:`FusionConfig`
     free_space: (C, 7) float64 capsules [start (3), end (3), radius] or None
     free_space_sigma: the free-space term's scale [m]
+    support:    the map's support terms (:class:`SupportTerms`) or None
     """
 
     fwd: SurfaceForward
@@ -554,6 +564,7 @@ class _Objective:
     robust_scale: float = 0.10
     free_space: torch.Tensor | None = None
     free_space_sigma: float = 0.01
+    support: SupportTerms | None = None
 
 
 def _data_cost(d: torch.Tensor, sigma: torch.Tensor, data_term: str, alpha: float, robust: str = "none",
@@ -602,6 +613,63 @@ def free_space_cost(verts: torch.Tensor, capsules: torch.Tensor, sigma: float) -
     return (0.5 * e**2 / float(sigma) ** 2).sum((1, 2))
 
 
+@dataclasses.dataclass(frozen=True)
+class SupportTerms:
+    """The map's supports one fusion update holds the candidates to (:func:`support_terms`).
+
+    terms:   ((kept-vertex index (m,) int64, height h0 [m]), ...): each a group of kept vertices
+             whose soft-min height must be h0 (the feet on the floor, a seat under the pelvis and
+             thighs, a mattress under the body)
+    sigma:   the terms' scale [m]; softmin: the soft-min's temperature [m]
+    """
+
+    terms: tuple
+    sigma: float
+    softmin: float
+
+
+def support_terms(model: BodyModel, surface: DownsampledSurface, support, sigma: float,
+                  softmin: float) -> SupportTerms | None:
+    """The support terms of ``support`` (a ``Support``, "floor" or None; the estimator's
+    ``support_hint``) for the kept vertices of ``surface``: standing on the floor, the kept foot
+    vertices at z = 0; on a chair, the feet on the floor and the kept pelvis and thigh vertices on
+    the seat's top; on a bed, every kept vertex on the mattress's top (as the camera estimator's
+    floor, seat and bed terms, ``pipeline.estimation.estimator``). None for no support."""
+    from pipeline.sensing.detections import as_support
+
+    sup = as_support(support)
+    if sup is None:
+        return None
+    parts = np.asarray(model.vertex_parts)[np.asarray(surface.vertex_index)]
+    ids = skeleton.BODY_PART_IDS
+
+    def group(names):
+        return torch.from_numpy(np.nonzero(np.isin(parts, [ids[n] for n in names]))[0]).long()
+
+    terms = []
+    if sup.kind in ("floor", "chair"):
+        terms.append((group(("foot.L", "foot.R")), 0.0))
+    if sup.kind == "chair":
+        terms.append((group(("pelvis", "thigh.L", "thigh.R")), float(sup.height_m)))
+    elif sup.kind == "bed":
+        terms.append((torch.arange(len(parts)), float(sup.height_m)))
+    terms = tuple((i, h) for i, h in terms if i.numel())
+    return SupportTerms(terms, float(sigma), float(softmin)) if terms else None
+
+
+def support_cost(verts: torch.Tensor, support: SupportTerms) -> torch.Tensor:
+    """The support term of each candidate: kept vertices verts (R, n, 3) [m] -> (R,) float64
+    sum over the terms of (softmin_tau(z of the group) - h0)^2 / (2 sigma^2), softmin_tau(z) =
+    -tau log sum exp(-z / tau) (a few mm below the lowest vertex at most)."""
+    z = verts[..., 2].double()
+    tau = support.softmin
+    cost = torch.zeros(verts.shape[0], dtype=torch.float64)
+    for idx, h0 in support.terms:
+        low = -tau * torch.logsumexp(-z[:, idx] / tau, 1)
+        cost = cost + 0.5 * ((low - h0) / support.sigma) ** 2
+    return cost
+
+
 def _surface_cost(obj: "_Objective", verts: torch.Tensor, pts_rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Data term (+ the free-space term) of posed kept vertices verts (R, n, 3) against pts_rows
     (R, K, 3). -> (cost (R,) float64, distances d (R, K) float32 [m])."""
@@ -613,6 +681,8 @@ def _surface_cost(obj: "_Objective", verts: torch.Tensor, pts_rows: torch.Tensor
         cost = torch.zeros(verts.shape[0], dtype=torch.float64)
     if obj.free_space is not None:
         cost = cost + free_space_cost(verts, obj.free_space, obj.free_space_sigma)
+    if obj.support is not None:
+        cost = cost + support_cost(verts, obj.support)
     return cost, d
 
 
@@ -639,7 +709,7 @@ def _candidate_costs(obj: _Objective, x: torch.Tensor, pts_rows: torch.Tensor, s
     if state is None:
         state = obj.fwd.rest_state(p.phenotype.clamp(0.0, 1.0))
     verts = obj.fwd.vertices(state, p.pose, p.global_orient, p.transl)
-    if obj.robust == "none" and obj.free_space is None:  # the original path, bit for bit
+    if obj.robust == "none" and obj.free_space is None and obj.support is None:  # the original path, bit for bit
         d, _ = point_to_surface(verts, pts_rows, obj.surface)
         data = _data_cost(d, obj.sigma, obj.data_term, obj.alpha)
     else:
@@ -846,6 +916,7 @@ def fuse(
     seed: int = 0,
     surface: DownsampledSurface | None = None,
     free_space=None,
+    support=None,
 ) -> FusionResult:
     """Fuse surface measurements into ``dist`` (paper Sec. "Sensor Fusion"); see the module docstring.
 
@@ -854,6 +925,11 @@ def fuse(
     surface:    the down-sampled surface (default: :func:`pipeline.body.surface.downsampled_surface`)
     free_space: FreeSpaceCapsules (e.g. touches that met nothing): sample surfaces crossing them are
                 penalised (:func:`free_space_cost`); with none, the result is that of no argument
+    support:    what the robot's map says the person rests on (a ``Support``, "floor" or None: the
+                estimator's ``support_hint``): every candidate is held to it (:func:`support_cost`;
+                the image density's Gaussian holds a soft-min support only along its lowest vertex,
+                so without it a point on a hand may lift a seated person's feet off the floor);
+                None: no support term (the result of no argument)
     """
     cfg = config
     t_start = time.perf_counter()
@@ -888,12 +964,13 @@ def fuse(
     o_total = o_prev + t_off if free_offset else torch.zeros(3, dtype=torch.float64)
     o_vec = torch.zeros(PARAM_DIM, dtype=torch.float64)
     o_vec[SLICES["transl"]] = o_total
+    sup = support_terms(model, surface, support, cfg.support_sigma_m, cfg.support_softmin_m)
     if latent:
         obj = _Objective(fwd, surface, sig, None, None, anchor, o_vec, r0, cfg.data_term, cfg.alpha,
-                         cfg.robust, cfg.robust_scale_m, caps, cfg.free_space_sigma_m)
+                         cfg.robust, cfg.robust_scale_m, caps, cfg.free_space_sigma_m, sup)
     else:
         obj = _Objective(fwd, surface, sig, dist.mean, chol, anchor, o_vec, r0, cfg.data_term, cfg.alpha,
-                         cfg.robust, cfg.robust_scale_m, caps, cfg.free_space_sigma_m)
+                         cfg.robust, cfg.robust_scale_m, caps, cfg.free_space_sigma_m, sup)
     with torch.no_grad():
         d_before = point_to_surface(V0[r0:], pts, surface)[0].double().mean().item() if K else float("nan")
     pts_rows = _measurement_rows(pts, R, r0, sig, cfg.prior == "sample" and cfg.perturb, seed)

@@ -49,7 +49,7 @@ from pipeline.robot import BASE_DOFS
 from pipeline.robot.collision import Obstacles
 from pipeline.robot.ik import touch_reachability
 from pipeline.loop.localise import ROOT_HEIGHT_M, localise_person, placed_body, static_map
-from pipeline.sensing.detections import Detection2D, as_support
+from pipeline.sensing.detections import Detection2D, Evidence, as_support
 from pipeline.sensing.leg_detector import detect_legs, map_ranges
 from pipeline.sensing.measurements import FreeSpaceCapsule, SurfacePoints
 from pipeline.sensing.simulated_detector import observation_evidence
@@ -107,7 +107,22 @@ class LoopConfig:
     # None (the default): off. Measured in session 24 with 0.1 m on 32 robot episodes: no gain (start
     # +4.7 mm [-7.4, +19.1], final +0.0; docs/robot.md "The place as a prior", results/README.md)
     place_sigma_m: float | None = None
+    # a fit with no detection in any of its views (the priors' body settled at the localised place:
+    # docs/robot.md "Nobody seen") gets the legs' or seat's place as the root's horizontal prior with
+    # this std [m]: its posterior then spreads the body over the localisation's uncertainty, not
+    # over the 1 m translation prior (with which one touch slid a seated body 16 cm); None: off
+    settled_place_sigma_m: float | None = 0.1
+    # ... and, where the map tells which way the person faces (a chair's front, away from its
+    # backrest: ``Localisation.facing``), the body's heading prior with this scale [rad] (20 deg: a
+    # seated person may turn on the seat; with the 180 deg orientation prior alone one touch turned a
+    # settled seated body ~50 deg about its pelvis); None: off
+    settled_facing_sigma_rad: float | None = 0.35
     miss_free_space: bool = True       # a touch that met nothing: its swept palm path is free space in fusion
+    # fusion holds every candidate to the map's support (``support_hint``: the feet on the floor, a
+    # seat under the pelvis and thighs, a mattress under the body; ``fusion.support_cost``) as the
+    # fit does; False: the image density alone (before session 25), which holds a soft-min support
+    # along one direction only (a seated body's legs flew 30-40 cm to meet one touch on a hand)
+    fusion_support: bool = True
     palm_radius_m: float = 0.04        # half the HSR palm's width: the radius of that swept volume
     guarded_move: bool = True          # each touch's standoff and travel cover its samples' depth interval
     back_off: bool = True              # a pre-touch pose the world's IK refuses: once more from the longest standoff
@@ -128,10 +143,10 @@ class LoopConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"LoopConfig.{name}: must be a positive number (got {v!r})")
-        for name in ("height_gate_m", "place_sigma_m"):
+        for name in ("height_gate_m", "place_sigma_m", "settled_place_sigma_m", "settled_facing_sigma_rad"):
             v = getattr(self, name)
             if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0)):
-                raise ValueError(f"LoopConfig.{name}: must be None or a positive number of metres (got {v!r})")
+                raise ValueError(f"LoopConfig.{name}: must be None or a positive number (got {v!r})")
         r = self.touch_ik_retries
         if not (isinstance(r, int) and not isinstance(r, bool) and r >= 0):
             raise ValueError(f"LoopConfig.touch_ik_retries: must be an integer >= 0 (got {r!r})")
@@ -290,7 +305,7 @@ class ClosedLoop:
 
     def _timed_fit(self, ep: _EpisodeState, evidence, init=None, seed_offset=0) -> PoseDistribution:
         tf = time.perf_counter()
-        dist = self._fit(evidence, init=init, seed_offset=seed_offset, support=ep.support)
+        dist = self._fit(evidence, init=init, seed_offset=seed_offset, support=self._fit_support(ep, evidence))
         ep.timings["fit_s"].append(time.perf_counter() - tf)
         return dist
 
@@ -355,6 +370,25 @@ class ClosedLoop:
                 stage = _stage("initial", self.model, ep.dist, info, t0)
         ep.stages.append(stage)
         ep.camera_state = start_state
+
+    def _fit_support(self, ep: _EpisodeState, evidence):
+        """The support hint of one fit: ``ep.support``; where no view of ``evidence`` has a
+        detection (the estimate is the priors' body settled at the localised place) and the legs or
+        a seat placed the person, with that place as the root's horizontal prior of
+        ``settled_place_sigma_m`` (the posterior's spread in position is then the localisation's,
+        not the estimator's 1 m translation prior)."""
+        cfg, loc = self.config, ep.localisation
+        evs = [evidence] if isinstance(evidence, Evidence) else list(evidence)
+        sup = as_support(ep.support)
+        if (cfg.settled_place_sigma_m is None or loc is None or loc.source not in GATED_SOURCES or sup is None
+                or any(ev.detection.person_found for ev in evs)):
+            return ep.support
+        out = dataclasses.replace(sup, place_xy=(float(loc.xy[0]), float(loc.xy[1])),
+                                  place_sigma_m=cfg.settled_place_sigma_m)
+        if loc.facing is not None and cfg.settled_facing_sigma_rad is not None:
+            out = dataclasses.replace(out, facing_xy=(float(loc.facing[0]), float(loc.facing[1])),
+                                      facing_sigma_rad=cfg.settled_facing_sigma_rad)
+        return out
 
     def _support_with_place(self, loc):
         """The support hint every fit of the episode gets: ``support_hint`` with the localisation's
@@ -818,7 +852,8 @@ class ClosedLoop:
         elif len(measurements) == 0 and not free_space:
             out = image_dist
         else:
-            res = fusion.fuse(self.model, image_dist, measurements, free_space=free_space or None)
+            support = self.config.support_hint if self.config.fusion_support else None
+            res = fusion.fuse(self.model, image_dist, measurements, free_space=free_space or None, support=support)
             out = fusion.posterior_after(image_dist, res)
         timings["fusion_ms"].append(1000 * (time.perf_counter() - t))
         return out

@@ -117,12 +117,19 @@ class Support:
               a chair the person sits on): the estimator's soft prior on the root's horizontal
               position, a Gaussian of ``place_sigma_m`` per axis (the "place" term).
     place_sigma_m: that Gaussian's std [m].
+    facing_xy: None, or (2,) the world direction the person faces as the map tells it (a chair's
+              front, away from its backrest: ``pipeline.loop.localise``), stored as a unit vector:
+              the estimator's soft prior on the body's heading (the "facing" term,
+              |front_xy - facing_xy| / facing_sigma_rad, front_xy the body's horizontal front).
+    facing_sigma_rad: that prior's scale [rad] (for small angles, the heading's std).
     """
 
     kind: str
     height_m: float = 0.0
     place_xy: tuple[float, float] | None = None
     place_sigma_m: float = 0.1
+    facing_xy: tuple[float, float] | None = None
+    facing_sigma_rad: float = 0.5
 
     def __post_init__(self):
         if self.kind not in SUPPORT_KINDS:
@@ -142,6 +149,16 @@ class Support:
         if isinstance(s, bool) or not isinstance(s, (int, float)) or not (math.isfinite(s) and s > 0):
             raise ValueError(f"Support.place_sigma_m must be a positive number of metres, got {s!r}")
         object.__setattr__(self, "place_sigma_m", float(s))
+        if self.facing_xy is not None:
+            f = np.asarray(self.facing_xy, dtype=np.float64)
+            n = float(np.linalg.norm(f)) if f.shape == (2,) and np.isfinite(f).all() else 0.0
+            if not n > 1e-9:
+                raise ValueError(f"Support.facing_xy must be a finite, non-zero world (x, y) direction, got {self.facing_xy!r}")
+            object.__setattr__(self, "facing_xy", (float(f[0] / n), float(f[1] / n)))
+        s = self.facing_sigma_rad
+        if isinstance(s, bool) or not isinstance(s, (int, float)) or not (math.isfinite(s) and s > 0):
+            raise ValueError(f"Support.facing_sigma_rad must be a positive angle in radians, got {s!r}")
+        object.__setattr__(self, "facing_sigma_rad", float(s))
 
 
 def as_support(hint) -> Support | None:

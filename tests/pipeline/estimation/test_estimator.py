@@ -166,6 +166,40 @@ def test_the_localised_place_is_a_soft_prior_on_the_roots_horizontal_position(bo
     assert float(placed.std_params().transl[0, :2].max()) <= 0.05 + 1e-6
 
 
+def test_the_maps_facing_is_a_soft_prior_on_the_heading_of_a_settled_body(body_model, far_fit):
+    """``Support.facing_xy`` (a chair's front, from the map) turns the priors' body settled where
+    nobody was seen to face it, as the "facing" term of ``facing_sigma_rad``, and the Laplace
+    posterior's heading spread is then about that scale; without it the body keeps the heading it
+    was placed with (the 180 deg orientation prior leaves the heading free)."""
+    from pipeline.body.model import BodyParams
+    from pipeline.rotations import axis_angle_to_matrix
+    from pipeline.sensing.detections import Support
+
+    r, ev, est, _ = far_fit
+    i = ev.camera.intrinsics
+    nobody = Evidence(Detection2D.empty("none", (i.width, i.height), "no person found"), ev.camera)
+    init = BodyParams.neutral(1)
+    pelvis = r.body.joints[0].double().numpy()[skeleton.EVAL_JOINT_NAMES.index("Pelvis")]
+    init.transl = torch.tensor([[pelvis[0], pelvis[1], 0.95]], dtype=torch.float32)
+
+    def front(d):
+        f = -axis_angle_to_matrix(d.ml.global_orient.double())[0, :2, 1].numpy()
+        return f / np.linalg.norm(f)
+
+    free = est.fit(nobody, init=init, support_hint="floor")
+    turned = est.fit(nobody, init=init, support_hint=Support("floor", facing_xy=(2.0, 0.0), facing_sigma_rad=0.1))
+    assert free.diagnostics["settled"] and turned.diagnostics["settled"]
+    assert "facing" not in free.diagnostics["terms"] and "facing" in turned.diagnostics["terms"]
+    assert np.degrees(np.arccos(np.clip(front(free) @ [0.0, -1.0], -1, 1))) < 10.0  # placed facing -Y
+    assert np.degrees(np.arccos(np.clip(front(turned) @ [1.0, 0.0], -1, 1))) < 10.0  # turned to +X
+    assert turned.diagnostics["support_hint"]["facing_xy"] == pytest.approx((1.0, 0.0))  # stored as a unit vector
+    # the heading's spread: the yaw of the posterior's samples about the mode, within ~ the prior's scale
+    f_s = -axis_angle_to_matrix(turned.samples.global_orient.double())[:, :2, 1].numpy()
+    spread = np.degrees(np.std(np.arctan2(f_s[:, 1], f_s[:, 0])))
+    f_free = -axis_angle_to_matrix(free.samples.global_orient.double())[:, :2, 1].numpy()
+    assert spread < 12.0 < np.degrees(np.std(np.arctan2(f_free[:, 0], -f_free[:, 1]))), spread
+
+
 def test_one_view_list_is_the_single_evidence_fit(far_fit):
     r, ev, est, dist = far_fit
     d = est.fit([ev], support_hint="floor")

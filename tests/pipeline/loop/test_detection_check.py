@@ -151,3 +151,41 @@ def test_a_fit_at_the_place_but_at_a_height_no_person_has_there_is_contradicted(
     assert not check(ROOT_HEIGHT_M["legs"] + 0.5)[0]
     with pytest.raises(ValueError, match="height_gate_m"):
         LoopConfig(height_gate_m=0.0)
+
+
+class NobodyDetector:
+    """Finds no one (BlazePose's usual answer at 0.7 m)."""
+
+    name = "nobody"
+
+    def detect(self, observation):
+        i = observation.camera.intrinsics
+        return Detection2D.empty(self.name, (i.width, i.height), "no person found")
+
+
+def test_a_body_settled_where_nobody_was_seen_spreads_over_the_localisation_not_the_room(sitting, body_model):
+    """Nobody seen on a chair: the priors' body is settled on the mapped seat, facing away from the
+    backrest, and its posterior knows where that came from (``LoopConfig.settled_place_sigma_m``,
+    ``settled_facing_sigma_rad``): the samples' pelvis stays within ~0.1 m of the seat and their
+    heading within ~20 deg, where the estimator's own priors (1 m, 180 deg) let them roam."""
+    def start(**over):
+        setup = set_up_episode(sitting, body_model, EpisodeOptions(num_samples=32, touches=0))
+        setup = dataclasses.replace(setup, detector=NobodyDetector())
+        setup.loop.config = dataclasses.replace(setup.loop.config, active_camera=False, use_lidar=False, **over)
+        return setup.run(SimWorld(sitting, body_model)).stage("initial")
+
+    held, free = start(), start(settled_place_sigma_m=None, settled_facing_sigma_rad=None)
+    assert held.info["localised"]["source"] == "seat" and "facing" in held.info["localised"]
+    np.testing.assert_allclose(held.joints, free.joints, atol=0.02)  # the same settled body
+    i = skeleton.EVAL_JOINT_NAMES.index
+
+    def spread(st):
+        xy = st.sample_joints[:, i("Pelvis"), :2]
+        lr = st.sample_joints[:, i("L Hip"), :2] - st.sample_joints[:, i("R Hip"), :2]
+        yaw = np.unwrap(np.arctan2(lr[:, 1], lr[:, 0]))
+        return float(np.linalg.norm(xy.std(0))), float(np.degrees(yaw.std()))
+
+    (d_held, a_held), (d_free, a_free) = spread(held), spread(free)
+    assert d_held < 0.15 < d_free and a_held < 25.0 < a_free, (d_held, a_held, d_free, a_free)
+    with pytest.raises(ValueError, match="settled_facing_sigma_rad"):
+        LoopConfig(settled_facing_sigma_rad=0.0)

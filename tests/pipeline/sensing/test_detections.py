@@ -118,10 +118,15 @@ def test_support_validates_and_reads_the_floor_string():
     for bad in (dict(kind="sofa"), dict(kind="chair", height_m=float("nan")), dict(kind="bed", height_m=-0.1),
                 dict(kind="floor", height_m=0.3), dict(kind="floor", place_xy=(0.1, float("inf"))),
                 dict(kind="chair", height_m=0.45, place_xy=(1.0, 2.0, 3.0)),
-                dict(kind="floor", place_xy=(0.0, 0.0), place_sigma_m=0.0)):
+                dict(kind="floor", place_xy=(0.0, 0.0), place_sigma_m=0.0),
+                dict(kind="chair", height_m=0.45, facing_xy=(0.0, 0.0)), dict(kind="chair", height_m=0.45, facing_xy=(1.0,)),
+                dict(kind="chair", height_m=0.45, facing_xy=(float("nan"), 1.0)),
+                dict(kind="chair", height_m=0.45, facing_xy=(0.0, 1.0), facing_sigma_rad=-0.1)):
         with pytest.raises(ValueError, match="Support"):
             Support(**bad)
     placed = Support("chair", 0.45, place_xy=np.array([1, 2]), place_sigma_m=0.05)
     assert placed.place_xy == (1.0, 2.0) and isinstance(placed.place_xy[0], float)
+    facing = Support("chair", 0.45, facing_xy=np.array([0.0, -3.0]), facing_sigma_rad=0.35)
+    assert facing.facing_xy == (0.0, -1.0) and facing.facing_sigma_rad == 0.35  # a unit vector
     with pytest.raises(ValueError, match="support_hint"):
         as_support("chair")  # a chair needs its seat's height: a Support, not a string
