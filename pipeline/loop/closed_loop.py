@@ -121,7 +121,7 @@ class LoopConfig:
     # fusion holds every candidate to the map's support (``support_hint``: the feet on the floor, a
     # seat under the pelvis and thighs, a mattress under the body; ``fusion.support_cost``) as the
     # fit does; False: the image density alone (before session 25), which holds a soft-min support
-    # along one direction only (a seated body's legs flew 30-40 cm to meet one touch on a hand)
+    # along one direction only (fusion could lift the feet off the floor to meet a point)
     fusion_support: bool = True
     palm_radius_m: float = 0.04        # half the HSR palm's width: the radius of that swept volume
     guarded_move: bool = True          # each touch's standoff and travel cover its samples' depth interval
@@ -376,7 +376,8 @@ class ClosedLoop:
         detection (the estimate is the priors' body settled at the localised place) and the legs or
         a seat placed the person, with that place as the root's horizontal prior of
         ``settled_place_sigma_m`` (the posterior's spread in position is then the localisation's,
-        not the estimator's 1 m translation prior)."""
+        not the estimator's 1 m translation prior) and, where the map gives the facing (a chair's
+        backrest) and ``settled_facing_sigma_rad`` is set, that facing as the heading's prior."""
         cfg, loc = self.config, ep.localisation
         evs = [evidence] if isinstance(evidence, Evidence) else list(evidence)
         sup = as_support(ep.support)
