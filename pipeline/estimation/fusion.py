@@ -408,8 +408,14 @@ class FusionConfig:
                 candidate pays (h - h0)^2 / 2 sigma^2 for each support it rests on, h the soft-min
                 height of its kept foot vertices (the floor, h0 = 0: standing, and on a chair), of
                 its kept pelvis and thigh vertices (a chair's seat, h0 = the seat's top) or of all
-                its kept vertices (a bed, h0 = the mattress's top): :func:`support_cost`
-    support_softmin_m: the soft-min's temperature [m] (a float > 0, default 0.005)
+                its kept vertices (a bed, h0 = the mattress's top): :func:`support_cost`, the
+                camera estimator's own definitions (``EstimatorConfig``), so fusion holds the body
+                where the fit put it
+    floor_softmin_m: the floor term's temperature tau [m] (a float > 0, default 0.005, the
+                estimator's ``floor_softmin_m``); its soft-min is the estimator's "mean" form,
+                -tau log(mean exp(-z / tau)) (above the lowest vertex: a flat sole counts)
+    seat_softmin_m: the seat and bed terms' temperature [m] (a float > 0, default 0.002, the
+                estimator's ``seat_softmin_m``); a plain soft-min, -tau log sum exp(-z / tau)
     space:      where the samples are optimised: "auto" (default: the distribution's latent space
                 where it has one, else the Gaussian's whitened parameters), "params" or "latent"
     latent_free_offset: True (default): in the latent space the global offset is not charged to
@@ -448,7 +454,8 @@ class FusionConfig:
     robust_scale_m: float = 0.10
     free_space_sigma_m: float = 0.01
     support_sigma_m: float = 0.01
-    support_softmin_m: float = 0.005
+    floor_softmin_m: float = 0.005
+    seat_softmin_m: float = 0.002
     space: str = "auto"
     latent_free_offset: bool = True
     latent_align: bool = True
@@ -460,7 +467,7 @@ class FusionConfig:
             value = getattr(self, name)
             if value not in allowed:
                 raise ValueError(f"FusionConfig.{name}: unknown value {value!r}; expected one of {allowed}")
-        for name in ("robust_scale_m", "free_space_sigma_m", "support_sigma_m", "support_softmin_m"):
+        for name in ("robust_scale_m", "free_space_sigma_m", "support_sigma_m", "floor_softmin_m", "seat_softmin_m"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"FusionConfig.{name}: expected a finite float > 0 (got {value!r})")
@@ -617,19 +624,19 @@ def free_space_cost(verts: torch.Tensor, capsules: torch.Tensor, sigma: float) -
 class SupportTerms:
     """The map's supports one fusion update holds the candidates to (:func:`support_terms`).
 
-    terms:   ((kept-vertex index (m,) int64, height h0 [m]), ...): each a group of kept vertices
-             whose soft-min height must be h0 (the feet on the floor, a seat under the pelvis and
-             thighs, a mattress under the body)
-    sigma:   the terms' scale [m]; softmin: the soft-min's temperature [m]
+    terms:   ((kept-vertex index (m,) int64, height h0 [m], tau [m], mean), ...): each a group of
+             kept vertices whose soft-min height must be h0 (the feet on the floor, a seat under the
+             pelvis and thighs, a mattress under the body); mean: the soft-min's "mean" form (+ tau
+             log m: the estimator's floor term) or the plain one (its seat and bed terms)
+    sigma:   the terms' scale [m]
     """
 
     terms: tuple
     sigma: float
-    softmin: float
 
 
 def support_terms(model: BodyModel, surface: DownsampledSurface, support, sigma: float,
-                  softmin: float) -> SupportTerms | None:
+                  floor_softmin: float = 0.005, seat_softmin: float = 0.002) -> SupportTerms | None:
     """The support terms of ``support`` (a ``Support``, "floor" or None; the estimator's
     ``support_hint``) for the kept vertices of ``surface``: standing on the floor, the kept foot
     vertices at z = 0; on a chair, the feet on the floor and the kept pelvis and thigh vertices on
@@ -648,24 +655,25 @@ def support_terms(model: BodyModel, surface: DownsampledSurface, support, sigma:
 
     terms = []
     if sup.kind in ("floor", "chair"):
-        terms.append((group(("foot.L", "foot.R")), 0.0))
+        terms.append((group(("foot.L", "foot.R")), 0.0, float(floor_softmin), True))
     if sup.kind == "chair":
-        terms.append((group(("pelvis", "thigh.L", "thigh.R")), float(sup.height_m)))
+        terms.append((group(("pelvis", "thigh.L", "thigh.R")), float(sup.height_m), float(seat_softmin), False))
     elif sup.kind == "bed":
-        terms.append((torch.arange(len(parts)), float(sup.height_m)))
-    terms = tuple((i, h) for i, h in terms if i.numel())
-    return SupportTerms(terms, float(sigma), float(softmin)) if terms else None
+        terms.append((torch.arange(len(parts)), float(sup.height_m), float(seat_softmin), False))
+    terms = tuple(t for t in terms if t[0].numel())
+    return SupportTerms(terms, float(sigma)) if terms else None
 
 
 def support_cost(verts: torch.Tensor, support: SupportTerms) -> torch.Tensor:
     """The support term of each candidate: kept vertices verts (R, n, 3) [m] -> (R,) float64
     sum over the terms of (softmin_tau(z of the group) - h0)^2 / (2 sigma^2), softmin_tau(z) =
-    -tau log sum exp(-z / tau) (a few mm below the lowest vertex at most)."""
+    -tau log sum exp(-z / tau) (+ tau log m, m the group's size, in the "mean" form)."""
     z = verts[..., 2].double()
-    tau = support.softmin
     cost = torch.zeros(verts.shape[0], dtype=torch.float64)
-    for idx, h0 in support.terms:
+    for idx, h0, tau, mean in support.terms:
         low = -tau * torch.logsumexp(-z[:, idx] / tau, 1)
+        if mean:
+            low = low + tau * math.log(idx.numel())
         cost = cost + 0.5 * ((low - h0) / support.sigma) ** 2
     return cost
 
@@ -964,7 +972,7 @@ def fuse(
     o_total = o_prev + t_off if free_offset else torch.zeros(3, dtype=torch.float64)
     o_vec = torch.zeros(PARAM_DIM, dtype=torch.float64)
     o_vec[SLICES["transl"]] = o_total
-    sup = support_terms(model, surface, support, cfg.support_sigma_m, cfg.support_softmin_m)
+    sup = support_terms(model, surface, support, cfg.support_sigma_m, cfg.floor_softmin_m, cfg.seat_softmin_m)
     if latent:
         obj = _Objective(fwd, surface, sig, None, None, anchor, o_vec, r0, cfg.data_term, cfg.alpha,
                          cfg.robust, cfg.robust_scale_m, caps, cfg.free_space_sigma_m, sup)

@@ -29,13 +29,13 @@ STAGES = ["initial", "camera", "touch", "lidar", "final"]
 # BlazePose 120.74, 266.93, 267.14, 220.41, 220.41 -> below
 # session 25, fusion holds the body to the map's support: 55.86, 34.37, 34.51, 35.10, 35.10 -> below;
 # BlazePose 71.53, 71.53, 79.83, 78.30, 78.30 -> below
-DEMO_SIMULATED = pins.expected({"AuthenticAMD": (55.86, 34.37, 39.21, 35.89, 35.89)})
+DEMO_SIMULATED = pins.expected({"AuthenticAMD": (55.86, 34.37, 35.90, 35.26, 35.26)})
 # re-pinned session 14 on a new machine (the session-13 code gives 120.74 / 205.63 / 218.21 / 188.07 here:
 # BlazePose's chosen view moved with the CPU, not the method), with the touch's spread x 6
 # session 22: nobody seen, the estimator settles its priors' body at the localised place (the standing prior's
 # mean pose, the feet on the floor) instead of returning the neutral body the loop placed: 120.74, 212.27, 212.18,
 # 201.29, 201.29 -> below (the chosen view's BlazePose refit no longer makes it worse)
-DEMO_BLAZEPOSE = pins.expected({"AuthenticAMD": (71.53, 71.53, 108.62, 78.53, 78.53)})
+DEMO_BLAZEPOSE = pins.expected({"AuthenticAMD": (71.53, 71.53, 79.87, 71.27, 71.27)})
 FIGURES = {"errors.png", "lidar.png", "sigma.png", "skeletons.png", "view_scores.png", "views.png"}
 SMALL = ["--engine", "workbench", "--num-samples", "16", "--touches", "1"]
 

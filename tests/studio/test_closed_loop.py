@@ -64,8 +64,8 @@ STAGES = ["initial", "camera", "touch", "lidar", "final"]
 # session 20, the upright hinge (EstimatorConfig.upright_free_deg): (123.14, 22.18, 21.49, 18.63, 18.63) -> below on
 # the AMD; the Intel Xeon's (134.77, 20.63, 17.85, 17.31, 17.31) were without it and are removed (it warns there)
 # session 25, fusion holds the body to the map's support (the feet on the floor): (107.32, 36.48, 37.31, 38.45, 38.45)
-# -> below (the touch row +8 here; on 32 robot episodes neutral: results/README.md, session 25)
-SIMULATED_ALL = pins.expected({"AuthenticAMD": (107.32, 36.48, 45.71, 38.47, 38.47)})
+# -> below (results/README.md, session 25)
+SIMULATED_ALL = pins.expected({"AuthenticAMD": (107.32, 36.48, 37.94, 38.38, 38.38)})
 # nobody found: the loop localises the person by the LiDAR's legs first (1.3 m off without)
 # (its touch misses: the swept palm paths are free space, fused: +12 mm at the touch row here)
 # session 22: the estimator settles its priors' body at the localised place (the standing prior's mean pose, the feet
@@ -73,7 +73,7 @@ SIMULATED_ALL = pins.expected({"AuthenticAMD": (107.32, 36.48, 45.71, 38.47, 38.
 # below; the Intel Xeon's (120.74, 120.74, 132.44, 121.22, 121.22) were without it and are removed (it warns there)
 # session 25, the settled body's posterior spreads over the legs' place (0.1 m), fusion holds the feet on the
 # floor: (72.95, 72.82, 88.99, 77.73, 77.73) -> below
-NOBODY_ALL = pins.expected({"AuthenticAMD": (72.95, 72.82, 74.61, 78.82, 78.82)})
+NOBODY_ALL = pins.expected({"AuthenticAMD": (72.95, 72.82, 73.54, 74.86, 74.86)})
 BAND = {"rel": 0.03, "abs": 1.0}  # float differences between machines, not a change of method
 
 

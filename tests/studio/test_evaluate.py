@@ -68,12 +68,12 @@ ROWS = ["camera_start", "active_camera", "touch", "lidar", "touch_lidar"]
 # session 25 (fusion holds the body to the map's support): standing (28.03, 25.44, 29.18, 25.17, 26.27),
 # sitting (95.98, 55.04, 53.86, 53.69, 52.61) -> below; standing aid (49.61, 32.19, 32.26, 33.44, 33.86),
 # blanket (164.92, 94.86, 96.45, 94.86, 96.45) -> below
-ROBOT = pins.expected({"AuthenticAMD": {"standing": (28.03, 25.44, 27.41, 25.03, 25.36),
-                                        "sitting": (95.98, 55.04, 54.56, 54.19, 53.62)}})
-STANDING_AID = pins.expected({"AuthenticAMD": (49.61, 32.19, 33.32, 33.88, 34.33)})
+ROBOT = pins.expected({"AuthenticAMD": {"standing": (28.03, 25.44, 27.27, 25.09, 25.14),
+                                        "sitting": (95.98, 55.04, 53.39, 53.01, 52.26)}})
+STANDING_AID = pins.expected({"AuthenticAMD": (49.61, 32.19, 32.53, 32.25, 33.68)})
 # blanket touch rows 69.7 -> 80.9 (session 6): the 4 cm palm disc meets the blanket's folds first (centre ray
 # alone: 69.5), and a blanket contact is fused as a body point; session 14 (the touch's spread x 6): 90.68 -> 80.98
-BLANKET = pins.expected({"AuthenticAMD": (164.92, 94.86, 89.76, 94.86, 89.76), "GenuineIntel/AVX512": (170.59, 89.65, 88.90, 89.65, 88.90)})
+BLANKET = pins.expected({"AuthenticAMD": (164.92, 94.86, 101.14, 94.86, 101.14), "GenuineIntel/AVX512": (170.59, 89.65, 88.90, 89.65, 88.90)})
 # occlusion --quick --detector blazepose --limit 1, S = 16: occ0000 (BlazePose finds nobody at 0.6 m;
 # the selfie segmenter's mask is all the estimator has)
 # (the AMD machines with `learned`: 298.0, 309.9, 300.6, 278.1; with `learned-converged` 298.01, 309.89, 300.57,

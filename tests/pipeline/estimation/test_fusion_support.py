@@ -24,37 +24,51 @@ def test_support_terms_name_the_groups_of_each_support(body_model):
     surf = downsampled_surface()
     parts = np.asarray(body_model.vertex_parts)[surf.vertex_index]
     ids = skeleton.BODY_PART_IDS
-    assert support_terms(body_model, surf, None, 0.01, 0.005) is None
-    floor = support_terms(body_model, surf, "floor", 0.01, 0.005)
-    (feet, h), = floor.terms
-    assert h == 0.0 and set(parts[feet.numpy()]) == {ids["foot.L"], ids["foot.R"]}
-    chair = support_terms(body_model, surf, Support("chair", 0.45), 0.01, 0.005)
-    assert [h for _, h in chair.terms] == [0.0, 0.45]
+    assert support_terms(body_model, surf, None, 0.01) is None
+    floor = support_terms(body_model, surf, "floor", 0.01)
+    (feet, h, tau, mean), = floor.terms
+    assert (h, tau, mean) == (0.0, 0.005, True) and set(parts[feet.numpy()]) == {ids["foot.L"], ids["foot.R"]}
+    chair = support_terms(body_model, surf, Support("chair", 0.45), 0.01)
+    assert [t[1:] for t in chair.terms] == [(0.0, 0.005, True), (0.45, 0.002, False)]
     assert set(parts[chair.terms[1][0].numpy()]) == {ids["pelvis"], ids["thigh.L"], ids["thigh.R"]}
-    bed = support_terms(body_model, surf, Support("bed", 0.6), 0.01, 0.005)
-    (every, h), = bed.terms
-    assert h == 0.6 and every.numel() == surf.num_vertices
+    bed = support_terms(body_model, surf, Support("bed", 0.6), 0.01)
+    (every, h, tau, mean), = bed.terms
+    assert (h, tau, mean) == (0.6, 0.002, False) and every.numel() == surf.num_vertices
 
 
-def test_support_cost_is_the_soft_min_height_against_each_support(body_model):
+def test_support_cost_is_the_camera_estimators_soft_min_against_each_support(body_model):
+    """The estimator's own forms: the floor's "mean" soft-min (tau 5 mm, + tau log m), the seat's
+    plain one (tau 2 mm); on the neutral body's kept vertices the floor's lies within 1 mm of the
+    estimator's on all its foot vertices, so fusion holds the feet where the fit put them."""
     surf = downsampled_surface()
     rng = np.random.default_rng(0)
     verts = rng.uniform(0.0, 1.6, (3, surf.num_vertices, 3))
     verts[1, :, 2] += 0.05  # the same body lifted 5 cm
-    chair = support_terms(body_model, surf, Support("chair", 0.45), 0.01, 0.005)
+    chair = support_terms(body_model, surf, Support("chair", 0.45), 0.01)
     ours = support_cost(torch.as_tensor(verts), chair).numpy()
-    ref = np.zeros(3)
-    for idx, h0 in chair.terms:
-        ref += 0.5 * ((_softmin(verts[:, idx.numpy(), 2], 0.005) - h0) / 0.01) ** 2
+    feet, seat = chair.terms[0][0].numpy(), chair.terms[1][0].numpy()
+    ref = 0.5 * ((_softmin(verts[:, feet, 2], 0.005) + 0.005 * np.log(len(feet))) / 0.01) ** 2
+    ref += 0.5 * ((_softmin(verts[:, seat, 2], 0.002) - 0.45) / 0.01) ** 2
     np.testing.assert_allclose(ours, ref, rtol=1e-9)
-    # lifting a body whose lowest foot vertex was on the floor costs (0.05 / 0.01)^2 / 2 more on the floor term
-    floor = support_terms(body_model, surf, "floor", 0.01, 0.005)
+    # lifting a body whose feet were on the floor costs (0.05 / 0.01)^2 / 2 more on the floor term
+    floor = support_terms(body_model, surf, "floor", 0.01)
     v = verts.copy()
-    v[0, :, 2] -= _softmin(v[0, floor.terms[0][0].numpy(), 2], 0.005)  # feet's soft-min on z = 0
+    v[0, :, 2] -= _softmin(v[0, feet, 2], 0.005) + 0.005 * np.log(len(feet))  # the feet's soft-min on z = 0
     v[1] = v[0]
     v[1, :, 2] += 0.05
     c = support_cost(torch.as_tensor(v[:2]), floor).numpy()
     assert c[0] == pytest.approx(0.0, abs=1e-12) and c[1] == pytest.approx(12.5, rel=1e-9)
+    # the same height as the estimator's floor term on the full mesh's foot vertices (neutral body)
+    from pipeline.body.model import BodyParams
+
+    with torch.no_grad():
+        full = body_model(BodyParams.neutral(1)).vertices[0].double().numpy()
+    parts = np.asarray(body_model.vertex_parts)
+    all_feet = np.isin(parts, [skeleton.BODY_PART_IDS["foot.L"], skeleton.BODY_PART_IDS["foot.R"]])
+    est = _softmin(full[None, all_feet, 2], 0.005)[0] + 0.005 * np.log(all_feet.sum())
+    kept = full[np.asarray(surf.vertex_index)][feet]
+    ours_h = _softmin(kept[None, :, 2], 0.005)[0] + 0.005 * np.log(len(feet))
+    assert abs(ours_h - est) < 0.001, (ours_h, est)
 
 
 def test_fusion_keeps_a_body_on_its_support_where_the_points_would_lift_it(body_model):
@@ -97,6 +111,6 @@ def test_fusion_keeps_a_body_on_its_support_where_the_points_would_lift_it(body_
 
 
 def test_fusion_config_checks_the_support_scales():
-    for name in ("support_sigma_m", "support_softmin_m"):
+    for name in ("support_sigma_m", "floor_softmin_m", "seat_softmin_m"):
         with pytest.raises(ValueError, match=name):
             FusionConfig(**{name: 0.0})
