@@ -233,6 +233,16 @@ def _moved_to(ml: BodyParams, joints: np.ndarray, xy: np.ndarray) -> BodyParams:
     return dataclasses.replace(ml, transl=transl)
 
 
+def _with_place(hint, loc, sigma_m):
+    """The support hint ``hint`` with the localisation ``loc``'s place as ``Support.place_xy`` of std
+    ``sigma_m``; ``hint`` itself (the same object) where ``sigma_m`` is None, no support is given, or
+    neither the legs nor a seat placed the person (``GATED_SOURCES``)."""
+    sup = as_support(hint)
+    if sigma_m is None or sup is None or loc is None or loc.source not in GATED_SOURCES:
+        return hint
+    return dataclasses.replace(sup, place_xy=(float(loc.xy[0]), float(loc.xy[1])), place_sigma_m=sigma_m)
+
+
 def _heading(ml_joints: np.ndarray) -> float:
     """The estimated person's yaw (0 = facing world −Y), from the hip line (left − right)."""
     names = skeleton.EVAL_JOINT_NAMES
@@ -373,34 +383,25 @@ class ClosedLoop:
 
     def _fit_support(self, ep: _EpisodeState, evidence):
         """The support hint of one fit: ``ep.support``; where no view of ``evidence`` has a
-        detection (the estimate is the priors' body settled at the localised place) and the legs or
-        a seat placed the person, with that place as the root's horizontal prior of
-        ``settled_place_sigma_m`` (the posterior's spread in position is then the localisation's,
-        not the estimator's 1 m translation prior) and, where the map gives the facing (a chair's
-        backrest) and ``settled_facing_sigma_rad`` is set, that facing as the heading's prior."""
+        detection (the estimate is the priors' body settled at the localised place), with the place
+        as the root's horizontal prior of ``settled_place_sigma_m`` (the posterior's spread in
+        position is then the localisation's, not the estimator's 1 m translation prior) and, where
+        the map gives the facing (a chair's backrest) and ``settled_facing_sigma_rad`` is set, that
+        facing as the heading's prior."""
         cfg, loc = self.config, ep.localisation
         evs = [evidence] if isinstance(evidence, Evidence) else list(evidence)
-        sup = as_support(ep.support)
-        if (cfg.settled_place_sigma_m is None or loc is None or loc.source not in GATED_SOURCES or sup is None
-                or any(ev.detection.person_found for ev in evs)):
+        if any(ev.detection.person_found for ev in evs):
             return ep.support
-        out = dataclasses.replace(sup, place_xy=(float(loc.xy[0]), float(loc.xy[1])),
-                                  place_sigma_m=cfg.settled_place_sigma_m)
-        if loc.facing is not None and cfg.settled_facing_sigma_rad is not None:
+        out = _with_place(ep.support, loc, cfg.settled_place_sigma_m)
+        if out is not ep.support and loc.facing is not None and cfg.settled_facing_sigma_rad is not None:
             out = dataclasses.replace(out, facing_xy=(float(loc.facing[0]), float(loc.facing[1])),
                                       facing_sigma_rad=cfg.settled_facing_sigma_rad)
         return out
 
     def _support_with_place(self, loc):
         """The support hint every fit of the episode gets: ``support_hint`` with the localisation's
-        place as ``Support.place_xy`` (legs or a seat, ``GATED_SOURCES``; ``place_sigma_m`` set and
-        a support hint given), else ``support_hint`` as it is."""
-        cfg = self.config
-        sup = as_support(cfg.support_hint)
-        if cfg.place_sigma_m is None or sup is None or loc is None or loc.source not in GATED_SOURCES:
-            return cfg.support_hint
-        return dataclasses.replace(sup, place_xy=(float(loc.xy[0]), float(loc.xy[1])),
-                                   place_sigma_m=cfg.place_sigma_m)
+        place as ``Support.place_xy`` of ``place_sigma_m`` (:func:`_with_place`)."""
+        return _with_place(self.config.support_hint, loc, self.config.place_sigma_m)
 
     def _contradicted(self, ep: _EpisodeState, stage: Stage, info: dict, view: str, reject: bool = True,
                       again: bool = False) -> bool:
