@@ -78,6 +78,11 @@ class LoopConfig:
     view_heights: tuple[float, ...] = (1.0, 1.15, 1.3)
     view_directions: int = 8
     view_distance_m: float = 0.7
+    # nobody found in the start view: the candidate views also stand on these circles [m] about the
+    # localised person (stepping back, where the robot can reach it), so that a detector which finds no
+    # one at 0.7 m can see the whole person (BlazePose found 0 of 9 views with the keypoints nearer
+    # than 0.8 m, 21 of 30 at 1.0-1.3 m: docs/detectors.md); () off
+    unseen_view_distances_m: tuple[float, ...] = (1.4, 2.0)
     active_camera: bool = True
     num_touches: int = 3
     use_lidar: bool = True
@@ -139,6 +144,10 @@ class LoopConfig:
     seed: int = 0
 
     def __post_init__(self):
+        if any(isinstance(d, bool) or not isinstance(d, (int, float)) or not (math.isfinite(d) and d > 0)
+               for d in self.unseen_view_distances_m):
+            raise ValueError(f"LoopConfig.unseen_view_distances_m: must be positive numbers (got "
+                             f"{self.unseen_view_distances_m!r})")
         for name in ("touch_spread_scale", "touch_max_travel_m"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -449,10 +458,18 @@ class ClosedLoop:
             cur = ep.stages[-1]
             names = skeleton.EVAL_JOINT_NAMES
             root = cur.joints[names.index("Pelvis")]
-            cand = am.candidate_views(
-                center_xy=root[:2], heights=cfg.view_heights, num_directions=cfg.view_directions,
-                distance_m=cfg.view_distance_m, look_at=cur.joints[names.index("Spine")], heading_rad=_heading(cur.joints),
-            )
+            distances = (cfg.view_distance_m,)
+            if not self._person_found(ep):  # step back too: a person too close to be detected
+                distances += tuple(d for d in cfg.unseen_view_distances_m if d != cfg.view_distance_m)
+            cand = []
+            for d in distances:
+                ring = am.candidate_views(
+                    center_xy=root[:2], heights=cfg.view_heights, num_directions=cfg.view_directions,
+                    distance_m=d, look_at=cur.joints[names.index("Spine")], heading_rad=_heading(cur.joints),
+                )
+                if d != cfg.view_distance_m:  # the name says the circle: az045_h115_d140 at 1.4 m
+                    ring = [dataclasses.replace(c, name=f"{c.name}_d{int(round(100 * d)):03d}") for c in ring]
+                cand += ring
             plans = [world.plan_view(c.eye, c.target) for c in cand]
             reachable = np.array([p is not None and p.success for p in plans])
             intrinsics = ep.observations["initial"].camera.intrinsics

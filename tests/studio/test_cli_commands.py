@@ -29,13 +29,18 @@ STAGES = ["initial", "camera", "touch", "lidar", "final"]
 # BlazePose 120.74, 266.93, 267.14, 220.41, 220.41 -> below
 # session 25, fusion holds the body to the map's support: 55.86, 34.37, 34.51, 35.10, 35.10 -> below;
 # BlazePose 71.53, 71.53, 79.83, 78.30, 78.30 -> below
-DEMO_SIMULATED = pins.expected({"AuthenticAMD": (55.86, 34.37, 35.90, 35.26, 35.26)})
+# session 26, an AVX-512 AMD EPYC (sessions 7-25: AVX2) rounds otherwise: its own entry
+DEMO_SIMULATED = pins.expected({"AuthenticAMD/AVX2": (55.86, 34.37, 35.90, 35.26, 35.26),
+                                "AuthenticAMD/AVX512": (55.43, 19.01, 18.76, 16.72, 16.72)})
 # re-pinned session 14 on a new machine (the session-13 code gives 120.74 / 205.63 / 218.21 / 188.07 here:
 # BlazePose's chosen view moved with the CPU, not the method), with the touch's spread x 6
 # session 22: nobody seen, the estimator settles its priors' body at the localised place (the standing prior's
 # mean pose, the feet on the floor) instead of returning the neutral body the loop placed: 120.74, 212.27, 212.18,
 # 201.29, 201.29 -> below (the chosen view's BlazePose refit no longer makes it worse)
-DEMO_BLAZEPOSE = pins.expected({"AuthenticAMD": (71.53, 71.53, 79.87, 71.27, 71.27)})
+# session 26: nobody seen at the start, the robot steps back (LoopConfig.unseen_view_distances_m): on the AVX-512
+# AMD 71.53, 71.53, 79.87, 71.27, 71.27 -> below (BlazePose finds the person from 2 m); the AVX2 machines' entry
+# (the same before) is not remeasured: they warn until pinned
+DEMO_BLAZEPOSE = pins.expected({"AuthenticAMD/AVX512": (71.53, 43.45, 43.16, 37.57, 37.57)})
 FIGURES = {"errors.png", "lidar.png", "sigma.png", "skeletons.png", "view_scores.png", "views.png"}
 SMALL = ["--engine", "workbench", "--num-samples", "16", "--touches", "1"]
 

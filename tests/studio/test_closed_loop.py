@@ -8,6 +8,7 @@ import pytest
 
 import pins
 
+from pipeline.body import skeleton
 from pipeline.evaluation.episodes import stage_metrics
 from pipeline.loop.closed_loop import ClosedLoop, LoopConfig
 from pipeline.sensing.detections import Detection2D
@@ -73,7 +74,10 @@ SIMULATED_ALL = pins.expected({"AuthenticAMD": (107.32, 36.48, 37.94, 38.38, 38.
 # below; the Intel Xeon's (120.74, 120.74, 132.44, 121.22, 121.22) were without it and are removed (it warns there)
 # session 25, the settled body's posterior spreads over the legs' place (0.1 m), fusion holds the feet on the
 # floor: (72.95, 72.82, 88.99, 77.73, 77.73) -> below
-NOBODY_ALL = pins.expected({"AuthenticAMD": (72.95, 72.82, 73.54, 74.86, 74.86)})
+# session 26: the robot may step back when nobody is seen (LoopConfig.unseen_view_distances_m; the detector finds
+# nobody from 2 m either here): (72.95, 72.82, 73.54, 74.86, 74.86) -> below on the AVX-512 AMD (sessions 7-25 were
+# AVX2 machines; their entry is not remeasured: they warn until pinned)
+NOBODY_ALL = pins.expected({"AuthenticAMD/AVX512": (72.95, 72.82, 74.99, 75.25, 75.25)})
 BAND = {"rel": 0.03, "abs": 1.0}  # float differences between machines, not a change of method
 
 
@@ -124,6 +128,8 @@ def test_episode_numbers(setup, simulated_episode):
     errs = _all_joint_errors(setup, simulated_episode)
     pins.check("closed-loop standing episode", errs, SIMULATED_ALL, BAND)
     assert errs[1] < 0.6 * errs[0]
+    # a person found at the start: the candidates are the 0.7 m circle only (no stepping back)
+    assert len(simulated_episode.view_candidates) == 24 and "_d" not in simulated_episode.stage("camera").info["chosen"]
     # the touches and the LiDAR do not undo it (session 20, the upright hinge: 36.5 -> 38.4 on this episode, one
     # of its touches lands on the floor, flagged on the map and not fused; before 22.2 -> 18.6)
     assert errs[-1] <= errs[1] + 2.5
@@ -172,6 +178,13 @@ def test_a_detector_that_finds_nobody_does_not_crash_the_loop(setup):
     assert ep.stages[0].info["localised"]["source"] == "legs"
     # session 22: 72.9 -> 77.7 mm (the touch misses; its free space and the LiDAR move the settled body a little)
     assert errs[0] < 200.0 and errs[-1] < errs[0] + 10.0
+    # session 26: nobody in the start view, so the robot may also step back (LoopConfig.
+    # unseen_view_distances_m): 3 circles x 24 candidates, the farther ones named by their distance
+    cands = ep.view_candidates
+    assert len(cands) == 72 and [c.name for c in cands[24:27]] == ["az000_h100_d140", "az045_h100_d140", "az090_h100_d140"]
+    root = ep.stage("initial").joints[skeleton.EVAL_JOINT_NAMES.index("Pelvis")][:2]
+    dist = np.array([np.linalg.norm(c.eye[:2] - root) for c in cands])
+    np.testing.assert_allclose(dist, np.repeat([0.7, 1.4, 2.0], 24), atol=1e-6)
     assert len(ep.free_space) == sum(not c["contact"].success and not str(c["contact"].reason).startswith("IK")
                                      for c in ep.contacts)
 

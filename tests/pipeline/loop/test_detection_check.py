@@ -151,6 +151,8 @@ def test_a_fit_at_the_place_but_at_a_height_no_person_has_there_is_contradicted(
     assert not check(ROOT_HEIGHT_M["legs"] + 0.5)[0]
     with pytest.raises(ValueError, match="height_gate_m"):
         LoopConfig(height_gate_m=0.0)
+    with pytest.raises(ValueError, match="unseen_view_distances_m"):
+        LoopConfig(unseen_view_distances_m=(1.4, 0.0))
 
 
 class NobodyDetector:
