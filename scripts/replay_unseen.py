@@ -118,7 +118,7 @@ def main(argv=None) -> int:
     identity = json.dumps({"replay": "unseen", "estimator": "learned-blazepose", "set": over}, sort_keys=True)
     cfg = E.RunConfig(suite="robot", detectors=("blazepose",), estimator="learned-blazepose")
     from pipeline.evaluation.episodes import episode_record
-    from pipeline.loop.episode import EpisodeOptions, set_up_episode
+    from pipeline.loop.episode import set_up_episode
     from pipeline.scene.sim_world import SimWorld
 
     try:
@@ -137,10 +137,7 @@ def main(argv=None) -> int:
             if resolved is None:
                 print(f"{case.case_id}: skipped ({reasons[-1]})", flush=True)
                 continue
-            options = EpisodeOptions(detector="simulated", estimator=cfg.estimator, num_samples=cfg.num_samples,
-                                     touches=cfg.touches, am_rule=cfg.am_rule, support=cfg.support,
-                                     touch_base="free", lidar_only_stage=True)
-            setup = set_up_episode(resolved, E._model(), options, cache=E._CACHE)
+            setup = set_up_episode(resolved, E._model(), E.episode_options(cfg, "simulated"), cache=E._CACHE)
             setup = dataclasses.replace(setup, detector=NobodyDetector())
             if over:
                 setup.loop.config = dataclasses.replace(setup.loop.config, **over)

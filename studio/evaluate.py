@@ -258,14 +258,22 @@ def _run_occlusion(case, resolved, world, detector_name: str, cfg: RunConfig) ->
             "calibration": out["calibration"]}
 
 
+def episode_options(cfg: RunConfig, detector_name: str):
+    """The :class:`~pipeline.loop.episode.EpisodeOptions` of one episode of an episode suite
+    (robot, blanket, standing-aid) run with ``cfg`` and the detector ``detector_name``: the
+    one place that says how a suite's episode is set up (also used by scripts/replay_unseen.py)."""
+    from pipeline.loop.episode import EpisodeOptions
+
+    return EpisodeOptions(detector=detector_name, estimator=cfg.estimator, num_samples=cfg.num_samples,
+                          touches=cfg.touches, am_rule=cfg.am_rule, support=cfg.support,
+                          touch_base="free", lidar_only_stage=True)
+
+
 def _run_episode(case, resolved, world, detector_name: str, cfg: RunConfig) -> dict:
     from pipeline.evaluation.episodes import episode_record
-    from pipeline.loop.episode import EpisodeOptions, set_up_episode
+    from pipeline.loop.episode import set_up_episode
 
-    options = EpisodeOptions(detector=detector_name, estimator=cfg.estimator, num_samples=cfg.num_samples,
-                             touches=cfg.touches, am_rule=cfg.am_rule, support=cfg.support,
-                             touch_base="free", lidar_only_stage=True)
-    setup = set_up_episode(resolved, _model(), options, cache=_CACHE)
+    setup = set_up_episode(resolved, _model(), episode_options(cfg, detector_name), cache=_CACHE)
     path = setup.touch_path
     ep = setup.run(world)
     rec = episode_record(ep, resolved.body.joints[0].double().numpy(), resolved.human_vertices, _model().faces)

@@ -64,6 +64,7 @@ MAP_CONTACT_M = 0.03
 # each seen at its image position with this noise [px]
 VIEW_SPACING_M = 0.05
 VIEW_PIXEL_NOISE = 10.0
+VIEW_MAP_OCCLUSION = ("never", "unseen", "always")
 # the localisations that place the pelvis within ~0.2 m, against which a detection is checked (a
 # mattress is 2 m long: a lying person's pelvis may lie anywhere along it)
 GATED_SOURCES = ("legs", "seat")
@@ -83,6 +84,15 @@ class LoopConfig:
     # one at 0.7 m can see the whole person (BlazePose found 0 of 9 views with the keypoints nearer
     # than 0.8 m, 21 of 30 at 1.0-1.3 m: docs/detectors.md); () off
     unseen_view_distances_m: tuple[float, ...] = (1.4, 2.0)
+    # the candidate views' visible vertices (eq. 6, the information rule) also leave out those the
+    # robot's map (furniture, walls, a blanket; not the floor) hides from the candidate's camera:
+    # "never" (the body's own z-buffer only, the paper's), "unseen" (only where nobody was found in
+    # the start view: the step back's far circles look past furniture), or "always"
+    view_map_occlusion: str = "never"
+    # nobody found in the start view: every later fit (the chosen view's, fusion's) keeps the
+    # localised place (legs, seat) as the root's horizontal prior with this std [m], as the settled
+    # body's fit has (``settled_place_sigma_m``); None: a fit with a detection drops it
+    unseen_place_sigma_m: float | None = None
     active_camera: bool = True
     num_touches: int = 3
     use_lidar: bool = True
@@ -152,7 +162,11 @@ class LoopConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"LoopConfig.{name}: must be a positive number (got {v!r})")
-        for name in ("height_gate_m", "place_sigma_m", "settled_place_sigma_m", "settled_facing_sigma_rad"):
+        if self.view_map_occlusion not in VIEW_MAP_OCCLUSION:
+            raise ValueError(f"LoopConfig.view_map_occlusion: must be one of {', '.join(VIEW_MAP_OCCLUSION)} "
+                             f"(got {self.view_map_occlusion!r})")
+        for name in ("height_gate_m", "place_sigma_m", "settled_place_sigma_m", "settled_facing_sigma_rad",
+                     "unseen_place_sigma_m"):
             v = getattr(self, name)
             if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0)):
                 raise ValueError(f"LoopConfig.{name}: must be None or a positive number (got {v!r})")
@@ -400,6 +414,9 @@ class ClosedLoop:
         cfg, loc = self.config, ep.localisation
         evs = [evidence] if isinstance(evidence, Evidence) else list(evidence)
         if any(ev.detection.person_found for ev in evs):
+            start = ep.detections.get("initial")
+            if cfg.unseen_place_sigma_m is not None and start is not None and not start.person_found:
+                return _with_place(ep.support, loc, cfg.unseen_place_sigma_m)
             return ep.support
         out = _with_place(ep.support, loc, cfg.settled_place_sigma_m)
         if out is not ep.support and loc.facing is not None and cfg.settled_facing_sigma_rad is not None:
@@ -477,10 +494,14 @@ class ClosedLoop:
             cams = [world.robot.camera(p.state, intrinsics) if ok else fc
                     for fc, p, ok in zip(free_cams, plans, reachable)]
             ta = time.perf_counter()
+            vis = am.score_views(cur.vertices, self.faces, cur.sigma, cams, return_visibility=True)[1]
+            mode = cfg.view_map_occlusion
+            if mode == "always" or (mode == "unseen" and not self._person_found(ep)):
+                vis = vis & ~self._map_hides(world, cams, cur.vertices, vis & reachable[:, None])
             if cfg.selection == "am" and cfg.am_rule == "information" and self._person_found(ep):
-                ep.view_scores = self._view_information(ep, cur, cams, reachable)
+                ep.view_scores = self._view_information(ep, cams, reachable, vis)
             else:
-                ep.view_scores = am.score_views(cur.vertices, self.faces, cur.sigma, cams)
+                ep.view_scores = vis.astype(np.float64) @ np.asarray(cur.sigma, dtype=np.float64).reshape(-1)
             ep.timings["active_camera_ms"].append(1000 * (time.perf_counter() - ta))
             ep.view_candidates, ep.view_reachable = cand, reachable
             if reachable.any():
@@ -528,15 +549,36 @@ class ClosedLoop:
         del cache[:-2]
         return m
 
-    def _view_information(self, ep: _EpisodeState, cur: Stage, cams, reachable) -> np.ndarray:
+    def _map_hides(self, world, cams, vertices: np.ndarray, ask: np.ndarray) -> np.ndarray:
+        """(N, V) bool: of the (camera, vertex) pairs ``ask`` (N, V), those whose sight line from the
+        camera to the vertex (``vertices`` (V, 3)) the robot's map (not the floor) blocks."""
+        key = id(world)
+        if getattr(self, "_sight_key", None) != key:
+            from pipeline.visibility.raycast import RayCaster
+
+            meshes = [(v, f) for name, v, f in world.map_meshes() if name != "floor"]
+            self._sight_cache = RayCaster(meshes) if meshes else None
+            self._sight_key = key
+        out = np.zeros(ask.shape, bool)
+        if self._sight_cache is None:
+            return out
+        from pipeline.visibility.raycast import blocked_sight_lines
+
+        for k, cam in enumerate(cams):
+            idx = np.flatnonzero(ask[k])
+            if len(idx):
+                out[k, idx] = blocked_sight_lines(self._sight_cache, cam.position, vertices[idx])
+        return out
+
+    def _view_information(self, ep: _EpisodeState, cams, reachable, vis: np.ndarray) -> np.ndarray:
         """(N,) the information rule's view scores [m^2]: the expected reduction of the
-        pelvis-relative joints' variance by the image positions of the vertices visible (on the ML
-        mesh) in each reachable camera (-inf where unreachable)."""
+        pelvis-relative joints' variance by the image positions of the vertices visible (``vis``
+        (N, V), on the ML mesh) in each reachable camera (-inf where unreachable)."""
         meshes = self._meshes(ep.dist)
         state = info.joint_state(meshes.joints)
-        vis = am.score_views(cur.vertices, self.faces, cur.sigma, cams, return_visibility=True)[1]
-        sub = np.zeros(len(cur.vertices), bool)
-        sub[am.touch_candidates(cur.vertices, VIEW_SPACING_M)] = True
+        cur_vertices = ep.stages[-1].vertices
+        sub = np.zeros(len(cur_vertices), bool)
+        sub[am.touch_candidates(cur_vertices, VIEW_SPACING_M)] = True
         S = len(meshes.vertices)
         scores = np.full(len(cams), -np.inf)
         for k, cam in enumerate(cams):

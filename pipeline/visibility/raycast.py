@@ -71,3 +71,18 @@ class RayCaster:
         t[miss] = np.inf
         tri[miss] = -1
         return RayHits(t=t, mesh=mesh, triangle=tri)
+
+
+def blocked_sight_lines(caster: RayCaster, origin: np.ndarray, targets: np.ndarray, margin_m: float = 0.02) -> np.ndarray:
+    """(N,) bool: whether the straight segment from ``origin`` (3,) to each of ``targets`` (N, 3)
+    meets ``caster``'s geometry more than ``margin_m`` before the target (a target lying on a
+    surface, a seated thigh on its seat, is not hidden by it). Targets closer than ``margin_m``
+    are never blocked."""
+    targets = np.asarray(targets, dtype=np.float64).reshape(-1, 3)
+    if len(targets) == 0:
+        return np.zeros(0, bool)
+    d = targets - np.asarray(origin, dtype=np.float64).reshape(1, 3)
+    length = np.linalg.norm(d, axis=1)
+    hits = caster.cast(origin, d)  # t in units of the segment: the target at t = 1
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return hits.t < 1.0 - margin_m / length

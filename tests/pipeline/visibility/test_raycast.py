@@ -6,7 +6,7 @@ import numpy as np
 from pipeline.camera import Camera, Intrinsics, look_at
 from pipeline.visibility.ground_truth import point_flags, render_passes, vertex_visibility
 from pipeline.scene.placement import Box
-from pipeline.visibility.raycast import RayCaster
+from pipeline.visibility.raycast import RayCaster, blocked_sight_lines
 
 
 def test_first_hit_and_miss():
@@ -15,6 +15,16 @@ def test_first_hit_and_miss():
     hits = caster.cast(np.zeros(3), np.array([[0, 0, 1.0], [0, 0, -1.0], [0, 0, 2.0]]))
     assert np.allclose(hits.t[[0, 2]], [0.99, 0.495]) and np.isinf(hits.t[1])
     assert hits.mesh.tolist() == [0, -1, 0]
+
+
+def test_sight_lines_past_a_plate():
+    """A plate (its faces at z = 0.99 and 1.01) seen from the origin: a target behind it is hidden;
+    one beside it, one in front, one touching its near face (5 mm: within the margin) are not; one
+    just beyond its far face is."""
+    caster = RayCaster([Box("w", (0, 0, 1.0), (1, 1, 0.02)).triangles()])
+    targets = np.array([[0, 0, 2.0], [2.0, 0, 2.0], [0, 0, 0.5], [0.1, 0, 0.985], [0.1, 0, 1.05]])
+    assert blocked_sight_lines(caster, np.zeros(3), targets, margin_m=0.02).tolist() == [True, False, False, False, True]
+    assert blocked_sight_lines(caster, np.zeros(3), np.zeros((0, 3))).shape == (0,)
 
 
 def test_passes_of_a_box_in_front_of_a_wall():
