@@ -93,6 +93,10 @@ class LoopConfig:
     # localised place (legs, seat) as the root's horizontal prior with this std [m], as the settled
     # body's fit has (``settled_place_sigma_m``); None: a fit with a detection drops it
     unseen_place_sigma_m: float | None = None
+    # a person found at the start whom the chosen view shows nobody (BlazePose loses a person at
+    # 0.7 m): that view adds nothing; choose again among the ``unseen_view_distances_m`` circles
+    # (eq. 6 on the start's estimate, as when nobody is seen at the start) and capture that one instead
+    retry_unseen_view: bool = False
     active_camera: bool = True
     num_touches: int = 3
     use_lidar: bool = True
@@ -470,51 +474,37 @@ class ClosedLoop:
         refit both images."""
         cfg, world = self.config, ep.world
         t0 = time.perf_counter()
-        reachable, cam_check = None, None
+        reachable, cam_check, retried = None, None, None
         if cfg.active_camera:
             cur = ep.stages[-1]
-            names = skeleton.EVAL_JOINT_NAMES
-            root = cur.joints[names.index("Pelvis")]
-            distances = (cfg.view_distance_m,)
-            if not self._person_found(ep):  # step back too: a person too close to be detected
-                distances += tuple(d for d in cfg.unseen_view_distances_m if d != cfg.view_distance_m)
-            cand = []
-            for d in distances:
-                ring = am.candidate_views(
-                    center_xy=root[:2], heights=cfg.view_heights, num_directions=cfg.view_directions,
-                    distance_m=d, look_at=cur.joints[names.index("Spine")], heading_rad=_heading(cur.joints),
-                )
-                if d != cfg.view_distance_m:  # the name says the circle: az045_h115_d140 at 1.4 m
-                    ring = [dataclasses.replace(c, name=f"{c.name}_d{int(round(100 * d)):03d}") for c in ring]
-                cand += ring
-            plans = [world.plan_view(c.eye, c.target) for c in cand]
-            reachable = np.array([p is not None and p.success for p in plans])
-            intrinsics = ep.observations["initial"].camera.intrinsics
-            free_cams = am.candidate_cameras(cand, intrinsics)
-            cams = [world.robot.camera(p.state, intrinsics) if ok else fc
-                    for fc, p, ok in zip(free_cams, plans, reachable)]
+            far = tuple(d for d in cfg.unseen_view_distances_m if d != cfg.view_distance_m)
+            unseen = not self._person_found(ep)
+            # nobody found: step back too (a person too close to be detected)
+            cand, plans, reachable, cams = self._view_candidates(ep, cur, (cfg.view_distance_m,) + (far if unseen else ()))
             ta = time.perf_counter()
-            vis = am.score_views(cur.vertices, self.faces, cur.sigma, cams, return_visibility=True)[1]
-            mode = cfg.view_map_occlusion
-            if mode == "always" or (mode == "unseen" and not self._person_found(ep)):
-                vis = vis & ~self._map_hides(world, cams, cur.vertices, vis & reachable[:, None])
-            if cfg.selection == "am" and cfg.am_rule == "information" and self._person_found(ep):
-                ep.view_scores = self._view_information(ep, cams, reachable, vis)
-            else:
-                ep.view_scores = vis.astype(np.float64) @ np.asarray(cur.sigma, dtype=np.float64).reshape(-1)
+            ep.view_scores = self._score_views(ep, cur, cams, reachable, unseen)
             ep.timings["active_camera_ms"].append(1000 * (time.perf_counter() - ta))
             ep.view_candidates, ep.view_reachable = cand, reachable
             if reachable.any():
                 chosen = int(np.argmax(np.where(reachable, ep.view_scores, -np.inf)))
-                ep.view_chosen = chosen
-                ep.camera_state = plans[chosen].state
                 self.progress(f"active camera: {int(reachable.sum())}/{len(cand)} views reachable; "
                               f"chose {cand[chosen].name}; rendering")
-                obs2 = world.capture(ep.camera_state)
-                ep.observations["camera"] = obs2
-                ev2 = observation_evidence(obs2, ep.detector)
-                ep.detections["camera"] = ev2.detection
-                ep.evidence.append(ev2)
+                ev2 = self._capture_view(ep, chosen, plans[chosen].state)
+                if cfg.retry_unseen_view and far and not unseen and not ev2.detection.person_found:
+                    # the chosen view shows nobody (the detector lost the person found at the start):
+                    # it adds nothing; step back as when nobody is seen at the start and look again
+                    c2, p2, r2, cams2 = self._view_candidates(ep, cur, far)
+                    s2 = self._score_views(ep, cur, cams2, r2, True)
+                    retried = {"view": cand[chosen].name, "reachable": int(r2.sum())}
+                    ep.view_candidates = cand + c2
+                    ep.view_reachable = reachable = np.concatenate([reachable, r2])
+                    ep.view_scores = np.concatenate([ep.view_scores, s2])
+                    if r2.any():
+                        k = int(np.argmax(np.where(r2, s2, -np.inf)))
+                        self.progress(f"active camera: {cand[chosen].name} shows nobody; {int(r2.sum())}/"
+                                      f"{len(c2)} farther views reachable; chose {c2[k].name}; rendering")
+                        ep.evidence.pop()
+                        ev2 = self._capture_view(ep, len(cand) + k, p2[k].state)
                 # both images: the chosen view adds evidence, it does not replace the first view's
                 prev = ep.dist
                 ep.dist = self._timed_fit(ep, list(ep.evidence), init=prev.ml, seed_offset=2)
@@ -530,7 +520,57 @@ class ClosedLoop:
             "chosen": None if ep.view_chosen is None else ep.view_candidates[ep.view_chosen].name,
             "reachable": None if reachable is None else int(reachable.sum()),
             **({"detection_check": cam_check} if cam_check else {}),
+            **({"retried": retried} if retried else {}),
         }, t0))
+
+    def _view_candidates(self, ep: _EpisodeState, cur: Stage, distances):
+        """The candidate views on circles of ``distances`` [m] about ``cur``'s pelvis (8 directions
+        relative to its heading x ``view_heights``; off the default circle named by their distance,
+        ``az045_h115_d140``), each planned with the world's camera IK: (candidates, plans, reachable
+        (N,) bool, cameras: the IK's camera where reachable, else the free one)."""
+        cfg, world = self.config, ep.world
+        names = skeleton.EVAL_JOINT_NAMES
+        root = cur.joints[names.index("Pelvis")]
+        cand = []
+        for d in distances:
+            ring = am.candidate_views(
+                center_xy=root[:2], heights=cfg.view_heights, num_directions=cfg.view_directions,
+                distance_m=d, look_at=cur.joints[names.index("Spine")], heading_rad=_heading(cur.joints),
+            )
+            if d != cfg.view_distance_m:  # the name says the circle: az045_h115_d140 at 1.4 m
+                ring = [dataclasses.replace(c, name=f"{c.name}_d{int(round(100 * d)):03d}") for c in ring]
+            cand += ring
+        plans = [world.plan_view(c.eye, c.target) for c in cand]
+        reachable = np.array([p is not None and p.success for p in plans])
+        intrinsics = ep.observations["initial"].camera.intrinsics
+        free_cams = am.candidate_cameras(cand, intrinsics)
+        cams = [world.robot.camera(p.state, intrinsics) if ok else fc
+                for fc, p, ok in zip(free_cams, plans, reachable)]
+        return cand, plans, reachable, cams
+
+    def _score_views(self, ep: _EpisodeState, cur: Stage, cams, reachable: np.ndarray, unseen: bool) -> np.ndarray:
+        """(N,) the candidate cameras' scores: the information rule where a person was seen and the
+        rule is chosen, else eq. 6 (Σ σ_i f_visible_i on the ML mesh); the visible vertices also
+        past the robot's map where ``view_map_occlusion`` says so."""
+        cfg = self.config
+        vis = am.score_views(cur.vertices, self.faces, cur.sigma, cams, return_visibility=True)[1]
+        mode = cfg.view_map_occlusion
+        if mode == "always" or (mode == "unseen" and unseen):
+            vis = vis & ~self._map_hides(ep.world, cams, cur.vertices, vis & reachable[:, None])
+        if cfg.selection == "am" and cfg.am_rule == "information" and not unseen:
+            return self._view_information(ep, cams, reachable, vis)
+        return vis.astype(np.float64) @ np.asarray(cur.sigma, dtype=np.float64).reshape(-1)
+
+    def _capture_view(self, ep: _EpisodeState, index: int, state) -> Evidence:
+        """Capture candidate ``index`` from robot ``state``: the observation, detection and
+        evidence (appended) of the "camera" view."""
+        ep.view_chosen, ep.camera_state = index, state
+        obs2 = ep.world.capture(state)
+        ep.observations["camera"] = obs2
+        ev2 = observation_evidence(obs2, ep.detector)
+        ep.detections["camera"] = ev2.detection
+        ep.evidence.append(ev2)
+        return ev2
 
     def _person_found(self, ep: _EpisodeState) -> bool:
         return any(d.person_found for d in ep.detections.values())

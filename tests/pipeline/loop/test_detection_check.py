@@ -195,3 +195,32 @@ def test_a_body_settled_where_nobody_was_seen_spreads_over_the_localisation_not_
     assert d_held < 0.15 < d_free and a_held < 25.0 < a_free, (d_held, a_held, d_free, a_free)
     with pytest.raises(ValueError, match="settled_facing_sigma_rad"):
         LoopConfig(settled_facing_sigma_rad=0.0)
+
+
+def test_a_place_found_before_anyone_was_seen_stays_in_the_later_fits(body_model):
+    """``LoopConfig.unseen_place_sigma_m``: nobody in the start view, the person localised on a seat;
+    a later fit whose views hold a detection keeps the seat as the root's prior (without the facing:
+    the keypoints tell that); with the option off it drops it. A person seen at the start: unchanged."""
+    from pipeline.camera import Camera, Intrinsics
+    from pipeline.loop.closed_loop import ClosedLoop, _EpisodeState
+    from pipeline.loop.localise import Localisation
+    from pipeline.sensing.detections import Evidence, Support
+
+    cam = Camera(Intrinsics(500.0, 500.0, 320.0, 240.0, 640, 480), np.eye(4))
+    nobody = Detection2D.empty("simulated", (640, 480))
+    seen = dataclasses.replace(nobody, confidence=np.ones(NUM_KEYPOINTS), person_found=True, message="")
+    chair = Support("chair", height_m=0.45)
+    loc = Localisation(np.array([1.0, 2.0]), "seat", {}, facing=np.array([0.0, -1.0]))
+
+    def support(start, fit_views, **over):
+        loop = ClosedLoop(body_model, estimator=None, config=LoopConfig(support_hint=chair, **over))
+        ep = _EpisodeState(None, None, None, np.random.default_rng(0), localisation=loc, support=chair,
+                           detections={"initial": start})
+        return loop._fit_support(ep, [Evidence(d, cam) for d in fit_views])
+
+    settled = support(nobody, [nobody])  # the settled body's fit: place and facing
+    assert settled.place_xy == (1.0, 2.0) and settled.facing_xy is not None
+    assert support(nobody, [nobody, seen], unseen_place_sigma_m=None) is chair  # off: a detection drops it
+    kept = support(nobody, [nobody, seen], unseen_place_sigma_m=0.1)
+    assert kept.place_xy == (1.0, 2.0) and kept.place_sigma_m == 0.1 and kept.facing_xy is None
+    assert support(seen, [seen, seen], unseen_place_sigma_m=0.1) is chair
