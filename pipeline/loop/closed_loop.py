@@ -87,16 +87,23 @@ class LoopConfig:
     # the candidate views' visible vertices (eq. 6, the information rule) also leave out those the
     # robot's map (furniture, walls, a blanket; not the floor) hides from the candidate's camera:
     # "never" (the body's own z-buffer only, the paper's), "unseen" (only where nobody was found in
-    # the start view: the step back's far circles look past furniture), or "always"
+    # the start view: the step back's far circles look past furniture), or "always". Session 27,
+    # "unseen" on the simulated detector's 21 nobody-start episodes: no chosen view changed (the
+    # chair hides little from 2 m); "always" is not measured
     view_map_occlusion: str = "never"
-    # nobody found in the start view: every later fit (the chosen view's, fusion's) keeps the
-    # localised place (legs, seat) as the root's horizontal prior with this std [m], as the settled
-    # body's fit has (``settled_place_sigma_m``); None: a fit with a detection drops it
-    unseen_place_sigma_m: float | None = None
-    # a person found at the start whom the chosen view shows nobody (BlazePose loses a person at
+    # nobody found in the start view: every later fit (the chosen view's) keeps the localised place
+    # (legs, seat) as the root's horizontal prior with this std [m], as the settled body's fit has
+    # (``settled_place_sigma_m``); None: a fit with a detection drops it (before session 27). Session
+    # 27: a view from 2 m fits the pose better but misplaces it (the simulated detector's 21 such
+    # episodes: final -15.7 mm; BlazePose's 32: -1.4; docs/robot.md "Nobody seen: the place kept")
+    unseen_place_sigma_m: float | None = 0.1
+    # a person found at the start whom the chosen view shows nobody (the information rule chose a
+    # view behind or above the person where the detector finds no one; BlazePose loses a person at
     # 0.7 m): that view adds nothing; choose again among the ``unseen_view_distances_m`` circles
-    # (eq. 6 on the start's estimate, as when nobody is seen at the start) and capture that one instead
-    retry_unseen_view: bool = False
+    # (eq. 6 on the start's estimate, as when nobody is seen at the start) and capture that one
+    # instead (session 27, docs/robot.md "A chosen view that shows nobody": 14 simulated-detector
+    # episodes final -83.4 mm, 5 BlazePose ones -70.9); False: keep the empty view
+    retry_unseen_view: bool = True
     active_camera: bool = True
     num_touches: int = 3
     use_lidar: bool = True

@@ -40,7 +40,9 @@ DEMO_SIMULATED = pins.expected({"AuthenticAMD/AVX2": (55.86, 34.37, 35.90, 35.26
 # session 26: nobody seen at the start, the robot steps back (LoopConfig.unseen_view_distances_m): on the AVX-512
 # AMD 71.53, 71.53, 79.87, 71.27, 71.27 -> below (BlazePose finds the person from 2 m); the AVX2 machines' entry
 # (the same before) is not remeasured: they warn until pinned
-DEMO_BLAZEPOSE = pins.expected({"AuthenticAMD/AVX512": (71.53, 43.45, 43.16, 37.57, 37.57)})
+# session 27: the 2 m view's refit keeps the legs' place as the root's prior (LoopConfig.unseen_place_sigma_m):
+# 71.53, 43.45, 43.16, 37.57, 37.57 -> below (AVX-512 AMD)
+DEMO_BLAZEPOSE = pins.expected({"AuthenticAMD/AVX512": (71.53, 44.77, 43.95, 36.74, 36.74)})
 FIGURES = {"errors.png", "lidar.png", "sigma.png", "skeletons.png", "view_scores.png", "views.png"}
 SMALL = ["--engine", "workbench", "--num-samples", "16", "--touches", "1"]
 

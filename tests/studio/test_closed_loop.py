@@ -189,6 +189,44 @@ def test_a_detector_that_finds_nobody_does_not_crash_the_loop(setup):
                                      for c in ep.contacts)
 
 
+class LosesThePersonNearby:
+    """The simulated detector, but a second view nearer than 1 m to the person finds no one (as the
+    information rule's view behind a person does for the simulated detector, and BlazePose's at 0.7 m)."""
+
+    name = "simulated"
+
+    def __init__(self, root_xy):
+        self.inner, self.root_xy, self.calls = SimulatedDetector(seed=0), np.asarray(root_xy), 0
+
+    def detect(self, observation) -> Detection2D:
+        self.calls += 1
+        eye = observation.camera.world_from_camera[:2, 3]
+        if self.calls > 1 and np.linalg.norm(eye - self.root_xy) < 1.0:
+            i = observation.camera.intrinsics
+            return Detection2D.empty("simulated", (i.width, i.height), "no person found")
+        return self.inner.detect(observation)
+
+
+def test_a_chosen_view_that_shows_nobody_is_retried_from_farther(setup):
+    """``LoopConfig.retry_unseen_view``: a person found at the start, the chosen 0.7 m view shows no
+    one: the loop chooses again among the 1.4 and 2.0 m circles (eq. 6) and fits that view with the
+    start's; off, it keeps the empty view."""
+    resolved = setup[1]
+    root = resolved.body.joints[0, 0, :2].double().numpy()  # the rig's root: the pelvis
+    ep = _run(setup, LosesThePersonNearby(root), num_touches=0, use_lidar=False)
+    retried = ep.stage("camera").info["retried"]
+    assert "_d" not in retried["view"]  # a 0.7 m candidate first
+    chosen = ep.view_candidates[ep.view_chosen]
+    assert ep.view_chosen >= 24 and chosen.name.endswith(("_d140", "_d200")) and len(ep.view_candidates) == 72
+    assert ep.detections["camera"].person_found and retried["reachable"] > 0
+    off = _run(setup, LosesThePersonNearby(root), num_touches=0, use_lidar=False, retry_unseen_view=False)
+    assert "retried" not in off.stage("camera").info and not off.detections["camera"].person_found
+    assert len(off.view_candidates) == 24
+    gt = resolved.body.joints[0].double().numpy()
+    err = lambda e: stage_metrics(e, gt)["stages"][1]["errors_mm"]["All"]
+    assert err(ep) < err(off), (err(ep), err(off))
+
+
 def test_information_rule_chooses_by_the_expected_joint_variance_reduction(setup):
     """``am_rule="information"``: the chosen view is the reachable one of largest information score
     (finite, positive: a variance reduction), every touch target is a vertex, and the episode ends no worse than the camera stage."""
