@@ -501,7 +501,9 @@ class ClosedLoop:
                     # the chosen view shows nobody (the detector lost the person found at the start):
                     # it adds nothing; step back as when nobody is seen at the start and look again
                     c2, p2, r2, cams2 = self._view_candidates(ep, cur, far)
+                    ta = time.perf_counter()
                     s2 = self._score_views(ep, cur, cams2, r2, True)
+                    ep.timings["active_camera_ms"].append(1000 * (time.perf_counter() - ta))
                     retried = {"view": cand[chosen].name, "reachable": int(r2.sum())}
                     ep.view_candidates = cand + c2
                     ep.view_reachable = reachable = np.concatenate([reachable, r2])
