@@ -102,7 +102,7 @@ class LoopConfig:
     # 0.7 m): that view adds nothing; choose again among the ``unseen_view_distances_m`` circles
     # (eq. 6 on the start's estimate, as when nobody is seen at the start) and capture that one
     # instead (session 27, docs/robot.md "A chosen view that shows nobody": 14 simulated-detector
-    # episodes final -83.4 mm, 5 BlazePose ones -70.9); False: keep the empty view
+    # episodes final -83.4 mm, 7 BlazePose ones -73.8); False: keep the empty view
     retry_unseen_view: bool = True
     active_camera: bool = True
     num_touches: int = 3
