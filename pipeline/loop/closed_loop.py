@@ -562,13 +562,14 @@ class ClosedLoop:
         rule is chosen, else eq. 6 (Σ σ_i f_visible_i on the ML mesh); the visible vertices also
         past the robot's map where ``view_map_occlusion`` says so."""
         cfg = self.config
-        vis = am.score_views(cur.vertices, self.faces, cur.sigma, cams, return_visibility=True)[1]
+        scores, vis = am.score_views(cur.vertices, self.faces, cur.sigma, cams, return_visibility=True)
         mode = cfg.view_map_occlusion
         if mode == "always" or (mode == "unseen" and unseen):
             vis = vis & ~self._map_hides(ep.world, cams, cur.vertices, vis & reachable[:, None])
+            scores = vis.astype(np.float64) @ np.asarray(cur.sigma, dtype=np.float64).reshape(-1)
         if cfg.selection == "am" and cfg.am_rule == "information" and not unseen:
-            return self._view_information(ep, cams, reachable, vis)
-        return vis.astype(np.float64) @ np.asarray(cur.sigma, dtype=np.float64).reshape(-1)
+            return self._view_information(ep, cur, cams, reachable, vis)
+        return scores
 
     def _capture_view(self, ep: _EpisodeState, index: int, state) -> Evidence:
         """Capture candidate ``index`` from robot ``state``: the observation, detection and
@@ -619,15 +620,14 @@ class ClosedLoop:
                 out[k, idx] = blocked_sight_lines(self._sight_cache, cam.position, vertices[idx])
         return out
 
-    def _view_information(self, ep: _EpisodeState, cams, reachable, vis: np.ndarray) -> np.ndarray:
+    def _view_information(self, ep: _EpisodeState, cur: Stage, cams, reachable, vis: np.ndarray) -> np.ndarray:
         """(N,) the information rule's view scores [m^2]: the expected reduction of the
         pelvis-relative joints' variance by the image positions of the vertices visible (``vis``
         (N, V), on the ML mesh) in each reachable camera (-inf where unreachable)."""
         meshes = self._meshes(ep.dist)
         state = info.joint_state(meshes.joints)
-        cur_vertices = ep.stages[-1].vertices
-        sub = np.zeros(len(cur_vertices), bool)
-        sub[am.touch_candidates(cur_vertices, VIEW_SPACING_M)] = True
+        sub = np.zeros(len(cur.vertices), bool)
+        sub[am.touch_candidates(cur.vertices, VIEW_SPACING_M)] = True
         S = len(meshes.vertices)
         scores = np.full(len(cams), -np.inf)
         for k, cam in enumerate(cams):
