@@ -2,7 +2,9 @@
 
 1. scoring all 24 candidate views (eq. 6: z-buffer visibility + the sigma sum) given sigma and the
    ML mesh, mean +- std over repeats (the paper: 6.4 +- 2.0 ms), at 1/4 and 1/8 resolution, and the
-   exact Embree test (pipeline.visibility.ground_truth.vertex_visibility) of the same views for reference;
+   exact Embree test (pipeline.visibility.ground_truth.vertex_visibility) of the same views for reference,
+   and the keypoints' view score (their flags on the z-buffer and the information of their image
+   positions on S = 64 samples: ``LoopConfig.view_points = "keypoints"``);
 2. sigma_mesh from S samples (forward of S bodies + the positional variance) for S = 16, 64, 256;
 3. the touch choice (eq. 8-9) with the real batched touch IK from the 'front' view's robot state
    (arm only, approach cone 0.6 rad), over all vertices and over the 2 cm down-sampled set.
@@ -21,7 +23,9 @@ from pipeline.body.surface import vertex_normals
 from pipeline.loop import active_measurement as am
 from pipeline.body import skeleton
 from pipeline.body.model import BodyModel, BodyParams
-from pipeline.visibility.ground_truth import vertex_visibility
+from pipeline.loop import information as info
+from pipeline.visibility.ground_truth import JOINT_OCCLUSION_MARGIN_M, nearest_vertex_distance, vertex_visibility
+from pipeline.visibility.zbuffer import point_visibility_from_raster, rasterize, vertex_visibility_from_raster
 from pipeline.visibility.raycast import RayCaster
 from pipeline.scene.resolve import resolve_scene
 from pipeline.scene.robot_views import attach_robot, obstacles_for
@@ -56,7 +60,7 @@ def main(argv=None) -> None:
     rows = []
 
     # sigma_mesh from S samples
-    sig = {}
+    sig, outs = {}, {}
     for S in (16, 64, 256):
         p = perturbed(resolved.params, S)
         ts = []
@@ -64,6 +68,7 @@ def main(argv=None) -> None:
             t = time.perf_counter()
             out = forward_samples(model, p)
             sig[S] = positional_variance(out.vertices)
+            outs[S] = out
             ts.append(time.perf_counter() - t)
         rows.append((f"sigma_mesh from S = {S} samples (forward + variance)", ms(ts), len(ts)))
         print(rows[-1], flush=True)
@@ -77,6 +82,27 @@ def main(argv=None) -> None:
             ts.append(c.elapsed_s)
         rows.append((f"score + choose 24 views, z-buffer 1/{scale}", ms(ts), args.repeats))
         print(rows[-1], "best", c.index, flush=True)
+    # the keypoints' view score (LoopConfig.view_points = "keypoints"): the raster, the keypoints'
+    # flags on it, and the information of their image positions on S = 64 samples
+    kp = resolved.body.keypoints[0].double().numpy()
+    under = nearest_vertex_distance(kp, V)
+    state = info.joint_state(outs[64].joints.double().numpy())
+    kps = outs[64].keypoints.double().numpy()
+    ts, tf = [], []
+    for _ in range(args.repeats):
+        t = time.perf_counter()
+        r = rasterize(V, F, cams)
+        vertex_visibility_from_raster(r)
+        t1 = time.perf_counter()
+        _, kvis, _ = point_visibility_from_raster(r, cams, kp, under, JOINT_OCCLUSION_MARGIN_M)
+        for k, cam in enumerate(cams):
+            uv, _ = cam.project(kps[:, kvis[k]].reshape(-1, 3))
+            info.view_gain(state, uv.reshape(len(kps), -1), 10.0)
+        tf.append(time.perf_counter() - t1)
+        ts.append(time.perf_counter() - t)
+    rows.append(("24 views' keypoint flags + keypoint information (S = 64), given the raster", ms(tf), args.repeats))
+    rows.append(("the same with the raster and the vertices' visibility", ms(ts), args.repeats))
+    print(rows[-2], rows[-1], flush=True)
     caster = RayCaster([(V, F)])
     ts = []
     for _ in range(max(3, args.repeats // 4)):

@@ -146,3 +146,29 @@ def choose_vertices(rule: str, meshes: SampleMeshes, n: int, noise_m: float, rng
         # over every vertex, as the released code (its SMPL mesh has 6,890; Anny's 13,718)
         return paper_code_draws(rng, meshes.paper_code_cost(), meshes.ml_vertices, n)
     raise ValueError("choose_vertices: the argmax rule is greedy_uncertain's (pipeline.evaluation.occlusion)")
+
+
+_BLAZEPOSE_LIKE: list = []  # the fitted BlazePose-like model, loaded once
+
+
+def found_probability(detector, in_frame: np.ndarray, visible: np.ndarray, depth: np.ndarray) -> np.ndarray:
+    """(N,) the probability that ``detector`` finds the person in each of N views, from the
+    keypoints' flags there (in_frame, visible: (N, 17) bool; depth (N, 17) [m] along the optical
+    axis), as the view score of ``LoopConfig.view_points = "keypoints"`` weighs it:
+
+    * a detector with its own ``found_probability(in_frame, visible, depth)`` method: that;
+    * ``blazepose``: the BlazePose-like detector model fitted to what BlazePose does on the
+      studio's Cycles renders (:class:`pipeline.estimation.detector_models.BlazePoseLikeDetectorModel`,
+      its logistic model of truncation, distance and the visible and face fractions);
+    * anything else (the simulated detector): found iff some keypoint is visible, as the
+      simulated detector reports (1 or 0)."""
+    own = getattr(detector, "found_probability", None)
+    if callable(own):
+        return np.asarray(own(in_frame, visible, depth), dtype=np.float64).reshape(-1)
+    if getattr(detector, "name", None) == "blazepose":
+        if not _BLAZEPOSE_LIKE:
+            from pipeline.estimation.detector_models import BlazePoseLikeDetectorModel
+
+            _BLAZEPOSE_LIKE.append(BlazePoseLikeDetectorModel.load())
+        return np.asarray(_BLAZEPOSE_LIKE[0].found_probability(in_frame, visible, depth), dtype=np.float64)
+    return (np.asarray(visible, bool) & np.asarray(in_frame, bool)).any(1).astype(np.float64)

@@ -54,6 +54,8 @@ from pipeline.sensing.leg_detector import detect_legs, map_ranges
 from pipeline.sensing.measurements import FreeSpaceCapsule, SurfacePoints
 from pipeline.sensing.simulated_detector import observation_evidence
 from pipeline.sensing.world import World
+from pipeline.visibility.ground_truth import JOINT_OCCLUSION_MARGIN_M, nearest_vertex_distance
+from pipeline.visibility.zbuffer import point_visibility_from_raster, rasterize, vertex_visibility_from_raster
 
 
 # touch candidates must lie this far from the robot's map (floor, furniture) [m]
@@ -65,6 +67,9 @@ MAP_CONTACT_M = 0.03
 VIEW_SPACING_M = 0.05
 VIEW_PIXEL_NOISE = 10.0
 VIEW_MAP_OCCLUSION = ("never", "unseen", "always")
+VIEW_POINTS = ("vertices", "keypoints")
+STEP_BACK = ("unseen", "always")
+KEYPOINT_PIXEL_NOISE = 10.0  # [px] a keypoint's image position in the information rule's view score
 # the localisations that place the pelvis within ~0.2 m, against which a detection is checked (a
 # mattress is 2 m long: a lying person's pelvis may lie anywhere along it)
 GATED_SOURCES = ("legs", "seat")
@@ -91,6 +96,19 @@ class LoopConfig:
     # "unseen" on the simulated detector's 21 nobody-start episodes: no chosen view changed (the
     # chair hides little from 2 m); "always" is not measured
     view_map_occlusion: str = "never"
+    # what the information rule's view score counts (a person found at the start): "vertices" (the
+    # image positions of the ML mesh's visible vertices, sessions 16-27) or "keypoints" (the
+    # default since session 28): the COCO keypoints visible on the ML body (the ground-truth rule
+    # of ``point_flags`` on the z-buffer, and past the robot's map), which is what the detector
+    # reports and the estimator fits, times the probability that the detector finds the person in
+    # that view (:func:`pipeline.loop.am_rules.found_probability`); docs/robot.md "The view score
+    # on the keypoints"
+    view_points: str = "keypoints"
+    # when the ``unseen_view_distances_m`` circles are candidates too: "unseen" (nobody found at the
+    # start, and the retry of a chosen view that shows nobody; sessions 26-27) or "always" (the
+    # default since session 28: the view score weighs a step back against the 0.7 m circle; a
+    # farther view sees more of the body, each keypoint over fewer pixels)
+    step_back: str = "always"
     # nobody found in the start view: every later fit (the chosen view's) keeps the localised place
     # (legs, seat) as the root's horizontal prior with this std [m], as the settled body's fit has
     # (``settled_place_sigma_m``); None: a fit with a detection drops it (before session 27). Session
@@ -173,6 +191,11 @@ class LoopConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"LoopConfig.{name}: must be a positive number (got {v!r})")
+        if self.step_back not in STEP_BACK:
+            raise ValueError(f"LoopConfig.step_back: must be one of {', '.join(STEP_BACK)} (got {self.step_back!r})")
+        if self.view_points not in VIEW_POINTS:
+            raise ValueError(f"LoopConfig.view_points: must be one of {', '.join(VIEW_POINTS)} "
+                             f"(got {self.view_points!r})")
         if self.view_map_occlusion not in VIEW_MAP_OCCLUSION:
             raise ValueError(f"LoopConfig.view_map_occlusion: must be one of {', '.join(VIEW_MAP_OCCLUSION)} "
                              f"(got {self.view_map_occlusion!r})")
@@ -223,6 +246,7 @@ class Episode:
     view_chosen: int | None = None
     timings: dict = dataclasses.field(default_factory=dict)
     free_space: list = dataclasses.field(default_factory=list)  # FreeSpaceCapsules of the touches that missed
+    view_keypoints: dict | None = None  # view_points "keypoints": per candidate, keypoints seen and P(found)
 
     def stage(self, name: str) -> Stage:
         return stage_by(self.stages, name)
@@ -324,6 +348,7 @@ class _EpisodeState:
     view_scores: np.ndarray | None = None
     view_reachable: np.ndarray | None = None
     view_chosen: int | None = None
+    view_keypoints: dict | None = None
     localisation: object = None                  # localise_person's answer at the start (None: none)
     support: object = None                       # the support hint the fits get (with the place prior)
     timings: dict = dataclasses.field(default_factory=lambda: {
@@ -367,7 +392,7 @@ class ClosedLoop:
         self._final(ep)
         return Episode(ep.stages, ep.observations, ep.detections, ep.measurements, ep.contacts, ep.scan, ep.legs,
                        ep.view_candidates, ep.view_scores, ep.view_reachable, ep.view_chosen, ep.timings,
-                       ep.free_space)
+                       ep.free_space, ep.view_keypoints)
 
     def _initial(self, ep: _EpisodeState, start_state) -> None:
         """1. The start view: capture, detect, fit."""
@@ -486,8 +511,10 @@ class ClosedLoop:
             cur = ep.stages[-1]
             far = tuple(d for d in cfg.unseen_view_distances_m if d != cfg.view_distance_m)
             unseen = not self._person_found(ep)
-            # nobody found: step back too (a person too close to be detected)
-            cand, plans, reachable, cams = self._view_candidates(ep, cur, (cfg.view_distance_m,) + (far if unseen else ()))
+            # nobody found: step back too (a person too close to be detected); "always": step back
+            # where the view score says it pays
+            back = unseen or cfg.step_back == "always"
+            cand, plans, reachable, cams = self._view_candidates(ep, cur, (cfg.view_distance_m,) + (far if back else ()))
             ta = time.perf_counter()
             ep.view_scores = self._score_views(ep, cur, cams, reachable, unseen)
             ep.timings["active_camera_ms"].append(1000 * (time.perf_counter() - ta))
@@ -501,6 +528,7 @@ class ClosedLoop:
                     # the chosen view shows nobody (the detector lost the person found at the start):
                     # it adds nothing; step back as when nobody is seen at the start and look again
                     c2, p2, r2, cams2 = self._view_candidates(ep, cur, far)
+                    r2 = r2 & np.array([c.name != cand[chosen].name for c in c2], bool)  # not the view just tried
                     ta = time.perf_counter()
                     s2 = self._score_views(ep, cur, cams2, r2, True)
                     ep.timings["active_camera_ms"].append(1000 * (time.perf_counter() - ta))
@@ -530,6 +558,10 @@ class ClosedLoop:
             "reachable": None if reachable is None else int(reachable.sum()),
             **({"detection_check": cam_check} if cam_check else {}),
             **({"retried": retried} if retried else {}),
+            **({"keypoints_seen": ep.view_keypoints["visible"][ep.view_chosen],
+                "found_probability": ep.view_keypoints["found_probability"][ep.view_chosen]}
+               if ep.view_keypoints and ep.view_chosen is not None and ep.view_chosen < len(ep.view_keypoints["visible"])
+               else {}),
         }, t0))
 
     def _view_candidates(self, ep: _EpisodeState, cur: Stage, distances):
@@ -562,12 +594,19 @@ class ClosedLoop:
         rule is chosen, else eq. 6 (Σ σ_i f_visible_i on the ML mesh); the visible vertices also
         past the robot's map where ``view_map_occlusion`` says so."""
         cfg = self.config
-        scores, vis = am.score_views(cur.vertices, self.faces, cur.sigma, cams, return_visibility=True)
+        raster = rasterize(cur.vertices, self.faces, cams)  # am.score_views's z-buffer, kept for the keypoints
+        vis = vertex_visibility_from_raster(raster)
+        sigma = np.asarray(cur.sigma, dtype=np.float64).reshape(-1)
         mode = cfg.view_map_occlusion
         if mode == "always" or (mode == "unseen" and unseen):
             vis = vis & ~self._map_hides(ep.world, cams, cur.vertices, vis & reachable[:, None])
-            scores = vis.astype(np.float64) @ np.asarray(cur.sigma, dtype=np.float64).reshape(-1)
+        scores = vis.astype(np.float64) @ sigma
         if cfg.selection == "am" and cfg.am_rule == "information" and not unseen:
+            if cfg.view_points == "keypoints":
+                kp = self._keypoint_view_information(ep, cur, cams, reachable, raster)
+                if np.any(kp[reachable] > 0):
+                    return kp
+                # no reachable view shows a keypoint the detector would find: the vertices' rule
             return self._view_information(ep, cur, cams, reachable, vis)
         return scores
 
@@ -637,6 +676,32 @@ class ClosedLoop:
             uv, z = cam.project(meshes.vertices[:, idx].reshape(-1, 3))
             uv = np.where((z > 0)[:, None], uv, 0.0).reshape(S, -1)
             scores[k] = info.view_gain(state, uv, VIEW_PIXEL_NOISE)
+        return scores
+
+    def _keypoint_view_information(self, ep: _EpisodeState, cur: Stage, cams, reachable, raster) -> np.ndarray:
+        """(N,) the view scores of ``view_points = "keypoints"`` [m^2]: the expected reduction of the
+        pelvis-relative joints' variance by the image positions of the COCO keypoints visible on
+        the ML body in each reachable camera (``raster``: its z-buffer; the robot's map hides too),
+        times the probability that the detector finds the person there (-inf where unreachable).
+        The keypoints' visibility, flags and depths go to ``ep.view_keypoints`` for the record."""
+        out, samples = _sample_forward(self.model, ep.dist)
+        kp_ml = out.keypoints[0].double().numpy()
+        kp_s = samples.keypoints.double().numpy()
+        under = nearest_vertex_distance(kp_ml, cur.vertices)
+        in_frame, vis, depth = point_visibility_from_raster(raster, cams, kp_ml, under, JOINT_OCCLUSION_MARGIN_M)
+        vis &= ~self._map_hides(ep.world, cams, kp_ml, vis & reachable[:, None])
+        p_found = am_rules.found_probability(ep.detector, in_frame, vis, depth)
+        state = info.joint_state(samples.joints.double().numpy())
+        S = len(kp_s)
+        scores = np.full(len(cams), -np.inf)
+        for k, cam in enumerate(cams):
+            if not reachable[k]:
+                continue
+            idx = np.flatnonzero(vis[k])
+            uv, z = cam.project(kp_s[:, idx].reshape(-1, 3))
+            uv = np.where((z > 0)[:, None], uv, 0.0).reshape(S, -1)
+            scores[k] = info.view_gain(state, uv, KEYPOINT_PIXEL_NOISE) * float(p_found[k])
+        ep.view_keypoints = {"visible": vis.sum(1).tolist(), "found_probability": np.round(p_found, 4).tolist()}
         return scores
 
     def _touch_keys(self, ep: _EpisodeState, cur: Stage, rng) -> np.ndarray:

@@ -226,3 +226,53 @@ def visible_vertices(
     (F, 3) from each of ``cameras``: in the frame and not self-occluded (z-buffer at 1/``scale``
     resolution, ``tolerance_m`` in depth). Cameras may have different intrinsics."""
     return vertex_visibility_from_raster(rasterize(vertices, faces, cameras, scale), tolerance_m)
+
+
+def point_visibility_from_raster(
+    r: Raster, cameras: Sequence[Camera], points: np.ndarray, under_skin_m: np.ndarray, margin_m: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Points inside the rasterised body (joints, keypoints), by the ground-truth rule of
+    ``pipeline.visibility.ground_truth.point_flags`` on the z-buffer instead of a ray cast: a point
+    is hidden when the surface that won its nearest low-res pixel lies farther in front of it
+    along its sight line than its depth under the skin plus ``margin_m``.
+
+    r: the raster of the body from ``cameras`` (N); points: (P, 3) [m]; under_skin_m: (P,) [m].
+    Returns in_frame (N, P) bool (full-resolution convention), visible (N, P) bool (in frame and
+    not hidden), depth (N, P) [m] along each camera's optical axis. Other objects than the
+    rasterised mesh are not seen here (the caller adds the map's sight lines)."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    under = np.asarray(under_skin_m, dtype=np.float64).reshape(-1)
+    if len(under) != len(points):
+        raise ValueError(f"point_visibility_from_raster: {len(under)} depths under the skin for {len(points)} points")
+    n, h, w = r.codes.shape
+    if len(cameras) != n:
+        raise ValueError(f"point_visibility_from_raster: {len(cameras)} cameras for a raster of {n} views")
+    in_frame = np.zeros((n, len(points)), bool)
+    visible = np.zeros((n, len(points)), bool)
+    depth = np.zeros((n, len(points)))
+    s = 1.0 / r.scale
+    flat = r.codes.reshape(-1)
+    for k, cam in enumerate(cameras):
+        uv, z = cam.project(points)
+        depth[k] = z
+        inf = cam.in_frame(uv, z)
+        in_frame[k] = inf
+        idx = np.flatnonzero(inf)
+        if len(idx) == 0:
+            continue
+        U = (uv[idx, 0] + 0.5) * s - 0.5
+        V = (uv[idx, 1] + 0.5) * s - 0.5
+        iu = np.clip(np.rint(U), 0, w - 1).astype(np.int64)
+        iv = np.clip(np.rint(V), 0, h - 1).astype(np.int64)
+        code = flat[k * (w * h) + iv * w + iu]
+        seen = np.ones(len(idx), bool)  # a pixel no triangle covers hides nothing
+        drawn = code != _EMPTY
+        win = code[drawn] & ((1 << _ID_BITS) - 1)
+        izw = (r.plane[win, 0] * U[drawn] + r.plane[win, 1] * V[drawn] + r.plane[win, 2]).astype(np.float64)
+        zi = z[idx][drawn]
+        with np.errstate(divide="ignore"):
+            z_surf = np.where(izw > 0, 1.0 / izw, np.inf)
+        ray_per_axis = np.linalg.norm(points[idx][drawn] - cam.position, axis=1) / zi
+        seen[drawn] = (zi - z_surf) * ray_per_axis <= under[idx][drawn] + margin_m
+        visible[k, idx] = seen
+    return in_frame, visible, depth

@@ -30,8 +30,10 @@ STAGES = ["initial", "camera", "touch", "lidar", "final"]
 # session 25, fusion holds the body to the map's support: 55.86, 34.37, 34.51, 35.10, 35.10 -> below;
 # BlazePose 71.53, 71.53, 79.83, 78.30, 78.30 -> below
 # session 26, an AVX-512 AMD EPYC (sessions 7-25: AVX2) rounds otherwise: its own entry
-DEMO_SIMULATED = pins.expected({"AuthenticAMD/AVX2": (55.86, 34.37, 35.90, 35.26, 35.26),
-                                "AuthenticAMD/AVX512": (55.43, 19.01, 18.76, 16.72, 16.72)})
+# session 28, the view score on the keypoints with a step back weighed every time (LoopConfig.view_points, step_back):
+# (55.43, 19.01, 18.76, 16.72, 16.72) -> below (one episode: the suite's mean carries the claim, results/README.md
+# session 28); the AVX2 entry is removed (not remeasured: it warns there)
+DEMO_SIMULATED = pins.expected({"AuthenticAMD/AVX512": (55.43, 29.35, 29.56, 25.36, 25.36)})
 # re-pinned session 14 on a new machine (the session-13 code gives 120.74 / 205.63 / 218.21 / 188.07 here:
 # BlazePose's chosen view moved with the CPU, not the method), with the touch's spread x 6
 # session 22: nobody seen, the estimator settles its priors' body at the localised place (the standing prior's

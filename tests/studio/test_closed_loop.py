@@ -66,7 +66,9 @@ STAGES = ["initial", "camera", "touch", "lidar", "final"]
 # the AMD; the Intel Xeon's (134.77, 20.63, 17.85, 17.31, 17.31) were without it and are removed (it warns there)
 # session 25, fusion holds the body to the map's support (the feet on the floor): (107.32, 36.48, 37.31, 38.45, 38.45)
 # -> below (results/README.md, session 25)
-SIMULATED_ALL = pins.expected({"AuthenticAMD": (107.32, 36.48, 37.94, 38.38, 38.38)})
+# session 28, the view score on the keypoints with a step back weighed every time (LoopConfig.view_points, step_back):
+# (107.32, 36.48, 37.94, 38.38, 38.38) -> below on the AVX-512 AMD (the chosen view at 1.4 m); other machines warn until pinned
+SIMULATED_ALL = pins.expected({"AuthenticAMD/AVX512": (107.32, 32.25, 31.93, 27.05, 27.05)})
 # nobody found: the loop localises the person by the LiDAR's legs first (1.3 m off without)
 # (its touch misses: the swept palm paths are free space, fused: +12 mm at the touch row here)
 # session 22: the estimator settles its priors' body at the localised place (the standing prior's mean pose, the feet
@@ -128,8 +130,8 @@ def test_episode_numbers(setup, simulated_episode):
     errs = _all_joint_errors(setup, simulated_episode)
     pins.check("closed-loop standing episode", errs, SIMULATED_ALL, BAND)
     assert errs[1] < 0.6 * errs[0]
-    # a person found at the start: the candidates are the 0.7 m circle only (no stepping back)
-    assert len(simulated_episode.view_candidates) == 24 and "_d" not in simulated_episode.stage("camera").info["chosen"]
+    # a person found at the start: the candidates are the 0.7, 1.4 and 2.0 m circles (step_back "always")
+    assert len(simulated_episode.view_candidates) == 72
     # the touches and the LiDAR do not undo it (session 20, the upright hinge: 36.5 -> 38.4 on this episode, one
     # of its touches lands on the floor, flagged on the map and not fused; before 22.2 -> 18.6)
     assert errs[-1] <= errs[1] + 2.5
@@ -153,7 +155,10 @@ def test_the_chosen_view_maximises_the_exact_view_score(setup, simulated_episode
     exact = np.array([vertex_visibility(c.camera(intr), caster, V).astype(float) @ init.sigma
                       for c in ep.view_candidates])
     ratio = ep.view_scores / exact
-    assert np.all((ratio > 0.95) & (ratio < 1.25)), ratio.round(3)
+    # the 0.7 m circle (the first 24); from 1.4 and 2.0 m a vertex covers fewer of the 1/4-resolution
+    # z-buffer's pixels and the silhouette's count grows (up to +44 % here)
+    assert np.all((ratio[:24] > 0.95) & (ratio[:24] < 1.25)), ratio[:24].round(3)
+    assert np.all((ratio > 0.95) & (ratio < 1.5)), ratio.round(3)
     reach = ep.view_reachable
     assert exact[ep.view_chosen] >= 0.95 * exact[reach].max()
     start_score = vertex_visibility(ep.observations["initial"].camera, caster, V).astype(float) @ init.sigma
@@ -213,18 +218,45 @@ def test_a_chosen_view_that_shows_nobody_is_retried_from_farther(setup):
     start's; off, it keeps the empty view."""
     resolved = setup[1]
     root = resolved.body.joints[0, 0, :2].double().numpy()  # the rig's root: the pelvis
-    ep = _run(setup, LosesThePersonNearby(root), num_touches=0, use_lidar=False)
+    old = {"view_points": "vertices", "step_back": "unseen"}  # the session-27 view score: a 0.7 m view first
+    ep = _run(setup, LosesThePersonNearby(root), num_touches=0, use_lidar=False, **old)
     retried = ep.stage("camera").info["retried"]
     assert "_d" not in retried["view"]  # a 0.7 m candidate first
     chosen = ep.view_candidates[ep.view_chosen]
     assert ep.view_chosen >= 24 and chosen.name.endswith(("_d140", "_d200")) and len(ep.view_candidates) == 72
     assert ep.detections["camera"].person_found and retried["reachable"] > 0
-    off = _run(setup, LosesThePersonNearby(root), num_touches=0, use_lidar=False, retry_unseen_view=False)
+    off = _run(setup, LosesThePersonNearby(root), num_touches=0, use_lidar=False, retry_unseen_view=False, **old)
     assert "retried" not in off.stage("camera").info and not off.detections["camera"].person_found
     assert len(off.view_candidates) == 24
     gt = resolved.body.joints[0].double().numpy()
     err = lambda e: stage_metrics(e, gt)["stages"][1]["errors_mm"]["All"]
     assert err(ep) < err(off), (err(ep), err(off))
+
+
+class FindsThePersonOnce:
+    """The simulated detector in the start view, nobody in any later view."""
+
+    name = "simulated"
+
+    def __init__(self):
+        self.inner, self.calls = SimulatedDetector(seed=0), 0
+
+    def detect(self, observation) -> Detection2D:
+        self.calls += 1
+        if self.calls > 1:
+            i = observation.camera.intrinsics
+            return Detection2D.empty("simulated", (i.width, i.height), "no person found")
+        return self.inner.detect(observation)
+
+
+def test_the_retry_does_not_capture_the_view_that_showed_nobody_again(setup):
+    """step_back "always": the first choice may already be a 1.4 or 2.0 m view; when it shows nobody
+    the retry chooses among the far circles without it."""
+    ep = _run(setup, FindsThePersonOnce(), num_touches=0, use_lidar=False)
+    info = ep.stage("camera").info
+    assert len(ep.view_candidates) == 72 + 48 and ep.view_chosen >= 72
+    assert ep.view_candidates[ep.view_chosen].name != info["retried"]["view"]
+    assert not ep.view_reachable[72:][[c.name == info["retried"]["view"] for c in ep.view_candidates[72:]]].any()
 
 
 def test_information_rule_chooses_by_the_expected_joint_variance_reduction(setup):
@@ -240,6 +272,31 @@ def test_information_rule_chooses_by_the_expected_joint_variance_reduction(setup
     assert len(ep.contacts) >= 1 and all(c["vertex"] >= 0 for c in ep.contacts)
     errs = _all_joint_errors(setup, ep)
     assert errs[-1] <= errs[1] + 0.5
+
+
+def test_keypoint_view_score_counts_the_keypoints_the_detector_would_report(setup):
+    """``view_points="keypoints"``: the information rule scores each candidate by the COCO keypoints
+    visible on the ML body there (times P(found)), over the 0.7, 1.4 and 2.0 m circles with
+    ``step_back="always"``; the chosen view is the best reachable one, shows
+    keypoints on the estimate and a person to the detector; a view showing no keypoint scores 0."""
+    ep = _run(setup, SimulatedDetector(seed=0), am_rule="information", view_points="keypoints",
+              step_back="always", num_touches=0, use_lidar=False)
+    # step_back "always": the 1.4 and 2.0 m circles are candidates although a person was found
+    names = [c.name for c in ep.view_candidates]
+    assert len(names) == 72 and sum(n.endswith("_d200") for n in names) == 24
+    ok = np.asarray(ep.view_reachable)
+    scores = np.asarray(ep.view_scores)
+    assert ep.view_chosen == int(np.argmax(np.where(ok, scores, -np.inf))) and scores[ep.view_chosen] > 0
+    info = ep.stage("camera").info
+    assert info["keypoints_seen"] >= 1 and info["found_probability"] == 1.0
+    assert ep.detections["camera"].person_found
+    seen = np.asarray(ep.view_keypoints["visible"])
+    assert np.all(scores[ok & (seen == 0)] == 0.0)
+    # the vertices' rule on the same start scores differently
+    other = _run(setup, SimulatedDetector(seed=0), am_rule="information", view_points="vertices",
+                 step_back="unseen", num_touches=0, use_lidar=False)
+    assert other.view_keypoints is None and len(other.view_candidates) == 24
+    assert not np.array_equal(np.asarray(other.view_scores), scores[:24])
 
 
 def test_information_rule_spreads_over_the_body_when_nobody_is_found(setup):

@@ -62,6 +62,29 @@ def test_zbuffer_agrees_with_embree(scene):
     assert not (fast & ~in_frame).any()
 
 
+def test_zbuffer_keypoints_agree_with_the_ground_truth_rule(scene):
+    """The COCO keypoints of the standing body from the 48 candidate views at 0.7 and 2.0 m: the z-buffer's version
+    of ``point_flags`` (hidden when the first surface lies more than the depth under the skin + 3 cm
+    in front) against the exact Embree one."""
+    from pipeline.visibility.ground_truth import JOINT_OCCLUSION_MARGIN_M, nearest_vertex_distance, point_flags
+    from pipeline.visibility.zbuffer import point_visibility_from_raster, rasterize
+
+    V, F, root = scene["V"], scene["F"], scene["root"]
+    # the 0.7 m circle and the 2.0 m one (LoopConfig.step_back "always")
+    cams = scene["cams"] + am.candidate_cameras(am.candidate_views(root[:2], look_at=root, distance_m=2.0))
+    kp = scene["resolved"].body.keypoints[0].double().numpy()
+    caster = RayCaster([(V, F)])
+    exact = [point_flags(c, caster, kp, 0, V) for c in cams]
+    under = nearest_vertex_distance(kp, V)
+    in_frame, vis, depth = point_visibility_from_raster(rasterize(V, F, cams), cams, kp, under, JOINT_OCCLUSION_MARGIN_M)
+    assert in_frame.tolist() == [f.in_frame.tolist() for f in exact]
+    assert np.allclose(depth, [f.depth for f in exact])
+    ex = np.stack([f.visible for f in exact])
+    assert (ex & in_frame).sum() > 50 and (~ex & in_frame).sum() > 50  # in frame, both seen and hidden
+    assert (vis == ex).mean() > 0.97, (vis == ex).mean()
+    assert not (vis & ~in_frame).any()
+
+
 def test_zbuffer_hides_a_box_behind_another():
     from pipeline.scene.placement import Box
 

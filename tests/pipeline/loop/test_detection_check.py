@@ -155,6 +155,10 @@ def test_a_fit_at_the_place_but_at_a_height_no_person_has_there_is_contradicted(
         LoopConfig(unseen_view_distances_m=(1.4, 0.0))
     with pytest.raises(ValueError, match="view_map_occlusion"):
         LoopConfig(view_map_occlusion="sometimes")
+    with pytest.raises(ValueError, match="step_back"):
+        LoopConfig(step_back="never")
+    with pytest.raises(ValueError, match="view_points"):
+        LoopConfig(view_points="joints")
     with pytest.raises(ValueError, match="unseen_place_sigma_m"):
         LoopConfig(unseen_place_sigma_m=-0.1)
 

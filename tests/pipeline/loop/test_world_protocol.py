@@ -90,7 +90,8 @@ def test_an_episode_runs_on_a_world_made_from_the_protocol_alone(scene, body_mod
     ep = setup.run(world)
     assert [s.name for s in ep.stages] == ["initial", "camera", "touch", "lidar", "final"]
     # every kind of request went through the protocol
-    assert world.calls["capture"] >= 1 and world.calls["plan_view"] == 24
+    # 24 directions x heights at each of 0.7, 1.4 and 2.0 m (LoopConfig.step_back "always")
+    assert world.calls["capture"] >= 1 and world.calls["plan_view"] == 72
     # two scans: the start's localisation (the check of the start view's detection) and the LiDAR stage
     assert world.calls["touch"] == len(ep.contacts) >= 1 and world.calls["scan"] == 2
     assert world.calls["map_meshes"] >= 1
