@@ -195,20 +195,26 @@ def _draw(sel, kx, ky, x0, y0, x1, y1, a1, c1, d1, a2, c2, d2, plane, view, w, h
     codes.append((np.maximum(izp, 0) * _IZ_QUANT).astype(np.int64) << _ID_BITS | s)
 
 
-def vertex_visibility_from_raster(r: Raster, tolerance_m: float = DEFAULT_TOLERANCE_M) -> np.ndarray:
-    """(N, V) bool: in frame and not hidden by the triangle that won the vertex's nearest pixel."""
+def _winning_inverse_depth(r: Raster, views: np.ndarray, U: np.ndarray, V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For M points at low-res pixel coordinates (U, V) (M,) in ``views`` (M,): drawn (M,) bool, whether a
+    triangle covers the nearest pixel, and izw (drawn.sum(),): the inverse depth of that pixel's winning
+    triangle's plane at (U, V)."""
     n, h, w = r.codes.shape
-    vi, ii = np.nonzero(r.in_frame)
-    U, V, z = r.U[vi, ii], r.V[vi, ii], r.z[vi, ii]
     iu = np.clip(np.rint(U), 0, w - 1).astype(np.int64)
     iv = np.clip(np.rint(V), 0, h - 1).astype(np.int64)
-    code = r.codes.reshape(-1)[vi * (w * h) + iv * w + iu]
-    drawn = code != _EMPTY  # a vertex whose pixel no triangle covers is not hidden
+    code = r.codes.reshape(-1)[views * (w * h) + iv * w + iu]
+    drawn = code != _EMPTY
     win = code[drawn] & ((1 << _ID_BITS) - 1)
-    Ud, Vd = U[drawn], V[drawn]
-    izw = r.plane[win, 0] * Ud + r.plane[win, 1] * Vd + r.plane[win, 2]
+    return drawn, r.plane[win, 0] * U[drawn] + r.plane[win, 1] * V[drawn] + r.plane[win, 2]
+
+
+def vertex_visibility_from_raster(r: Raster, tolerance_m: float = DEFAULT_TOLERANCE_M) -> np.ndarray:
+    """(N, V) bool: in frame and not hidden by the triangle that won the vertex's nearest pixel."""
+    vi, ii = np.nonzero(r.in_frame)
+    U, V, z = r.U[vi, ii], r.V[vi, ii], r.z[vi, ii]
+    drawn, izw = _winning_inverse_depth(r, vi, U, V)  # a vertex whose pixel no triangle covers is not hidden
     # z <= 1/izw + tol  <=>  z * izw <= 1 + tol * izw   (izw > 0)
-    seen = np.ones(len(code), bool)
+    seen = np.ones(len(vi), bool)
     seen[drawn] = z[drawn] * izw <= 1.0 + tolerance_m * izw
     out = np.zeros(r.in_frame.shape, bool)
     out[vi, ii] = seen
@@ -251,7 +257,6 @@ def point_visibility_from_raster(
     visible = np.zeros((n, len(points)), bool)
     depth = np.zeros((n, len(points)))
     s = 1.0 / r.scale
-    flat = r.codes.reshape(-1)
     for k, cam in enumerate(cameras):
         uv, z = cam.project(points)
         depth[k] = z
@@ -262,13 +267,9 @@ def point_visibility_from_raster(
             continue
         U = (uv[idx, 0] + 0.5) * s - 0.5
         V = (uv[idx, 1] + 0.5) * s - 0.5
-        iu = np.clip(np.rint(U), 0, w - 1).astype(np.int64)
-        iv = np.clip(np.rint(V), 0, h - 1).astype(np.int64)
-        code = flat[k * (w * h) + iv * w + iu]
-        seen = np.ones(len(idx), bool)  # a pixel no triangle covers hides nothing
-        drawn = code != _EMPTY
-        win = code[drawn] & ((1 << _ID_BITS) - 1)
-        izw = (r.plane[win, 0] * U[drawn] + r.plane[win, 1] * V[drawn] + r.plane[win, 2]).astype(np.float64)
+        drawn, izw = _winning_inverse_depth(r, np.full(len(idx), k), U, V)  # a pixel no triangle covers hides nothing
+        izw = izw.astype(np.float64)
+        seen = np.ones(len(idx), bool)
         zi = z[idx][drawn]
         with np.errstate(divide="ignore"):
             z_surf = np.where(izw > 0, 1.0 / izw, np.inf)
