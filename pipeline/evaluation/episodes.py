@@ -140,7 +140,10 @@ def episode_record(episode, gt_joints: np.ndarray, gt_vertices: np.ndarray | Non
                  "contacts": contacts, "num_contacts": int(sum(c["success"] for c in contacts)),
                  "touch_counts": touch_counts(episode.contacts),
                  "legs": leg_report(episode.scan, episode.legs), "detections": det,
-                 **({"detection_check": checks} if checks else {})},
+                 **({"detection_check": checks} if checks else {}),
+                 # the start view's second start (LoopConfig.placed_start): both objectives, which kept
+                 **({"placed_start": stages["initial"].info["placed_start"]}
+                    if "initial" in stages and "placed_start" in stages["initial"].info else {})},
         "timings": {k: [float(x) for x in v] for k, v in episode.timings.items()},
         "final_ml": params_record(stages["final"].ml),
         "calibration": calib,

@@ -122,6 +122,17 @@ class LoopConfig:
     # instead (session 27, docs/robot.md "A chosen view that shows nobody": 14 simulated-detector
     # episodes final -83.4 mm, 7 BlazePose ones -73.8); False: keep the empty view
     retry_unseen_view: bool = True
+    # a person found at the start and placed by one of these localisation sources ("seat": the
+    # mapped seat, which gives the place and the facing; "legs": the LiDAR's legs, the place only,
+    # the heading a guess, facing the robot): the start view is fitted from two starts, the
+    # estimator's own (the flow's mode) and the localised body (``placed_body``), and the fit with the
+    # lower objective (``diagnostics["loss"]``: the same evidence, priors and support) is kept, a
+    # multi-start MAP. Why: a fit to one to four keypoints of a truncated view places and poses the
+    # body worse than the map does (session 24). Session 29 (docs/robot.md "Two starts for the start
+    # view"), the simulated robot suite: with ("legs", "seat") start -4.8 mm, final -0.0 [-7.7, +7.5];
+    # seated -5.0 [-9.9, -1.4], standing +4.9 [-11.3, +19.7] (a start facing the robot sends the view
+    # choice astray where the legs leave the heading open), so the seat only. () : off
+    placed_start: tuple[str, ...] = ("seat",)
     active_camera: bool = True
     num_touches: int = 3
     use_lidar: bool = True
@@ -204,6 +215,9 @@ class LoopConfig:
             v = getattr(self, name)
             if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0)):
                 raise ValueError(f"LoopConfig.{name}: must be None or a positive number (got {v!r})")
+        if isinstance(self.placed_start, str) or any(v not in GATED_SOURCES for v in self.placed_start):
+            raise ValueError(f"LoopConfig.placed_start: must be a tuple of {', '.join(GATED_SOURCES)} (got "
+                             f"{self.placed_start!r})")
         r = self.touch_ik_retries
         if not (isinstance(r, int) and not isinstance(r, bool) and r >= 0):
             raise ValueError(f"LoopConfig.touch_ik_retries: must be an integer >= 0 (got {r!r})")
@@ -425,6 +439,8 @@ class ClosedLoop:
             self.progress(f"initial view: nobody found; the person localised by {loc.source} at "
                           f"({loc.xy[0]:.2f}, {loc.xy[1]:.2f}) m")
         ep.dist = self._timed_fit(ep, ev, init=init, seed_offset=1)
+        if det.person_found and loc is not None and loc.source in cfg.placed_start:
+            ep.dist = self._placed_start(ep, ev, loc, obs, info)
         stage = _stage("initial", self.model, ep.dist, info, t0)
         if self._contradicted(ep, stage, info, "initial", reject=False):
             # 1. the same detection, the fit started where the person is (its pose and heading,
@@ -439,6 +455,21 @@ class ClosedLoop:
                 stage = _stage("initial", self.model, ep.dist, info, t0)
         ep.stages.append(stage)
         ep.camera_state = start_state
+
+    def _placed_start(self, ep: _EpisodeState, ev: Evidence, loc, obs, info: dict) -> PoseDistribution:
+        """The start view's detection fitted once more from the localised body (at ``loc``'s place,
+        facing the robot or the chair's front); of the two fits (``ep.dist``, the estimator's own
+        start) the one with the lower objective is returned. An estimator whose distributions carry no
+        ``diagnostics["loss"]`` keeps its own fit. Recorded in ``info["placed_start"]``."""
+        own = ep.dist
+        alt = self._timed_fit(ep, ev, init=placed_body(loc, obs.camera.world_from_camera[:2, 3]), seed_offset=1)
+        la, lb = _fit_loss(own), _fit_loss(alt)
+        keep = la is not None and lb is not None and lb < la
+        info["placed_start"] = {"loss": la, "loss_placed": lb, "kept": "placed" if keep else "estimator"}
+        self.progress(f"initial view: the fit from the {loc.source}'s place: objective "
+                      f"{'n/a' if lb is None else f'{lb:.1f}'} against {'n/a' if la is None else f'{la:.1f}'}"
+                      f" ({'kept' if keep else 'not kept'})")
+        return alt if keep else own
 
     def _fit_support(self, ep: _EpisodeState, evidence):
         """The support hint of one fit: ``ep.support``; where no view of ``evidence`` has a
@@ -1032,6 +1063,16 @@ class ClosedLoop:
             out = fusion.posterior_after(image_dist, res)
         timings["fusion_ms"].append(1000 * (time.perf_counter() - t))
         return out
+
+
+def _fit_loss(dist) -> float | None:
+    """The final objective of the fit that made ``dist`` (``diagnostics["loss"]``), or None."""
+    v = (getattr(dist, "diagnostics", None) or {}).get("loss")
+    try:
+        v = float(v)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None
 
 
 def stage_by(stages: list[Stage], name: str) -> Stage:

@@ -55,8 +55,9 @@ def _pelvis(joints):
 def _start(scene, body_model, gate):
     setup = set_up_episode(scene, body_model, EpisodeOptions(num_samples=8, touches=0))
     setup = dataclasses.replace(setup, detector=GhostDetector())
+    # the gate alone (the start view's second start, from the legs' place, is test_placed_start.py's)
     setup.loop.config = dataclasses.replace(setup.loop.config, detection_gate_m=gate, active_camera=False,
-                                            use_lidar=False)
+                                            use_lidar=False, placed_start=())
     return setup.run(SimWorld(scene, body_model))
 
 
@@ -89,7 +90,7 @@ def test_a_detection_the_map_agrees_with_is_kept(scene, body_model):
     ep = setup.run(SimWorld(scene, body_model))
     check = ep.stage("initial").info["detection_check"]["initial"]
     assert ep.detections["initial"].person_found and not check["rejected"]
-    assert check["distance_m"] < 0.4 and len(ep.timings["fit_s"]) == 1
+    assert check["distance_m"] < 0.4 and len(ep.timings["fit_s"]) == 1  # (placed_start: the seat only)
     # with LoopConfig.place_sigma_m set, the legs' place went into the fit as the root's prior
     assert ep.stage("initial").info["localised"]["place_sigma_m"] == 0.1
     assert LoopConfig().place_sigma_m is None  # off by default (session 24: no gain measured)
