@@ -215,7 +215,7 @@ class LoopConfig:
             v = getattr(self, name)
             if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0)):
                 raise ValueError(f"LoopConfig.{name}: must be None or a positive number (got {v!r})")
-        if isinstance(self.placed_start, str) or any(v not in GATED_SOURCES for v in self.placed_start):
+        if not isinstance(self.placed_start, tuple) or any(v not in GATED_SOURCES for v in self.placed_start):
             raise ValueError(f"LoopConfig.placed_start: must be a tuple of {', '.join(GATED_SOURCES)} (got "
                              f"{self.placed_start!r})")
         r = self.touch_ik_retries
@@ -466,9 +466,9 @@ class ClosedLoop:
         la, lb = _fit_loss(own), _fit_loss(alt)
         keep = la is not None and lb is not None and lb < la
         info["placed_start"] = {"loss": la, "loss_placed": lb, "kept": "placed" if keep else "estimator"}
-        self.progress(f"initial view: the fit from the {loc.source}'s place: objective "
-                      f"{'n/a' if lb is None else f'{lb:.1f}'} against {'n/a' if la is None else f'{la:.1f}'}"
-                      f" ({'kept' if keep else 'not kept'})")
+        shown = ["n/a" if v is None else f"{v:.1f}" for v in (lb, la)]
+        self.progress(f"initial view: the fit from the {loc.source}'s place: objective {shown[0]} against "
+                      f"{shown[1]} ({'kept' if keep else 'not kept'})")
         return alt if keep else own
 
     def _fit_support(self, ep: _EpisodeState, evidence):

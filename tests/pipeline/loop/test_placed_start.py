@@ -107,6 +107,6 @@ def test_fit_loss_reads_only_a_finite_objective():
     assert _fit_loss(D({"loss": "x"})) is None
     assert _fit_loss(D({})) is None and _fit_loss(object()) is None
     assert LoopConfig().placed_start == ("seat",)
-    for bad in ("seat", ("legs", "mattress")):
+    for bad in ("seat", ["seat"], None, ("legs", "mattress")):
         with pytest.raises(ValueError, match="placed_start"):
             LoopConfig(placed_start=bad)
