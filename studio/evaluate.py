@@ -282,12 +282,22 @@ def _run_episode(case, resolved, world, detector_name: str, cfg: RunConfig) -> d
         rec["image_chosen"] = image_stats(ep.observations["camera"])
     if path is not None:
         rec["loop"]["trajectory_waypoints"] = int(len(path[0]))
+    rec["loop"]["config"] = setup.loop.config.to_record()  # the settings that made this episode
     return rec
 
 
 def run_case(cfg_dict: dict, index: int, detector: str) -> dict:
     """One case, start to end (top-level, so worker processes can run it). Never raises: a case
-    that fails is a record with ``status`` "failed" and the error."""
+    that fails is a record with ``status`` "failed" and the error. Every record carries ``code``
+    (``studio.provenance.code_version``: the commit that made it)."""
+    from studio.provenance import code_version
+
+    rec = _run_case(cfg_dict, index, detector)
+    rec["code"] = code_version()
+    return rec
+
+
+def _run_case(cfg_dict: dict, index: int, detector: str) -> dict:
     import torch
 
     cfg = RunConfig.from_dict(cfg_dict)
@@ -542,10 +552,13 @@ def finish(cfg: RunConfig, out: pathlib.Path, run_s: float, progress=print, figu
     from pipeline import files
     from studio import dataset_writer as dw
 
+    from studio.provenance import code_version, records_code
+
     recs = load_cases(cfg, out)
     summary = tables.summarise(cfg.suite, recs, cfg.am_rule)
     results = {
         "suite": cfg.suite, "command": command, "settings": cfg.to_dict(), "versions": versions(),
+        "code": {"this_run": code_version(), "records": records_code(r for rs in recs.values() for r in rs)},
         "tables": summary["tables"], "calibration": summary["calibration"], "timing": summary["timing"],
         "counts": summary["counts"],
         "cases": summary["cases"], "time": {"this_run_s": run_s,

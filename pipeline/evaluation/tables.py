@@ -363,6 +363,18 @@ def _paired_md(tab: dict, det: str) -> list[str]:
     return lines
 
 
+def _code_lines(code: dict | None) -> list[str]:
+    """The results.md line that says which commits made the records (``results.json`` ``code``)."""
+    if not code:
+        return []
+    def short(key: str) -> str:
+        return key if key == "unrecorded" else key[:12] + (" (uncommitted edits)" if key.endswith("+dirty") else "")
+    recs = ", ".join(f"{short(k)}: {n}" for k, n in code.get("records", {}).items())
+    this = (code.get("this_run") or {}).get("commit")
+    return [f"Records by the commit that made them: {recs or 'none'}; aggregated at "
+            f"{'an unknown commit' if this is None else this[:12]}."]
+
+
 def results_markdown(suite: str, results: dict) -> str:
     t = results["tables"]
     s = results["settings"]
@@ -372,7 +384,8 @@ def results_markdown(suite: str, results: dict) -> str:
              f"detectors: {', '.join(s['detectors'])}; hmr-studio {results['versions'].get('hmr-studio')}, "
              f"torch {results['versions'].get('torch')}, bpy {results['versions'].get('bpy')}, anny {results['versions'].get('anny')}.  ",
              f"Cases run in {results['time']['cases_total_s'] / 60:.1f} CPU-min "
-             f"(this invocation {results['time']['this_run_s'] / 60:.1f} min wall).", ""]
+             f"(this invocation {results['time']['this_run_s'] / 60:.1f} min wall).  ",
+             *_code_lines(results.get("code")), ""]
     for det, c in results["counts"].items():
         lines.append(f"- {det}: {c['ok']} cases ok, {c['skipped']} skipped (robot could not take the view), {c['failed']} failed")
     if suite in IMAGE_SUITES:

@@ -222,6 +222,20 @@ class LoopConfig:
         if not (isinstance(r, int) and not isinstance(r, bool) and r >= 0):
             raise ValueError(f"LoopConfig.touch_ik_retries: must be an integer >= 0 (got {r!r})")
 
+    def to_record(self) -> dict:
+        """Every field as plain JSON values (tuples as lists, a ``Support`` hint as its fields): what an
+        episode record stores as ``loop.config``, so a record says which settings made it."""
+        def plain(v):
+            if dataclasses.is_dataclass(v) and not isinstance(v, type):
+                return {f.name: plain(getattr(v, f.name)) for f in dataclasses.fields(v)}
+            if isinstance(v, (tuple, list)):
+                return [plain(x) for x in v]
+            if isinstance(v, np.generic):
+                return v.item()
+            return v
+
+        return {f.name: plain(getattr(self, f.name)) for f in dataclasses.fields(self)}
+
 
 @dataclasses.dataclass
 class Stage:
@@ -422,6 +436,7 @@ class ClosedLoop:
                       + ("" if det.person_found else f" ({det.message})") + "; fitting")
         init, info = None, {"person_found": det.person_found, "message": det.message}
         cfg = self.config
+        robot_xy = obs.camera.world_from_camera[:2, 3]  # where the localised body is turned to (no facing known)
         loc = None
         if cfg.localise and (not det.person_found or cfg.detection_gate_m is not None or cfg.place_sigma_m is not None):
             loc = localise_person(ep.world, start_state, np.random.default_rng([cfg.seed, 23]),
@@ -435,12 +450,12 @@ class ClosedLoop:
             if ep.support is not None and getattr(ep.support, "place_xy", None) is not None:
                 info["localised"]["place_sigma_m"] = ep.support.place_sigma_m
         if not det.person_found and loc is not None:
-            init = placed_body(loc, obs.camera.world_from_camera[:2, 3])
+            init = placed_body(loc, robot_xy)
             self.progress(f"initial view: nobody found; the person localised by {loc.source} at "
                           f"({loc.xy[0]:.2f}, {loc.xy[1]:.2f}) m")
         ep.dist = self._timed_fit(ep, ev, init=init, seed_offset=1)
         if det.person_found and loc is not None and loc.source in cfg.placed_start:
-            ep.dist = self._placed_start(ep, ev, loc, obs, info)
+            ep.dist = self._placed_start(ep, ev, loc, robot_xy, info)
         stage = _stage("initial", self.model, ep.dist, info, t0)
         if self._contradicted(ep, stage, info, "initial", reject=False):
             # 1. the same detection, the fit started where the person is (its pose and heading,
@@ -450,19 +465,19 @@ class ClosedLoop:
             # 2. still elsewhere: the keypoints are not the person's there (a confident wrong
             # detection): the localised prior's body instead
             if self._contradicted(ep, stage, info, "initial", again=True):
-                init = placed_body(loc, obs.camera.world_from_camera[:2, 3])
+                init = placed_body(loc, robot_xy)
                 ep.dist = self._timed_fit(ep, ep.evidence[-1], init=init, seed_offset=1)
                 stage = _stage("initial", self.model, ep.dist, info, t0)
         ep.stages.append(stage)
         ep.camera_state = start_state
 
-    def _placed_start(self, ep: _EpisodeState, ev: Evidence, loc, obs, info: dict) -> PoseDistribution:
+    def _placed_start(self, ep: _EpisodeState, ev: Evidence, loc, robot_xy, info: dict) -> PoseDistribution:
         """The start view's detection fitted once more from the localised body (at ``loc``'s place,
         facing the robot or the chair's front); of the two fits (``ep.dist``, the estimator's own
         start) the one with the lower objective is returned. An estimator whose distributions carry no
         ``diagnostics["loss"]`` keeps its own fit. Recorded in ``info["placed_start"]``."""
         own = ep.dist
-        alt = self._timed_fit(ep, ev, init=placed_body(loc, obs.camera.world_from_camera[:2, 3]), seed_offset=1)
+        alt = self._timed_fit(ep, ev, init=placed_body(loc, robot_xy), seed_offset=1)
         la, lb = _fit_loss(own), _fit_loss(alt)
         keep = la is not None and lb is not None and lb < la
         info["placed_start"] = {"loss": la, "loss_placed": lb, "kept": "placed" if keep else "estimator"}

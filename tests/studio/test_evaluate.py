@@ -157,6 +157,12 @@ def test_quick_occlusion_end_to_end(occlusion_quick):
     suite_cal = res["calibration"]["simulated"]["camera"]
     assert suite_cal["cases"] == 3 and set(suite_cal["relative"]["joints"]["coverage"]) >= {"0.5", "0.8", "0.95"}
     assert "figures/calibration_simulated.png" in figs
+    # which code made the records: each record's commit, counted in results.json and named in results.md
+    from studio.provenance import code_version, records_code
+
+    assert rec["code"] == code_version()
+    assert res["code"]["this_run"] == code_version() and sum(res["code"]["records"].values()) == 3
+    assert res["code"]["records"] == records_code([rec] * 3) and "Records by the commit that made them" in md
 
 
 def test_quick_occlusion_numbers(occlusion_quick):
@@ -268,6 +274,10 @@ def test_robot_suite_quick(robot_quick):
     assert f[("the active camera lowers the error", "standing")]
     rec = _robot_case(out, 0)
     assert rec["loop"]["views_reachable"] >= 1 and rec["loop"]["legs"]
+    # the loop's settings that made the episode, as plain JSON
+    cfg = rec["loop"]["config"]
+    assert cfg["num_touches"] == 3 and cfg["placed_start"] == ["seat"] and cfg["am_rule"] == "information"
+    assert cfg["support_hint"] == "floor" or cfg["support_hint"]["kind"] in ("floor", "chair")
 
 
 def test_killed_run_with_two_workers_resumes_to_the_same_result(robot_quick, tmp_path):
