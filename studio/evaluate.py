@@ -551,7 +551,6 @@ def finish(cfg: RunConfig, out: pathlib.Path, run_s: float, progress=print, figu
     from pipeline.evaluation import tables
     from pipeline import files
     from studio import dataset_writer as dw
-
     from studio.provenance import code_version, records_code
 
     recs = load_cases(cfg, out)
