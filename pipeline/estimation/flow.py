@@ -98,6 +98,10 @@ class Targets:
     root_cam: torch.Tensor
 
 
+ROOT_LOG_DEPTH = (math.log(0.05), math.log(50.0))  # decoded root depth clamped to 5 cm .. 50 m
+ROOT_IMAGE_MAX = 10.0  # decoded root image coordinates (x/z, y/z) clamped to +-10 (84 deg off axis)
+
+
 class TargetCodec:
     """:class:`Targets` <-> the flow's (B, 72) vectors (see the module docstring)."""
 
@@ -118,12 +122,19 @@ class TargetCodec:
         root = torch.cat([t.root_cam[:, :2].to(dtype) / z, torch.log(z)], -1)
         return torch.cat([pose, orient, phen, root], -1)
 
-    def decode(self, y: torch.Tensor) -> Targets:
+    def decode(self, y: torch.Tensor, clamp_root: bool = False) -> Targets:
+        """Targets of flow vectors y (B, 72). ``clamp_root``: the root's image position and log
+        depth clamped to ``ROOT_IMAGE_MAX`` and ``ROOT_LOG_DEPTH`` (inference: a draw far out in the
+        base's tail can give a log depth whose exp overflows, and inf * 0 = NaN downstream; the
+        float64 :class:`pipeline.estimation.flow_distribution.WorldTargets` clamps the same box).
+        Training decodes unclamped (a clamp would stop the gradient of the root losses)."""
         B = y.shape[0]
         pose = self.lower + self.range * torch.sigmoid(y[:, TARGET_SLICES["pose"]].reshape(B, -1, 3))
         rot = rotation_from_6d(y[:, TARGET_SLICES["orient6d"]])
         phen = torch.sigmoid(y[:, TARGET_SLICES["phenotype"]])
         root = y[:, TARGET_SLICES["root"]]
+        if clamp_root:
+            root = torch.cat([root[:, :2].clamp(-ROOT_IMAGE_MAX, ROOT_IMAGE_MAX), root[:, 2:3].clamp(*ROOT_LOG_DEPTH)], -1)
         z = torch.exp(root[:, 2:3])
         return Targets(pose, rot, phen, torch.cat([root[:, :2] * z, z], -1))
 

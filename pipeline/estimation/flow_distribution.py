@@ -48,13 +48,12 @@ import torch
 from pipeline.body.joint_limits import default_joint_limits
 from pipeline.body.model import BodyParams
 from pipeline.estimation.distribution import PoseDistributionBase
-from pipeline.estimation.flow import TARGET_DIM, TARGET_SLICES, ConditionalFlow, rotation_from_6d
+from pipeline.estimation.flow import (ROOT_IMAGE_MAX, ROOT_LOG_DEPTH, TARGET_DIM, TARGET_SLICES, ConditionalFlow,
+                                      rotation_from_6d)
 from pipeline.rotations import axis_angle_to_matrix, matrix_to_axis_angle_stable
 
 LATENT_EPS = 1e-9  # the logit's clip in float64 (the codec's 1e-3 would move samples near a limit)
 _DT = torch.float64
-ROOT_LOG_DEPTH = (math.log(0.05), math.log(50.0))  # decoded root depth clamped to 5 cm .. 50 m
-ROOT_IMAGE_MAX = 10.0  # decoded root image coordinates (x/z, y/z) clamped to +-10 (84 deg off axis)
 
 
 def _logit(p: torch.Tensor) -> torch.Tensor:

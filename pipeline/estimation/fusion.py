@@ -1263,6 +1263,8 @@ def closest_sample(
         X0, r0 = _candidates(dist, include_ml=True)
         V = _rest_and_vertices(fwd, X0)[1][r0:]
         d, _ = point_to_surface(V, pts, surface)
-        i = int(torch.argmin(d.double().mean(1)))
+        m = d.double().mean(1)
+        # a sample whose surface is not finite is never the closest (argmin would pick a NaN)
+        i = int(torch.argmin(torch.where(torch.isfinite(m), m, torch.full_like(m, math.inf))))
     best = dist.samples.index(i)
     return (best, i) if return_index else best

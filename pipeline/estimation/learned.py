@@ -211,8 +211,8 @@ class LearnedEstimator:
         ys = self.flow.sample(f, num_samples, g)[:, 0]
         y0 = self.flow.mode(f)
         T = ev.camera.world_from_camera
-        samples = to_world(camera_frame_params(self.codec.decode(ys)), T)
-        ml = to_world(camera_frame_params(self.codec.decode(y0)), T)
+        samples = to_world(camera_frame_params(self.codec.decode(ys, clamp_root=True)), T)
+        ml = to_world(camera_frame_params(self.codec.decode(y0, clamp_root=True)), T)
         return samples, ml, self.flow.log_prob(ys, f.expand(len(ys), -1))
 
     def flow_mode_depth(self, ev: Evidence) -> float:
@@ -222,7 +222,7 @@ class LearnedEstimator:
 
         with torch.no_grad():
             y0 = self.flow.mode(evidence_features(ev, self.flow.config.mask_grid))
-        return float(camera_frame_params(self.codec.decode(y0)).transl[0, 2])
+        return float(camera_frame_params(self.codec.decode(y0, clamp_root=True)).transl[0, 2])
 
     def _flow_params(self, ev: Evidence, num_samples: int, seed: int) -> tuple[BodyParams, BodyParams]:
         return self._flow_draws(ev, num_samples, seed)[:2]

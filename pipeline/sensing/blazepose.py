@@ -13,7 +13,10 @@ for a landmark that falls outside the image. No bpy here.
 """
 from __future__ import annotations
 
+import atexit
 import os
+import sys
+import weakref
 
 import numpy as np
 
@@ -46,6 +49,28 @@ COCO_FROM_BLAZEPOSE: np.ndarray = np.array(
 assert len(COCO_FROM_BLAZEPOSE) == NUM_KEYPOINTS
 
 _LANDMARK_MODEL_FILES = {0: "pose_landmark_lite.tflite", 1: "pose_landmark_full.tflite", 2: "pose_landmark_heavy.tflite"}
+
+
+_LIVE: "weakref.WeakSet" = weakref.WeakSet()  # the mediapipe graphs' owners still open
+
+
+def _close_live_graphs() -> None:
+    """Close every mediapipe graph still open while the interpreter is whole (atexit): a graph
+    closed from ``__del__`` during interpreter finalisation never returns (the process hangs at
+    exit: seen with a detector held by a module global)."""
+    for owner in list(_LIVE):
+        try:
+            owner.close()
+        except Exception:  # pragma: no cover - best effort at exit
+            pass
+
+
+atexit.register(_close_live_graphs)
+
+
+def track_graph_owner(owner) -> None:
+    """Register an object with a ``close()`` that owns mediapipe graphs (closed at exit)."""
+    _LIVE.add(owner)
 
 
 def _import_mediapipe():
@@ -108,6 +133,7 @@ class BlazePoseDetector:
         self._segmenter = None
         self._mp = _import_mediapipe()  # fail early, with the install hint, if the extra is missing
         self._check_model_file()
+        track_graph_owner(self)
 
     def _check_model_file(self) -> None:
         model_dir = os.path.join(os.path.dirname(self._mp.__file__), "modules", "pose_landmark")
@@ -155,9 +181,11 @@ class BlazePoseDetector:
         self.close()
 
     def __del__(self):
+        if sys.is_finalizing():  # closed by the atexit hook already; a close now would hang
+            return
         try:
             self.close()
-        except Exception:  # interpreter shutdown
+        except Exception:  # pragma: no cover - a half-built object
             pass
 
     def landmarks(self, rgb: np.ndarray) -> np.ndarray | None:

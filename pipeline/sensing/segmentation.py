@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import sys
 
 import numpy as np
 from scipy import ndimage
@@ -156,7 +157,7 @@ class SelfieSegmenter:
     name = "selfie-segmentation"
 
     def __init__(self, threshold: float = 0.5, model_selection: int = 1):
-        from pipeline.sensing.blazepose import _import_mediapipe
+        from pipeline.sensing.blazepose import _import_mediapipe, track_graph_owner
 
         if not (0.0 < float(threshold) < 1.0):
             raise ValueError(f"SelfieSegmenter: threshold must lie in (0, 1), got {threshold!r}")
@@ -170,6 +171,7 @@ class SelfieSegmenter:
         if not os.path.isfile(path):
             raise ValueError(f"SelfieSegmenter: the mediapipe wheel lacks {path}")
         self._graph = None
+        track_graph_owner(self)
 
     def scores(self, rgb: np.ndarray) -> np.ndarray:
         """(H, W) float32 person score in [0, 1] of an (H, W, 3) uint8 RGB image."""
@@ -194,7 +196,9 @@ class SelfieSegmenter:
             self._graph = None
 
     def __del__(self):
+        if sys.is_finalizing():  # closed by the atexit hook already; a close now would hang
+            return
         try:
             self.close()
-        except Exception:  # interpreter shutdown
+        except Exception:  # pragma: no cover - a half-built object
             pass

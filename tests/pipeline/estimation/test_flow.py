@@ -7,8 +7,9 @@ import pytest
 import torch
 
 from pipeline.camera import look_at
-from pipeline.estimation.flow import (FEATURE_DIM, TARGET_DIM, ConditionalFlow, FlowConfig, TargetCodec, Targets,
-                                      camera_attitude, change_of_variables_error)
+from pipeline.estimation.flow import (FEATURE_DIM, ROOT_IMAGE_MAX, ROOT_LOG_DEPTH, TARGET_DIM, TARGET_SLICES,
+                                      ConditionalFlow, FlowConfig, TargetCodec, Targets, camera_attitude,
+                                      change_of_variables_error)
 from pipeline.estimation.training import Trainer, TrainingConfig, keypoint_losses, load_weights
 from pipeline.estimation.training_data import TrainingDataConfig, TrainingDataGenerator
 
@@ -26,6 +27,26 @@ def test_codec_round_trip_is_exact_within_the_limits():
     t2 = codec.decode(codec.encode(t))
     for a, b in zip((t.pose, t.rotation, t.phenotype, t.root_cam), (t2.pose, t2.rotation, t2.phenotype, t2.root_cam)):
         assert torch.allclose(a, b, atol=1e-5)
+
+
+def test_an_inference_decode_far_in_the_tail_stays_finite():
+    """A draw far out in the base's tail (occ0212 of the BlazePose suite: a log depth whose exp
+    overflows float32, then inf * 0 = NaN) decodes to a finite root inside the box when clamped;
+    inside the box the clamp changes nothing."""
+    codec = TargetCodec()
+    y = torch.zeros(3, TARGET_DIM)
+    root = TARGET_SLICES["root"]
+    y[0, root] = torch.tensor([0.0, 0.0, 120.0])  # exp(120) = inf in float32
+    y[1, root] = torch.tensor([-40.0, 25.0, -200.0])  # 0 depth, image position far off axis
+    y[2, root] = torch.tensor([0.3, -0.2, 0.1])
+    raw = codec.decode(y)
+    assert not torch.isfinite(raw.root_cam[0]).all()  # what the clamp is for
+    t = codec.decode(y, clamp_root=True)
+    assert torch.isfinite(t.root_cam).all()
+    assert t.root_cam[0, 2] == pytest.approx(np.exp(ROOT_LOG_DEPTH[1]), rel=1e-5)
+    assert t.root_cam[1, 2] == pytest.approx(np.exp(ROOT_LOG_DEPTH[0]), rel=1e-5)
+    assert t.root_cam[1, 0] / t.root_cam[1, 2] == pytest.approx(-ROOT_IMAGE_MAX, rel=1e-5)
+    assert torch.equal(t.root_cam[2], raw.root_cam[2])
 
 
 def test_camera_attitude_of_a_known_camera():

@@ -239,6 +239,21 @@ def test_closest_sample_picks_the_sample_nearest_the_measurements(body_model, tr
     assert torch.equal(r.ml.transl, samples.transl[3:4])
 
 
+def test_closest_sample_never_picks_a_sample_that_is_not_finite(body_model, truth):
+    """A NaN sample (a flow draw that overflowed) must not win the CS argmin (argmin returns a NaN's
+    index)."""
+    true = _true_params()
+    S = 6
+    tr = true.transl + torch.tensor([[0.04, 0.0, 0.0]]) * (torch.arange(S)[:, None] - 3)
+    tr[1] = float("nan")
+    samples = BodyParams(true.pose.expand(S, -1, -1).clone(), true.global_orient.expand(S, -1).clone(), tr,
+                         true.phenotype.expand(S, -1).clone())
+    mean = params_to_vector(true).double()[0]
+    dist = PoseDistribution(samples, true, mean, torch.eye(PARAM_DIM, dtype=torch.float64) * 100, "hand-made")
+    _, i = closest_sample(body_model, dist, _leg_measurements(body_model, truth, K=6), return_index=True)
+    assert i == 3
+
+
 def test_posterior_after_replaces_samples_and_keeps_density(body_model, truth):
     dist = _distribution(8)
     meas = _leg_measurements(body_model, truth, K=5)

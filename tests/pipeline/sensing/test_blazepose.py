@@ -151,3 +151,28 @@ def test_refuses_a_landmark_model_the_wheel_does_not_ship(mediapipe):
         pytest.skip("this mediapipe install already has the lite model")
     with pytest.raises(ValueError, match="use model_complexity=1"):
         BlazePoseDetector(model_complexity=0)
+
+
+def test_a_process_holding_open_graphs_exits_promptly(mediapipe, tmp_path):
+    """A detector and a segmenter left open in a module global: mediapipe's close from ``__del__``
+    during interpreter finalisation never returned (the process hung at exit); the atexit hook
+    closes them first."""
+    import subprocess
+
+    script = tmp_path / "hold.py"
+    script.write_text(
+        "import numpy as np\n"
+        "from pipeline.sensing.blazepose import BlazePoseDetector\n"
+        "from pipeline.sensing.segmentation import SelfieSegmenter\n"
+        "img = np.zeros((480, 640, 3), np.uint8)\n"
+        "DET = BlazePoseDetector()\n"
+        "SEG = SelfieSegmenter()\n"
+        "assert DET.landmarks(img) is None\n"
+        "SEG.scores(img)\n"
+        "print('done', flush=True)\n"
+    )
+    root = pathlib.Path(__file__).resolve().parents[3]
+    proc = subprocess.run([sys.executable, str(script)], cwd=root, capture_output=True, text=True, timeout=60,
+                          env={**__import__("os").environ, "PYTHONPATH": str(root)})
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "done" in proc.stdout
