@@ -633,6 +633,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="occlusion: further AM rules (argmax, paper-code, information) whose AM rows are computed on "
                         "the same camera posterior, RM draw and noise as --am-rule's, with paired differences")
     e.add_argument("--no-figures", action="store_true", help="numbers only (no plots, no Blender renders)")
+    e.add_argument("--retry-failed", action="store_true",
+                   help="resuming: run again the cases whose records say they failed (e.g. after a fix); by "
+                        "default a failed case counts as done")
     e.add_argument("--engine", default="local", metavar="local|ray",
                    help="local worker processes (default) or Ray tasks (the same records)")
     e.add_argument("--address", default=None, metavar="ADDR", help="a running Ray cluster (with --engine ray)")

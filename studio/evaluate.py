@@ -444,9 +444,12 @@ def claim_out_dir(out: pathlib.Path, cfg: RunConfig):
 
 
 def run_suite(cfg: RunConfig, out: pathlib.Path, workers: int = 1, progress=print, figures: bool = True,
-              renders: bool = True, command: str = "", engine: str = "local", address: str | None = None) -> dict:
+              renders: bool = True, command: str = "", engine: str = "local", address: str | None = None,
+              retry_failed: bool = False) -> dict:
     """Run (or resume) every case of ``cfg`` and write the results; returns results.json's content.
-    The folder is claimed for the run (:func:`claim_out_dir`): a second run on it refuses.
+    The folder is claimed for the run (:func:`claim_out_dir`): a second run on it refuses. A case
+    whose record says "failed" counts as done (its error is a result) unless ``retry_failed``: then
+    it runs again and its new record replaces the failed one (a file this command wrote).
 
     engine: "local" (``workers`` processes here) or "ray" (Ray tasks, one CPU each: a local cluster of
     ``workers`` CPUs, or the running cluster at ``address``); a case is a pure function of its
@@ -455,7 +458,8 @@ def run_suite(cfg: RunConfig, out: pathlib.Path, workers: int = 1, progress=prin
         raise RunError(f"--engine: must be local or ray (got {engine!r})")
     with claim_out_dir(pathlib.Path(out), cfg) as claim:
         try:
-            return _run_suite(cfg, claim.path, workers, progress, figures, renders, command, engine, address)
+            return _run_suite(cfg, claim.path, workers, progress, figures, renders, command, engine, address,
+                              retry_failed)
         finally:
             close_cached_detectors()
 
@@ -469,16 +473,34 @@ def close_cached_detectors() -> None:
             det.close()
 
 
+def _failed_record(path: pathlib.Path) -> bool:
+    """Whether the case record at ``path`` says its case failed (an unreadable record is not
+    judged here: the results' reader names it)."""
+    try:
+        return json.loads(path.read_text()).get("status") == "failed"
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
 def _run_suite(cfg: RunConfig, out: pathlib.Path, workers: int, progress, figures: bool, renders: bool,
-               command: str, engine: str = "local", address: str | None = None) -> dict:
+               command: str, engine: str = "local", address: str | None = None, retry_failed: bool = False) -> dict:
     from pipeline import files
     from studio import dataset_writer as dw
 
     t_start = time.perf_counter()
-    todo = [(d, i) for d in cfg.detectors for i in cfg.indices if not case_path(out, d, i, cfg.suite).exists()]
+    todo, retried = [], 0
+    for d in cfg.detectors:
+        for i in cfg.indices:
+            path = case_path(out, d, i, cfg.suite)
+            if not path.exists():
+                todo.append((d, i))
+            elif retry_failed and _failed_record(path):
+                todo.append((d, i))
+                retried += 1
     done0 = len(cfg.detectors) * len(cfg.indices) - len(todo)
-    if done0:
-        progress(f"{cfg.suite}: {done0} cases already done, {len(todo)} to run")
+    if done0 or retried:
+        progress(f"{cfg.suite}: {done0} cases already done, {len(todo)} to run"
+                 + (f" ({retried} that failed, retried)" if retried else ""))
     total = len(todo)
     t0 = time.perf_counter()
 
@@ -718,7 +740,8 @@ def main_evaluate(args) -> int:
 
     results = run_suite(cfg, pathlib.Path(args.out), args.workers, progress, figures=not args.no_figures,
                         renders=not args.no_figures, command="hmr-studio " + " ".join(sys.argv[1:]),
-                        engine=getattr(args, "engine", "local"), address=getattr(args, "address", None))
+                        engine=getattr(args, "engine", "local"), address=getattr(args, "address", None),
+                        retry_failed=getattr(args, "retry_failed", False))
     from pipeline.evaluation.tables import headline
 
     print(headline(cfg.suite, results))

@@ -216,6 +216,31 @@ def test_rerun_skips_finished_cases_and_gives_identical_numbers(occlusion_quick,
     assert after["tables"] == before["tables"] and after["cases"] == before["cases"]
 
 
+def test_a_failed_case_counts_as_done_unless_retried(occlusion_quick, tmp_path, capsys):
+    """A failed record is a result (a resume skips it, the exit code says a case failed); with
+    --retry-failed the case runs again and its record replaces the failed one."""
+    import shutil
+
+    out = tmp_path / "run"
+    shutil.copytree(occlusion_quick, out)
+    path = out / "cases" / "simulated" / "occ0001.json"
+    good = json.loads(path.read_text())
+    path.write_text(json.dumps({"index": 1, "detector": "simulated", "case": good["case"], "status": "failed",
+                                "reason": "LinAlgError: SVD did not converge", "traceback": "", "seconds": 1.0}))
+    args = ("occlusion", "--quick", "--num-samples", OCC_SAMPLES, "--compare-rules", "paper-code", "--no-figures",
+            "--out", out)
+    capsys.readouterr()
+    assert _evaluate(*args) == 1
+    assert "3 cases already done, 0 to run" in capsys.readouterr().out
+    assert json.loads(path.read_text())["status"] == "failed"
+    assert _evaluate(*args, "--retry-failed") == 0
+    assert "2 cases already done, 1 to run (1 that failed, retried)" in capsys.readouterr().out
+    again = json.loads(path.read_text())
+    assert again["status"] == good["status"] and again["rows"] == good["rows"]
+    assert json.loads((out / "results.json").read_text())["tables"] == \
+        json.loads((occlusion_quick / "results.json").read_text())["tables"]
+
+
 def sc_accepted_not_human(res: dict, detector: str = "simulated") -> int:
     """Accepted LiDAR leg clusters that were not the person (false legs), over the suite."""
     return res["tables"][detector]["scenario"]["accepted_not_human"]
