@@ -379,7 +379,7 @@ def check_name(value: str, rule: str = "file") -> str | None:
 
 def field(default: Any = dataclasses.MISSING, *, factory: Any = None, lo: float | None = None,
           hi: float | None = None, choices: tuple | None = None, positive: bool = False,
-          allow_empty: bool = False, name: str | None = None, doc: str = "") -> Any:
+          allow_empty: bool = False, name: str | None = None, increasing: bool = False, doc: str = "") -> Any:
     """A dataclass field with the checks :func:`parse_dataclass` applies to it.
 
     ``default`` or ``factory`` (a callable, for dataclass and other mutable defaults): the value
@@ -387,9 +387,10 @@ def field(default: Any = dataclasses.MISSING, *, factory: Any = None, lo: float 
     ``> 0``, for numbers and every number of a tuple. ``choices``: the allowed strings (of a ``str``
     field or of every item of a ``tuple[str, ...]``). ``allow_empty``: a variable-length tuple may be
     an empty list. ``name``: a string is checked by :func:`check_name` with this rule ("file" or
-    "label"). ``doc``: a short description (units)."""
+    "label"). ``increasing``: a fixed-length tuple's numbers must increase strictly (a (min, max)
+    pair). ``doc``: a short description (units)."""
     meta = {"lo": lo, "hi": hi, "choices": choices, "positive": positive, "allow_empty": allow_empty, "name": name,
-            "doc": doc}
+            "increasing": increasing, "doc": doc}
     if factory is not None:
         return dataclasses.field(default_factory=factory, metadata=meta)
     return dataclasses.field(default=default, metadata=meta)
@@ -476,7 +477,10 @@ def parse_value(tp: Any, value: Any, default: Any, meta: dict, source: str, key:
             return tuple(parse_value(item_tp, v, item_default, meta, source, f"{key}[{i}]") for i, v in enumerate(value))
         if not isinstance(value, (list, tuple)) or len(value) != len(args):
             raise fail(source, key, f"must be {_type_name(tp)}", value)
-        return tuple(parse_value(a, v, None, meta, source, f"{key}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
+        out = tuple(parse_value(a, v, None, meta, source, f"{key}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
+        if meta.get("increasing") and any(not b > a for a, b in zip(out, out[1:])):
+            raise fail(source, key, "must increase (first < last: min < max)", list(value))
+        return out
     if tp is float:
         if not is_number(value):
             raise fail(source, key, "must be a number", value)

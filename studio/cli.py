@@ -21,6 +21,8 @@ from pipeline.loop.registry import DEFAULT_ESTIMATOR
 
 EXIT_BAD_INPUT = 2
 EXIT_FAILED = 1
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports a command stopped by Ctrl-C
+RESUMABLE = ("render", "evaluate", "generate", "train-estimator")  # rerun with the same arguments to go on
 MAX_SAMPLES = 4096        # Cycles samples per pixel (RenderSpec's bound)
 MAX_TOUCHES = 20          # touches per episode (generate's touch_contacts bound)
 MAX_POSE_SAMPLES = 4096   # pose samples S of an episode
@@ -65,6 +67,8 @@ def parse_view(text: str):
     from pipeline.scene.spec import SpecError, ViewSpec, parse_scene
 
     fields: dict = {}
+    if not text.strip():
+        raise UsageError(f"--view: empty; expected key=value pairs, keys {', '.join(sorted(set(_VIEW_KEYS)))}")
     for item in filter(None, text.split(",")):
         if "=" not in item:
             raise UsageError(f"--view: expected key=value, keys {', '.join(sorted(set(_VIEW_KEYS)))} (got {item!r})")
@@ -72,6 +76,8 @@ def parse_view(text: str):
         if k not in _VIEW_KEYS:
             raise UsageError(f"--view: unknown key {k!r}; expected one of {', '.join(sorted(set(_VIEW_KEYS)))} (got {text!r})")
         key = _VIEW_KEYS[k]
+        if key in fields:
+            raise UsageError(f"--view: {k} given twice (got {text!r})")
         if key in ("name", "look_at"):
             fields[key] = v
         else:
@@ -657,7 +663,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     """Run one command. Whatever a command does not report itself ends here as one line: a folder
     it may not write into (exit code 2) or a failed write, e.g. a full disk or a read-only file
-    system (exit code 1, naming the path; the atomic writers have removed their temporary files)."""
+    system (exit code 1, naming the path; the atomic writers have removed their temporary files), or
+    Ctrl-C (exit code 130, one line; worker processes ignore SIGINT and are stopped by their driver)."""
     from pipeline.files import OutputDirError, os_error_line
 
     args = build_parser().parse_args(argv)
@@ -670,6 +677,11 @@ def main(argv=None) -> int:
     except OSError as e:
         _error(f"{args.command}: {os_error_line(e)}")
         return EXIT_FAILED
+    except KeyboardInterrupt:
+        # what is complete is on disk (every writer is atomic); a run that resumes says so
+        again = "; what is complete is kept: rerun the same command to resume" if args.command in RESUMABLE else ""
+        _error(f"{args.command}: interrupted{again}")
+        return EXIT_INTERRUPTED
     if rc == 0 and args.command in ("render", "demo", "evaluate"):
         print(f"done in {time.perf_counter() - t0:.1f} s")
     return rc

@@ -343,6 +343,9 @@ def _init_worker() -> None:
     replaces it; an open BlazePose graph's threads would keep it alive and the pool waiting for it:
     a multi-worker BlazePose run hung there after 12 cases per worker). A finalizer with an exit
     priority runs in ``multiprocessing``'s exit function, before the interpreter waits for threads."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the driver's to handle (it stops the pool)
     from multiprocessing import util
 
     from studio.blender_process import drop_blender_script_paths

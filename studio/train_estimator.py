@@ -61,6 +61,8 @@ def cmd_train_estimator(args) -> int:
         return _fail(f"--hours: must be > 0 (got {args.hours})")
     if args.keypoint_samples < 0:
         return _fail(f"--keypoint-samples: must be >= 0 (got {args.keypoint_samples})")
+    if args.data_workers < 0:  # every check before the folder is claimed: a refusal writes nothing
+        return _fail(f"--data-workers: must be >= 0 (got {args.data_workers})")
     try:
         grid = parse_mask_grid(args.mask_grid)
     except ValueError as e:
@@ -85,8 +87,6 @@ def cmd_train_estimator(args) -> int:
         return _fail(str(e))
     out = claim.path
     files.atomic_write_text(out / "config.json", text)
-    if args.data_workers < 0:
-        return _fail(f"--data-workers: must be >= 0 (got {args.data_workers})")
     gen = TrainingDataGenerator(data_cfg)
     with claim:
         draw = (lambda k: gen.generate(_seed(args.seed, k))) if args.data_workers == 0 else \
@@ -143,6 +143,9 @@ _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 def _worker_init(data_cfg) -> None:
     global _WORKER_GEN
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the driver's to handle (it stops the pool)
     import torch
 
     from pipeline.estimation.training_data import TrainingDataGenerator

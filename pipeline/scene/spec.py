@@ -177,8 +177,9 @@ class LidarSpec:
     """The robot's 2D LiDAR (base_range_sensor_link): a fan of beams in the sensor's x-y plane."""
 
     num_beams: int = field(721, lo=2, hi=100000)
-    fov_rad: tuple[float, float] = field((-2.1, 2.1), lo=-math.pi, hi=math.pi, doc="first and last beam angle [rad]")
-    range_m: tuple[float, float] = field((0.05, 20.0), lo=0.0, hi=100.0, doc="min, max range [m]")
+    fov_rad: tuple[float, float] = field((-2.1, 2.1), lo=-math.pi, hi=math.pi, increasing=True,
+                                         doc="first and last beam angle [rad] (counter-clockwise: first < last)")
+    range_m: tuple[float, float] = field((0.05, 20.0), lo=0.0, hi=100.0, increasing=True, doc="min, max range [m]")
     noise_sigma_m: float = field(0.02, lo=0.0, hi=1.0, doc="Gaussian range noise [m] (the paper's figure)")
     dropout: float = field(0.0, lo=0.0, hi=1.0, doc="probability that a beam returns nothing")
 

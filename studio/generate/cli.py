@@ -74,7 +74,7 @@ def parse_shard(text: str | None) -> tuple[int, int]:
 
 
 def options_from_args(args):
-    """Validated :class:`GenerateOptions` (raises UsageError or SpecError, one line each)."""
+    """Validated :class:`GenerateOptions` (raises UsageError, SpecError or OutputDirError, one line each)."""
     from studio.generate.config import load_config
     from studio.generate.run import GenerateOptions
 
@@ -100,7 +100,10 @@ def options_from_args(args):
             import ray  # noqa: F401
         except ImportError:
             raise UsageError("--engine: ray is not installed; pip install 'hmr-studio[ray]' (got 'ray')") from None
-    return GenerateOptions(out=pathlib.Path(args.out), num=num, config=cfg, seed=seed, workers=workers,
+    from pipeline.files import output_path
+
+    out = output_path(args.out)  # "" would be the current folder: refused as every command refuses it
+    return GenerateOptions(out=out, num=num, config=cfg, seed=seed, workers=workers,
                            engine=args.engine, address=args.address, shard=shard, max_samples_per_worker=per_worker,
                            merge_only=bool(args.merge), progress=not args.no_progress)
 

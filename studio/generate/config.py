@@ -248,6 +248,8 @@ def load_config(path: str | None) -> GenerateConfig:
     if path is None:
         return parse_config({}, "<defaults>")
     p = pathlib.Path(path)
+    if p.is_dir():
+        raise SpecError(f"--config: is a folder, not a YAML file (got {str(path)!r})")
     if not p.is_file():
         raise SpecError(f"--config: no such file (got {str(path)!r})")
     text = read_text(p)  # bounded; not UTF-8: one line

@@ -40,8 +40,8 @@ import zipfile
 import numpy as np
 
 from pipeline.scene.spec import SpecError
-from pipeline.files import (OutputDir, atomic_write_bytes, atomic_write_dir, check_output_dir, claim_output_dir,
-                            partial_prefix, partial_target)
+from pipeline.files import (OutputDir, OutputDirError, atomic_write_bytes, atomic_write_dir, check_output_dir,
+                            claim_output_dir, partial_prefix, partial_target)
 from studio.generate.config import CONFIG_FORMAT, GenerateConfig, config_dict, config_digest
 
 SAMPLES_DIR = "samples"
@@ -358,9 +358,30 @@ def _identity_check(root: pathlib.Path, cfg: GenerateConfig, seed: int):
         want = identity(cfg, seed)
         if not isinstance(old, dict) or str(old.get("digest")) != want["digest"]:
             seed_old = old.get("seed") if isinstance(old, dict) else None
-            raise SpecError(f"--out: {root} holds a dataset of another config or seed ({path}: seed {seed_old!r}); "
+            diff = _first_difference(old.get("config") if isinstance(old, dict) else None, want["config"], "")
+            where = "" if diff is None or seed_old != seed else \
+                f"; first differing setting {diff[0]}: {diff[1]!r} there, {diff[2]!r} here"
+            raise SpecError(f"--out: {root} holds a dataset of another config or seed ({path}: seed {seed_old!r}{where}); "
                             f"rerun with that config and seed to resume, or use another --out (got seed {seed})")
     return check
+
+
+def _first_difference(old, new, key: str):
+    """(dotted key, old value, new value) of the first setting where two config mappings differ, or
+    None (equal, or ``old`` not a mapping)."""
+    if not isinstance(old, dict) or not isinstance(new, dict):
+        return None if old == new or not key else (key, old, new)
+    for k in list(new) + [k for k in old if k not in new]:
+        sub = f"{key}.{k}" if key else str(k)
+        if k not in old or k not in new:
+            return (sub, old.get(k), new.get(k))
+        if isinstance(old[k], dict) and isinstance(new[k], dict):
+            d = _first_difference(old[k], new[k], sub)
+            if d is not None:
+                return d
+        elif old[k] != new[k]:
+            return (sub, old[k], new[k])
+    return None
 
 
 def claim_dataset(root: pathlib.Path, cfg: GenerateConfig, seed: int, shard: tuple[int, int] = (0, 1),
@@ -372,6 +393,15 @@ def claim_dataset(root: pathlib.Path, cfg: GenerateConfig, seed: int, shard: tup
     for ``merge``. Raises ``OutputDirBusy`` when another run holds it."""
     i, m = shard
     sharded = m > 1 and not merge
+    root_path = pathlib.Path(root)
+    if merge and not (root_path / IDENTITY_FILE).is_file():
+        # --merge makes nothing: a folder that holds no dataset (a mistyped path) is not made one
+        if not root_path.exists():
+            raise OutputDirError(f"--out: {root_path} does not exist; --merge rebuilds the files of an existing "
+                                 "dataset folder and makes nothing")
+        if root_path.is_dir() and not any(root_path.iterdir()):
+            raise OutputDirError(f"--out: {root_path} holds no dataset (no {IDENTITY_FILE}); --merge rebuilds the "
+                                 "files of an existing dataset folder and makes nothing")
     return claim_output_dir(root, "generate", marker=IDENTITY_FILE, check=_identity_check(pathlib.Path(root), cfg, seed),
                             content=identity_bytes(cfg, seed), describe="a dataset folder", shared=sharded,
                             sublock=f"shard-{i}-of-{m}" if sharded else None)

@@ -46,6 +46,9 @@ class SampleError(RuntimeError):
 def init_worker(quiet: bool = True, watch_parent: bool = True) -> None:
     """Per-process set-up: single-threaded torch (results must not depend on the thread count),
     Blender's render log away from stdout, and exit when the driver dies (no orphans)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the driver's to handle (it stops the pool)
     from studio.blender_process import drop_blender_script_paths
 
     drop_blender_script_paths()  # a parent that imported bpy passes its script folders on

@@ -29,6 +29,8 @@ CASES = {
     "robot_cannot_reach": (GOOD.replace("height_m: 1.1", "height_m: 2.4") + "robot: {enabled: true}\n",
                            ["views[front]", "cannot take this view", "height_m=2.4"]),
     "blanket_resolution": (GOOD + "blanket: {enabled: true, resolution: 2}\n", ["blanket.resolution", "2"]),
+    "lidar_range_reversed": (GOOD + "lidar: {range_m: [20, 0.05]}\n", ["lidar.range_m", "must increase", "[20, 0.05]"]),
+    "lidar_fov_reversed": (GOOD + "lidar: {fov_rad: [2, -2]}\n", ["lidar.fov_rad", "must increase", "[2, -2]"]),
 }
 
 
@@ -61,6 +63,17 @@ def test_bad_view_argument(tmp_path):
     assert proc.returncode == 2
     line = [l for l in proc.stderr.splitlines() if l.strip() and not _is_library_noise(l)]
     assert len(line) == 1 and "distance_m" in line[0] and "-1" in line[0]
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("view, needle", [("az=0,az=90", "--view: az given twice"), ("", "--view: empty"),
+                                          ("az=0,azimuth=90", "--view: azimuth given twice")])
+def test_a_duplicated_or_empty_view_is_refused(view, needle, tmp_path):
+    out = tmp_path / "out"
+    proc = _run(["render", "--scene", "standing", f"--view={view}", "--out", str(out)], tmp_path)
+    assert proc.returncode == 2
+    lines = [l for l in proc.stderr.splitlines() if l.strip()]
+    assert len(lines) == 1 and needle in lines[0], proc.stderr
     assert not out.exists()
 
 

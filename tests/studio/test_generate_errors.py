@@ -27,6 +27,8 @@ CONFIG_CASES = {
     "tiny_image": ("camera: {image_size: [8, 480]}\n", ["camera.image_size[0]", "8"]),
     "not_a_mapping": ("- 1\n- 2\n", ["a generate config must be a mapping"]),
     "bad_yaml": ("camera: [unclosed\n", ["not valid YAML"]),
+    "lidar_range_reversed": ("sensors: {lidar: {range_m: [20, 0.05]}}\n", ["sensors.lidar.range_m", "must increase",
+                                                                          "[20, 0.05]"]),
 }
 
 
@@ -60,6 +62,8 @@ ARG_CASES = {
     "engine": (["--num", "2", "--engine", "spark"], ["--engine", "'spark'"]),
     "address_without_ray": (["--num", "2", "--address", "10.0.0.1:6379"], ["--address", "--engine ray", "'10.0.0.1:6379'"]),
     "missing_config": (["--num", "2", "--config", "nope.yaml"], ["--config", "'nope.yaml'"]),
+    "config_is_a_folder": (["--num", "2", "--config", "."], ["--config", "is a folder", "'.'"]),
+    "merge_into_nothing": (["--num", "2", "--merge"], ["--out", "does not exist", "--merge"]),
     "per_worker": (["--num", "2", "--max-samples-per-worker", "0"], ["--max-samples-per-worker", "'0'"]),
 }
 
@@ -90,6 +94,31 @@ def test_out_folder_of_another_dataset(tmp_path, capsys):
     (tmp_path / "foreign" / "notes.txt").write_text("x")
     assert cli.main(["generate", "--out", str(tmp_path / "foreign"), "--num", "2"]) == 2
     assert "not a dataset folder" in capsys.readouterr().err
+
+
+def test_a_run_into_another_configs_folder_names_the_first_differing_setting(tmp_path, capsys):
+    out = tmp_path / "ds"
+    layout.write_identity(out, parse_config({}, "<defaults>"), seed=0)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert cli.main(["generate", "--out", str(out), "--num", "2", "--no-rgb"]) == 2
+    lines = _lines(capsys.readouterr().err)
+    assert len(lines) == 1 and "first differing setting sensors.rgb: True there, False here" in lines[0], lines
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+
+
+def test_merge_into_an_empty_folder_makes_no_dataset(tmp_path, capsys):
+    out = tmp_path / "empty"
+    out.mkdir()
+    assert cli.main(["generate", "--out", str(out), "--num", "2", "--merge"]) == 2
+    assert "holds no dataset" in capsys.readouterr().err
+    assert not any(out.iterdir())
+
+
+def test_an_empty_out_is_refused(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(["generate", "--out", "", "--num", "2"]) == 2
+    assert "--out: must name a folder" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())
 
 
 def test_bad_config_through_the_installed_command(tmp_path):

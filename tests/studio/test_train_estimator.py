@@ -62,3 +62,12 @@ def test_the_blazepose_like_detector_model_trains_other_weights(tmp_path, capsys
     assert cfg.detector == BlazePoseLikeDetectorModel.load()
     assert cfg.mask_missing_probability >= default_data_config().mask_missing_probability
     assert dataclasses.replace(cfg, detector=None, mask_missing_probability=0.05) == default_data_config()
+
+
+def test_a_refused_argument_writes_nothing(tmp_path, capsys):
+    """Every check runs before the folder is claimed (--data-workers was checked after, leaving a
+    marker and config.json that then refused a corrected run)."""
+    out = tmp_path / "tr"
+    assert cli.main(["train-estimator", "--out", str(out), "--steps", "2", "--data-workers", "-1"]) == 2
+    assert "--data-workers: must be >= 0" in capsys.readouterr().err
+    assert not out.exists()
