@@ -190,9 +190,13 @@ def _arm_in_view(world, resolved, view: str, rng: np.random.Generator, tries: in
     """Raise the robot's arm into its own camera's view (base, lift and head fixed: the camera does
     not move): random arm joint values within the limits (flex, roll, wrist), kept when the arm is
     free of collisions (person, furniture, itself) and covers ``ARM_VIEW_FRACTION`` of the image;
-    the pose nearest the middle of that range. Returns (observation, info)."""
-    from pipeline.visibility.ground_truth import INSTANCE_IDS
+    the pose nearest the middle of that range. Returns (observation, info).
+
+    A try's coverage is :func:`pipeline.scene.robot_views.robot_pixel_fraction` (the arm's links
+    against the static scene's first hits, cast once): the share of "robot" in the try's ground
+    truth, ray for ray, without rebuilding the scene or casting the whole image per try."""
     from pipeline.robot.collision import check
+    from pipeline.scene.robot_views import robot_pixel_fraction, static_first_hits
 
     robot = world.robot
     state0 = resolved.robot_states[view]
@@ -202,14 +206,15 @@ def _arm_in_view(world, resolved, view: str, rng: np.random.Generator, tries: in
     lo, hi = ARM_VIEW_FRACTION
     want = 0.5 * (lo + hi)
     best = None
+    static_t = None
     for k in range(tries):
         q = {j: float(rng.uniform(*robot.limits[j])) for j in joints}
         state = state0.with_(**q)
         if check(robot, state, world.obstacles()):
             continue
-        world.set_robot_state(state)
-        gt = world.ground_truth(camera)  # ray casts only: no render per try
-        frac = float((gt.gt.instance == INSTANCE_IDS["robot"]).mean())
+        if static_t is None:
+            static_t = static_first_hits(resolved, camera)
+        frac = robot_pixel_fraction(resolved, state, camera, static_t)  # ray casts only: no render per try
         if lo <= frac <= hi and (best is None or abs(frac - want) < abs(best[1]["robot_fraction"] - want)):
             best = (state, {"arm_posed": True, "tries": k + 1, "robot_fraction": frac, "joints": q})
             if abs(frac - want) < 0.05:

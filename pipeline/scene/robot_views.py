@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from pipeline.body import skeleton
-from pipeline.camera import Intrinsics
+from pipeline.camera import Camera, Intrinsics
 from pipeline.visibility.ground_truth import INSTANCE_IDS
 from pipeline.visibility.raycast import RayCaster
 from pipeline.scene.resolve import ResolvedScene, SceneMesh, view_eye_target
@@ -61,6 +61,35 @@ def scene_with_robot(resolved: ResolvedScene, state=None, exclude_links=(), incl
         meshes += robot_scene_meshes(resolved.robot, state, r.color, r.accent_color, exclude_links)
     caster = RayCaster([(m.vertices, m.faces) for m in meshes])
     return SceneGeometry(caster, meshes, [m.instance_id for m in meshes])
+
+
+def static_first_hits(resolved: ResolvedScene, camera: Camera) -> np.ndarray:
+    """(H * W,) ray parameter of the first static surface (``resolved.meshes``: no robot) through
+    every pixel centre of ``camera`` (inf where none): what :func:`robot_pixel_fraction` compares
+    the robot's links against, computed once for a camera that does not move."""
+    origin, dirs = camera.pixel_rays()
+    return scene_with_robot(resolved, None).caster.cast(origin, dirs).t
+
+
+def robot_pixel_fraction(resolved: ResolvedScene, state, camera: Camera, static_t: np.ndarray) -> float:
+    """The share of ``camera``'s pixels whose first surface is one of the robot's links at
+    ``state``: exactly the share of instance "robot" in the ground truth of
+    ``scene_with_robot(resolved, state)`` from ``camera`` (ray for ray: the first hit of the whole
+    scene is the robot's where the robot's own first hit is nearer than the static one,
+    ``static_t`` from :func:`static_first_hits`), with the links cast only through the pixels that
+    can see them (:func:`pipeline.visibility.frustum.pixel_mask`) and no scene rebuilt."""
+    from pipeline.visibility.frustum import pixel_mask
+
+    r = resolved.spec.robot
+    links = robot_scene_meshes(resolved.robot, state, r.color, r.accent_color)
+    caster = RayCaster([(m.vertices, m.faces) for m in links])
+    origin, dirs = camera.pixel_rays()
+    mask = pixel_mask(camera, caster.triangles())
+    sel = np.arange(len(static_t)) if mask is None else np.flatnonzero(mask.ravel())
+    if len(sel) == 0:
+        return 0.0
+    hits = caster.cast(origin, np.asarray(dirs)[sel])
+    return float(np.count_nonzero(hits.hit & (hits.t < static_t[sel])) / len(static_t))
 
 
 # obstacles_for's cache: the assembled sets by all their meshes' keys (the same scene asked again gets

@@ -58,3 +58,25 @@ def test_robot_view_fraction_equals_the_combined_scene(sitting):
         assert rv.robot_view_fraction(sitting, robot, s, intr) == want
         seen.append(want)
     assert max(seen) > 0.0  # the check covered an arm in view
+
+
+def test_robot_pixel_fraction_equals_the_full_ground_truth(sitting):
+    """The occlusion suite's arm tries: the robot's share of a fixed camera's pixels from its links
+    cast against the static first hits equals the share of "robot" in the whole scene's cast,
+    for arm poses in and out of view."""
+    name = next(iter(sitting.robot_states))
+    state, camera = sitting.robot_states[name], sitting.cameras[name]
+    static_t = rv.static_first_hits(sitting, camera)
+    origin, dirs = camera.pixel_rays()
+    rng = np.random.default_rng(3)
+    seen = []
+    for k in range(6):
+        q = {j: float(rng.uniform(*sitting.robot.limits[j]))
+             for j in ("arm_flex_joint", "arm_roll_joint", "wrist_flex_joint", "wrist_roll_joint")}
+        s = state.with_(**q) if k else state
+        geo = rv.scene_with_robot(sitting, s)
+        ids = np.asarray(geo.instance_ids + [0])
+        want = float(np.mean(ids[geo.caster.cast(origin, dirs).mesh] == INSTANCE_IDS["robot"]))
+        assert rv.robot_pixel_fraction(sitting, s, camera, static_t) == want
+        seen.append(want)
+    assert max(seen) > 0.0 and min(seen) < max(seen)
