@@ -634,7 +634,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "0,4,11); a selection like --every: the same cases, so a run may grow to the whole suite later")
     e.add_argument("--exclude", default=None, metavar="SPEC", help="leave out these case indices (the syntax of --indices)")
     e.add_argument("--cases", type=int, default=None, metavar="N",
-                   help="occlusion: the suite's size (default 100); case i is the same in any size, so a run may grow")
+                   help="occlusion, occlusion-far, blanket, standing-aid: the suite's size (default 100; 8 for blanket and "
+                        "standing-aid); case i is the same in any size, so a run may grow")
     e.add_argument("--compare-rules", default="", metavar="RULE[,RULE]",
                    help="occlusion: further AM rules (argmax, paper-code, information) whose AM rows are computed on "
                         "the same camera posterior, RM draw and noise as --am-rule's, with paired differences")

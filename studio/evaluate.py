@@ -30,7 +30,7 @@ import traceback
 
 import numpy as np
 
-from pipeline.evaluation.cases import IMAGE_SUITES
+from pipeline.evaluation.cases import IMAGE_SUITES, SIZED_SUITES
 from pipeline.loop.registry import DEFAULT_ESTIMATOR
 
 RUN_FORMAT = 1
@@ -55,7 +55,7 @@ class RunConfig:
     estimator: str = DEFAULT_ESTIMATOR
     am_rule: str = "information"
     compare_rules: tuple[str, ...] = ()  # occlusion: further AM rules on the same camera posterior
-    cases: int | None = None  # occlusion: the suite's size (default FULL_SIZES; case i is the same in any size)
+    cases: int | None = None  # SIZED_SUITES: the suite's size (default FULL_SIZES; case i is the same in any size)
     estimator_model: str | None = None  # the estimator's trained weights (file@sha256 prefix), where it has any
     support: str = "map"  # the support the estimator is told: the map's seat/mattress height, or "floor" only
     every: int | None = None  # only every k-th case of the suite (0, k, 2k, ...), before ``limit``
@@ -722,8 +722,9 @@ def main_evaluate(args) -> int:
         except RegistryError as e:
             raise RunError(f"--estimator {args.estimator}: {e}") from None
         cases = getattr(args, "cases", None)
-        if cases is not None and args.suite not in IMAGE_SUITES:
-            raise RunError(f"--cases: only the occlusion suites have a size to choose (got {cases} for {args.suite!r})")
+        if cases is not None and args.suite not in SIZED_SUITES:
+            raise RunError(f"--cases: only the {', '.join(SIZED_SUITES)} suites have a size to choose (the robot "
+                           f"suite is its poses x starts: --all-starts) (got {cases} for {args.suite!r})")
         if cases is not None and not 1 <= cases <= 100_000:
             raise RunError(f"--cases: must be in 1..100000 (got {cases})")
         am_rule = getattr(args, "am_rule", "argmax")

@@ -29,6 +29,10 @@ from pipeline.scene.spec import SceneSpec, ViewSpec, load_scene, parse_scene, to
 
 SUITES = ("occlusion", "occlusion-far", "robot", "blanket", "standing-aid")
 IMAGE_SUITES = ("occlusion", "occlusion-far")  # one given image per case, Table I's rows
+# the suites whose size a run may choose (``evaluate --cases N``): case i is the same in any size (the
+# occlusion suites' cases and the blanket and standing-aid episodes are functions of their index
+# alone; the robot suite is its 20 poses x 8 starts, ``--all-starts``)
+SIZED_SUITES = IMAGE_SUITES + ("blanket", "standing-aid")
 
 NUM_SUBJECTS = 10
 STANDING_POSES = ("standing/neutral", "standing/arms_raised", "standing/reaching_forward", "standing/hand_on_hip",

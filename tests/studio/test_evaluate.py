@@ -529,12 +529,30 @@ def test_rule_and_size_arguments_are_checked(tmp_path, capsys):
     for args, needle in ((("occlusion", "--compare-rules", "argmax,max"), "--compare-rules: unknown rule 'max'"),
                          (("occlusion", "--compare-rules", "information"), "'information' is already --am-rule"),
                          (("robot", "--compare-rules", "argmax"), "--compare-rules: only the occlusion suites"),
-                         (("robot", "--cases", "400"), "--cases: only the occlusion suites"),
+                         (("robot", "--cases", "400"), "--cases: only the occlusion, occlusion-far, blanket, "
+                                                       "standing-aid suites"),
                          (("occlusion", "--cases", "0"), "--cases: must be in 1..100000 (got 0)")):
         assert _evaluate(*args, "--out", tmp_path / "x") == 2
         err = capsys.readouterr().err
         assert needle in err and len(err.strip().splitlines()) == 1, err
         assert not (tmp_path / "x").exists()
+
+
+def test_the_blanket_and_standing_aid_suites_may_grow():
+    """--cases on the episode suites whose episodes are functions of their index: the 8 of the
+    default size are the first 8 of any larger size."""
+    import dataclasses
+
+    from pipeline.evaluation.cases import make_case
+    from studio import evaluate as E
+
+    for suite in ("blanket", "standing-aid"):
+        base = E.RunConfig(suite)
+        assert base.indices == list(range(8))
+        grown = dataclasses.replace(base, cases=40)
+        assert grown.indices == list(range(40))
+        assert make_case(suite, 5).spec == make_case(suite, 5).spec
+        assert make_case(suite, 39).case_id.endswith("0039")
 
 
 def test_a_run_may_grow_with_cases_but_not_change_rules(tmp_path):
@@ -556,7 +574,10 @@ def test_every_selects_a_spread_subset_and_a_run_may_change_it(tmp_path, capsys)
     """``--every K`` keeps cases 0, K, 2K, ... (before ``--limit``): on the robot suite K = 9 spans
     both groups and all 8 starts; like ``--limit`` it only selects cases, so a subset run may grow
     into the whole suite; K < 1 is refused before anything is written."""
+    import dataclasses
+
     from pipeline.evaluation.cases import make_case
+    from studio import evaluate as E
     from studio.evaluate import RunConfig, check_out_dir, claim_out_dir
 
     idx = RunConfig("robot", every=9).indices
