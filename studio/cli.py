@@ -215,6 +215,19 @@ def _gt_record(resolved, model) -> dict:
 RENDER_TOP_FILES = ("scene.yaml", "gt.json", "human.ply", "robot.json", "lidar.npz", "touch.json", "assist.json")
 
 
+def check_render_device(render_spec, source: str) -> None:
+    """``render.device: gpu`` where Cycles finds no GPU: one line (UsageError), before any folder is
+    claimed. (``auto`` falls back to the CPU; the Workbench ignores the device.)"""
+    if render_spec.engine != "cycles" or render_spec.device != "gpu":
+        return
+    from studio import render as render_mod
+
+    try:
+        render_mod.choose_device("gpu")
+    except RuntimeError as e:
+        raise UsageError(f"{source}: {e}") from None
+
+
 def cmd_render(args) -> int:
     from pipeline import files
     from pipeline.scene.spec import SpecError, dump_scene
@@ -230,6 +243,7 @@ def cmd_render(args) -> int:
             raise UsageError(f"--touch: the scene has no robot (robot.enabled is false) (got {args.touch!r})")
         if touch_target is not None:
             _check_point_in_room(spec, touch_target, "--touch", args.touch)
+        check_render_device(spec.render, _scene_source(args.scene))
         from pipeline.body.model import BodyModel
 
         model = BodyModel()
@@ -610,7 +624,7 @@ def build_parser() -> argparse.ArgumentParser:
     _support_arg(d)
     d.set_defaults(func=cmd_demo)
     e = sub.add_parser("evaluate", help="run an evaluation suite (the paper's tables on exact ground truth)")
-    e.add_argument("suite", help="occlusion | robot | blanket | standing-aid")
+    e.add_argument("suite", help="occlusion | occlusion-far | robot | blanket | standing-aid")
     e.add_argument("--out", required=True, help="output directory (results.json, results.md, figures; reruns resume)")
     e.add_argument("--quick", action="store_true", help="a small subset that runs in minutes (CI)")
     e.add_argument("--detector", choices=_registry_names("detector") + ["both"], default="simulated",

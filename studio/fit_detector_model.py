@@ -63,6 +63,11 @@ def load_truth(dataset: pathlib.Path) -> dict:
         raise ValueError(f"--dataset: {path} cannot be read ({e})") from None
     if len(out["imgname"]) == 0:
         raise ValueError(f"--dataset: {path} has no samples")
+    names = [str(n) for n in out["imgname"].tolist()]
+    not_rgb = next((n for n in names if pathlib.PurePosixPath(n).name != "rgb.png"), None)
+    if not_rgb is not None:
+        raise ValueError(f"--dataset: {dataset} holds no Cycles renders (its first image is {not_rgb!r}: a render-free "
+                         "dataset, made with --no-rgb); BlazePose needs rgb.png: generate it without --no-rgb")
     out["digest"] = hashlib.sha256(path.read_bytes()).hexdigest()
     return out
 

@@ -15,4 +15,7 @@ __getattr__, __dir__, __all__ = lazy_exports(__name__, exports_of({
     "training_data": "TrainingDataGenerator TrainingDataConfig TrainingBatch PoseSource PhenotypeSource DetectorModel",
     "training": "Trainer TrainingConfig load_weights",
     "learned": "LearnedEstimator",
+    "gated": "DepthGatedEstimator",
+    "conformance": "check_estimator",
+    "detector_models": "BlazePoseLikeDetectorModel",
 }))

@@ -9,4 +9,5 @@ __getattr__, __dir__, __all__ = lazy_exports(__name__, exports_of({
     "ground_truth": "GroundTruthImages PointFlags INSTANCE_IDS render_passes vertex_visibility point_flags",
     "zbuffer": "Raster rasterize visible_vertices",
     "refit": "RefitScene embree refit_available",
+    "frustum": "pixel_mask",
 }))

@@ -76,3 +76,25 @@ def test_facades_export_what_they_name():
         pkg = importlib.import_module(f"pipeline.{name}")
         for public in pkg.__all__:
             assert getattr(pkg, public) is not None, f"pipeline.{name}.{public}"
+
+
+def test_the_architecture_map_names_only_what_the_facades_export():
+    """docs/architecture.md's floor table: every name in its "main public names" column imports from
+    that floor's package (the map must not drift from the code)."""
+    import importlib
+    import re
+
+    doc = (ROOT.parent / "docs" / "architecture.md").read_text()
+    rows = [line for line in doc.splitlines() if re.match(r"^\| \d+ \| ", line)]
+    assert len(rows) == len(pipeline.FLOORS) + 1, rows  # the root and each floor
+    for line in rows:
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        package = cells[1].strip("`/")
+        if package == "root":  # the root's names live in its modules, named in the "holds" cell
+            named = re.findall(r"`([a-z_]+)`", cells[2])
+            modules = [importlib.import_module(f"pipeline.{m}") for m in named if (ROOT / f"{m}.py").is_file()]
+        else:
+            modules = [importlib.import_module(f"pipeline.{package}")]
+        for name in re.findall(r"`([A-Za-z_][A-Za-z0-9_]*)`", cells[3]):
+            assert any(getattr(m, name, None) is not None for m in modules), \
+                f"docs/architecture.md names {name} for {[m.__name__ for m in modules]}"

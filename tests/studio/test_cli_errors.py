@@ -94,3 +94,21 @@ def test_bad_touch_argument(touch, needle, tmp_path):
     lines = [l for l in proc.stderr.splitlines() if l.strip()]
     assert len(lines) == 1 and needle in lines[0] and touch in lines[0], proc.stderr
     assert not out.exists()
+
+
+def test_render_on_a_gpu_that_is_not_there_is_one_line_and_writes_nothing(tmp_path):
+    """render.device: gpu where Cycles finds no GPU: refused before the folder is claimed."""
+    probe = _run(["validate", "--scene", "standing"], tmp_path)
+    assert probe.returncode == 0, probe.stderr
+    has_gpu = subprocess.run([sys.executable, "-c", "from studio import render; print(bool(render.gpu_devices()[0]))"],
+                             capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    if has_gpu.stdout.strip().endswith("True"):
+        pytest.skip("this machine has a GPU for Cycles")
+    scene = tmp_path / "gpu.yaml"
+    scene.write_text(textwrap.dedent(GOOD) + "render: {device: gpu}\n")
+    out = tmp_path / "out"
+    proc = _run(["render", "--scene", str(scene), "--out", str(out)], tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    lines = [l for l in proc.stderr.splitlines() if l.startswith("hmr-studio: error")]
+    assert len(lines) == 1 and "render.device: gpu: Cycles finds no GPU" in lines[0] and str(scene) in lines[0]
+    assert not out.exists()

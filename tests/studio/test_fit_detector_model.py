@@ -68,6 +68,19 @@ def test_bad_dataset_and_foreign_folder_are_refused_untouched(tmp_path, capsys):
     assert "cannot be read" in capsys.readouterr().err and not (tmp_path / "o").exists()
 
 
+def test_a_render_free_dataset_is_refused_before_anything_is_written(tmp_path, capsys):
+    """BlazePose reads rgb.png; a --no-rgb dataset has none (BlazePose ran on its instance.png)."""
+    cfg = tmp_path / "gen.yaml"
+    cfg.write_text(CONFIG)
+    ds = tmp_path / "ds"
+    assert cli.main(["generate", "--out", str(ds), "--num", "1", "--config", str(cfg), "--no-rgb", "--no-progress"]) == 0
+    capsys.readouterr()
+    assert cli.main(["fit-detector-model", "--dataset", str(ds), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "holds no Cycles renders" in err and "--no-rgb" in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "o").exists()
+
+
 def test_the_committed_model_is_the_fit_of_its_committed_data():
     folder = DEFAULT_BLAZEPOSE_MODEL.parent
     model, stats, data = refit_folder(folder)
