@@ -263,6 +263,12 @@ def _ignorable(name: str, marker: str) -> bool:
     return name.startswith(LOCK) or (name.startswith(f".{marker}.") and name.endswith(".tmp"))
 
 
+def counts_as_empty(root: pathlib.Path, marker: str) -> bool:
+    """Whether the folder ``root`` holds nothing but what :func:`claim_output_dir` ignores (its lock
+    files and a killed marker write's temporary file)."""
+    return not [e for e in os.listdir(root) if not _ignorable(e, marker)]
+
+
 def _inspect(root: pathlib.Path, kind: str, flag: str, marker: str, check, describe: str) -> bool:
     """True if ``root`` holds ``marker`` (and ``check`` accepts it), False if it is missing or empty;
     raises OutputDirError for anything else. Touches nothing."""

@@ -146,6 +146,19 @@ def _worker_init(data_cfg) -> None:
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the driver's to handle (it stops the pool)
+    import os
+    import threading
+    import time
+
+    parent = os.getppid()
+
+    def watch() -> None:  # exit when the driver dies (no orphans waiting for batches forever)
+        while True:
+            time.sleep(1.0)
+            if os.getppid() != parent:
+                os._exit(3)
+
+    threading.Thread(target=watch, name="hmr-parent-watch", daemon=True).start()
     import torch
 
     from pipeline.estimation.training_data import TrainingDataGenerator
@@ -193,6 +206,9 @@ class PrefetchedBatches:
     def close(self) -> None:
         import os
 
+        from studio.generate.engines import terminate_pool_processes
+
+        terminate_pool_processes(self.pool)  # batches in flight are not needed: they are pure functions of their seed
         self.pool.shutdown(wait=False, cancel_futures=True)
         for k, v in self._saved_env.items():
             if v is None:

@@ -1265,6 +1265,9 @@ def closest_sample(
         d, _ = point_to_surface(V, pts, surface)
         m = d.double().mean(1)
         # a sample whose surface is not finite is never the closest (argmin would pick a NaN)
-        i = int(torch.argmin(torch.where(torch.isfinite(m), m, torch.full_like(m, math.inf))))
+        finite = torch.isfinite(m)
+        if not bool(finite.any()):
+            raise ValueError(f"closest_sample: none of the {len(m)} samples has a finite surface")
+        i = int(torch.argmin(torch.where(finite, m, torch.full_like(m, math.inf))))
     best = dist.samples.index(i)
     return (best, i) if return_index else best

@@ -249,12 +249,12 @@ def smoke_metrics(flow: ConditionalFlow, codec: TargetCodec, batch, num_samples:
     tb = batch_tensors(batch, codec, mask=flow.config.mask_grid is not None)
     with torch.no_grad():
         nll = float(-flow.log_prob(tb["y"], tb["features"]).mean() / tb["y"].shape[1])
-        mode = codec.decode(flow.mode(tb["features"]))
+        mode = codec.decode(flow.mode(tb["features"]), clamp_root=True)  # held-out metrics: no inf from a far draw
         truth = codec.decode(tb["y"])
         pose_err = (mode.pose - truth.pose).abs().mean().item()
         depth_err = (mode.root_cam[:, 2] - truth.root_cam[:, 2]).abs().mean().item()
         s = flow.sample(tb["features"], num_samples, torch.Generator().manual_seed(seed))
-        dec = codec.decode(s.reshape(-1, s.shape[-1]))
+        dec = codec.decode(s.reshape(-1, s.shape[-1]), clamp_root=True)
         d = (dec.root_cam[:, 2].reshape(num_samples, -1) - truth.root_cam[None, :, 2]).abs()
     return {"nll_per_dim": nll, "mode_pose_mae_rad": pose_err, "mode_depth_mae_m": depth_err,
             "best_of_s_depth_mae_m": float(d.min(0).values.mean()), "num": int(np.asarray(batch.pose).shape[0])}

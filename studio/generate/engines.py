@@ -83,6 +83,11 @@ class LocalEngine:
                     done, _ = cf.wait(inflight, return_when=cf.FIRST_COMPLETED)
                     for f in done:
                         self._collect(inflight.pop(f), f, on_result, suspects, lost)
+            except KeyboardInterrupt:
+                # Ctrl-C: the workers ignore SIGINT; stop them now instead of letting the shutdown wait
+                # for every sample already handed out (the driver writes samples: nothing is half-made)
+                terminate_pool_processes(pool)
+                raise
             finally:
                 pool.shutdown(wait=True, cancel_futures=True)
             for f, t in inflight.items():  # the pool broke: what was still in it
@@ -174,3 +179,14 @@ class RayEngine:
         finally:
             if started:
                 ray.shutdown()
+
+
+def terminate_pool_processes(pool) -> None:
+    """SIGTERM every live worker process of a ``concurrent.futures.ProcessPoolExecutor`` (its
+    ``_processes``, a private attribute stable since Python 3.2; nothing if it is absent)."""
+    for proc in list((getattr(pool, "_processes", None) or {}).values()):
+        try:
+            if proc.is_alive():
+                proc.terminate()
+        except (OSError, ValueError, AttributeError):  # pragma: no cover - already gone
+            pass

@@ -41,7 +41,7 @@ import numpy as np
 
 from pipeline.scene.spec import SpecError
 from pipeline.files import (OutputDir, OutputDirError, atomic_write_bytes, atomic_write_dir, check_output_dir,
-                            claim_output_dir, partial_prefix, partial_target)
+                            claim_output_dir, counts_as_empty, partial_prefix, partial_target)
 from studio.generate.config import CONFIG_FORMAT, GenerateConfig, config_dict, config_digest
 
 SAMPLES_DIR = "samples"
@@ -399,7 +399,7 @@ def claim_dataset(root: pathlib.Path, cfg: GenerateConfig, seed: int, shard: tup
         if not root_path.exists():
             raise OutputDirError(f"--out: {root_path} does not exist; --merge rebuilds the files of an existing "
                                  "dataset folder and makes nothing")
-        if root_path.is_dir() and not any(root_path.iterdir()):
+        if root_path.is_dir() and counts_as_empty(root_path, IDENTITY_FILE):
             raise OutputDirError(f"--out: {root_path} holds no dataset (no {IDENTITY_FILE}); --merge rebuilds the "
                                  "files of an existing dataset folder and makes nothing")
     return claim_output_dir(root, "generate", marker=IDENTITY_FILE, check=_identity_check(pathlib.Path(root), cfg, seed),

@@ -102,6 +102,7 @@ def test_render_on_a_gpu_that_is_not_there_is_one_line_and_writes_nothing(tmp_pa
     assert probe.returncode == 0, probe.stderr
     has_gpu = subprocess.run([sys.executable, "-c", "from studio import render; print(bool(render.gpu_devices()[0]))"],
                              capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert has_gpu.returncode == 0, has_gpu.stderr[-2000:]
     if has_gpu.stdout.strip().endswith("True"):
         pytest.skip("this machine has a GPU for Cycles")
     scene = tmp_path / "gpu.yaml"

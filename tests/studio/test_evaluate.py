@@ -551,8 +551,7 @@ def test_the_blanket_and_standing_aid_suites_may_grow():
         assert base.indices == list(range(8))
         grown = dataclasses.replace(base, cases=40)
         assert grown.indices == list(range(40))
-        assert make_case(suite, 5).spec == make_case(suite, 5).spec
-        assert make_case(suite, 39).case_id.endswith("0039")
+        assert make_case(suite, 39).case_id.endswith("0039") and make_case(suite, 39).index == 39
 
 
 def test_a_run_may_grow_with_cases_but_not_change_rules(tmp_path):

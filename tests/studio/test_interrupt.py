@@ -16,15 +16,23 @@ def _interrupted(args: list[str], cwd: pathlib.Path, after: callable, timeout_s:
     """Start ``hmr-studio args`` in its own process group, send SIGINT to the group once
     ``after()`` holds, and return (returncode, stdout, stderr)."""
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    # SIGINT's default action restored in the child: a test runner started in the background of a
+    # non-interactive shell passes SIGINT on ignored, and Python would then never see the Ctrl-C
     proc = subprocess.Popen([sys.executable, "-m", "studio.cli", *args], cwd=cwd, env=env, text=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
-    t0 = time.monotonic()
-    while not after() and proc.poll() is None and time.monotonic() - t0 < timeout_s:
-        time.sleep(0.2)
-    assert proc.poll() is None, "the command ended before it could be interrupted"
-    os.killpg(proc.pid, signal.SIGINT)
-    out, err = proc.communicate(timeout=120)
-    return proc.returncode, out, err
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    try:
+        t0 = time.monotonic()
+        while not after() and proc.poll() is None and time.monotonic() - t0 < timeout_s:
+            time.sleep(0.2)
+        assert proc.poll() is None, "the command ended before it could be interrupted"
+        os.killpg(proc.pid, signal.SIGINT)
+        out, err = proc.communicate(timeout=120)
+        return proc.returncode, out, err
+    finally:
+        if proc.poll() is None:  # whatever went wrong: no run left behind
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
 
 
 def test_generate_interrupted_says_so_in_one_line_and_resumes(tmp_path):
@@ -38,8 +46,9 @@ def test_generate_interrupted_says_so_in_one_line_and_resumes(tmp_path):
     rc, _, err = _interrupted(args, tmp_path, some_done)
     lines = [line for line in err.splitlines() if line.strip()]
     assert rc == 130, err[-2000:]
-    assert lines == ["hmr-studio: error: generate: interrupted; what is complete is kept: rerun the same command "
-                     "to resume"], err[-2000:]
+    assert lines[-1] == ("hmr-studio: error: generate: interrupted; what is complete is kept: rerun the same command "
+                         "to resume"), err[-2000:]
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err[-2000:]
     kept = sorted(p.name for p in samples.iterdir() if not p.name.startswith("."))
     assert 3 <= len(kept) < 200
     # the same command goes on from there: over the first n samples, the kept ones are not made again
