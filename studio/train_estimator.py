@@ -146,19 +146,9 @@ def _worker_init(data_cfg) -> None:
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the driver's to handle (it stops the pool)
-    import os
-    import threading
-    import time
+    from studio.generate.worker import start_parent_watch
 
-    parent = os.getppid()
-
-    def watch() -> None:  # exit when the driver dies (no orphans waiting for batches forever)
-        while True:
-            time.sleep(1.0)
-            if os.getppid() != parent:
-                os._exit(3)
-
-    threading.Thread(target=watch, name="hmr-parent-watch", daemon=True).start()
+    start_parent_watch()  # exit when the driver dies (no orphans waiting for batches forever)
     import torch
 
     from pipeline.estimation.training_data import TrainingDataGenerator

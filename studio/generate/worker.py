@@ -61,15 +61,20 @@ def init_worker(quiet: bool = True, watch_parent: bool = True) -> None:
         os.dup2(devnull, 1)  # Blender prints every render to stdout
         os.close(devnull)
     if watch_parent:
-        parent = os.getppid()
+        start_parent_watch()
 
-        def watch() -> None:
-            while True:
-                time.sleep(1.0)
-                if os.getppid() != parent:
-                    os._exit(3)
 
-        threading.Thread(target=watch, name="hmr-parent-watch", daemon=True).start()
+def start_parent_watch() -> None:
+    """A daemon thread that ends this worker process when its driver dies (no orphans)."""
+    parent = os.getppid()
+
+    def watch() -> None:
+        while True:
+            time.sleep(1.0)
+            if os.getppid() != parent:
+                os._exit(3)
+
+    threading.Thread(target=watch, name="hmr-parent-watch", daemon=True).start()
 
 
 def _model():
