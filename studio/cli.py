@@ -442,7 +442,7 @@ def cmd_demo(args) -> int:
                 raise UsageError(f"{flag} {name}: {e}") from None
         options = EpisodeOptions(detector=args.detector, estimator=args.estimator, num_samples=args.num_samples,
                                  touches=args.touches, touch_base=args.touch_base, am_rule=args.am_rule,
-                                 support=args.support)
+                                 support=args.support, torch_device=resolved_torch_device(args.torch_device))
         from pipeline.body.model import BodyModel
         from studio import world as worlds
 
@@ -508,7 +508,7 @@ def cmd_demo(args) -> int:
         meta = {"scene": resolved.spec.name, "seed": resolved.spec.seed, "detector": args.detector, "start": args.start,
                 "start_height_m": args.start_height, "touches": args.touches, "num_samples": args.num_samples,
                 "touch_base": args.touch_base, "estimator": args.estimator, "am_rule": args.am_rule,
-                "support": args.support,
+                "support": args.support, "torch_device": options.torch_device,
                 "command": "hmr-studio " + " ".join(sys.argv[1:])}
         metrics = write_episode_report(out, episode, resolved.body.joints[0].double().numpy(), resolved.human_vertices,
                                        meta, time.perf_counter() - t_start)
@@ -561,6 +561,24 @@ def _am_rule_arg(p) -> None:
                    help="active-measurement rule (docs/active_measurement.md): information (expected reduction of "
                         "the joints' variance), argmax (the paper's argmax sigma), paper-code (the released code's "
                         "softmax)")
+
+
+def _torch_device_arg(p) -> None:
+    p.add_argument("--torch-device", default="cpu", metavar="cpu|cuda[:N]|auto",
+                   help="where the estimator and sensor fusion compute (torch): cpu (the default: the numbers "
+                        "committed in results/), cuda (a CUDA GPU; refused where torch sees none) or auto (a GPU "
+                        "where there is one, else the CPU); the rest of the loop stays on the CPU. Check a GPU "
+                        "machine first with benchmarks/gpu_check.py")
+
+
+def resolved_torch_device(text: str) -> str:
+    """``--torch-device``'s device as a string ("cpu", "cuda", "cuda:1"; auto resolved), or UsageError."""
+    from pipeline.body.device import DeviceError, torch_device
+
+    try:
+        return str(torch_device(text))
+    except DeviceError as e:
+        raise UsageError(f"--torch-device: {e}") from None
 
 
 def _support_arg(p) -> None:
@@ -622,6 +640,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="free: the base may drive for a touch once the image is taken; fixed: the arm only")
     _am_rule_arg(d)
     _support_arg(d)
+    _torch_device_arg(d)
     d.set_defaults(func=cmd_demo)
     e = sub.add_parser("evaluate", help="run an evaluation suite (the paper's tables on exact ground truth)")
     e.add_argument("suite", help="occlusion | occlusion-far | robot | blanket | standing-aid")
@@ -662,6 +681,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--address", default=None, metavar="ADDR", help="a running Ray cluster (with --engine ray)")
     _am_rule_arg(e)
     _support_arg(e)
+    _torch_device_arg(e)
     e.set_defaults(func=cmd_evaluate)
     ls = sub.add_parser("list", help="list scene presets and library poses")
     ls.set_defaults(func=cmd_list)

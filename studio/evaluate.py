@@ -61,6 +61,7 @@ class RunConfig:
     every: int | None = None  # only every k-th case of the suite (0, k, 2k, ...), before ``limit``
     select: str | None = None  # only these case indices (``parse_index_spec``: "0:160:2", "0,4,11"), before ``every``
     exclude: str | None = None  # ... and not these (the same syntax)
+    torch_device: str = "cpu"  # where the estimator and fusion computed ("cpu", "cuda", "cuda:N"; resolved from auto)
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -91,6 +92,17 @@ class RunConfig:
         if self.every is not None:
             idx = idx[:: self.every]
         return idx if self.limit is None else idx[: self.limit]
+
+
+def _torch_device(args) -> str:
+    """``--torch-device`` resolved ("cpu", "cuda", "cuda:N"), or RunError naming it."""
+    from pipeline.body.device import DeviceError, torch_device
+
+    text = getattr(args, "torch_device", "cpu")
+    try:
+        return str(torch_device(text))
+    except DeviceError as e:
+        raise RunError(f"--torch-device: {e}") from None
 
 
 def parse_index_spec(text: str, option: str = "--indices") -> list[int]:
@@ -132,6 +144,13 @@ def _model():
 
         _CACHE["model"] = BodyModel()
     return _CACHE["model"]
+
+
+def _compute_model(cfg: "RunConfig"):
+    """The body model on the run's torch device (the estimator's and fusion's; the CPU one by default)."""
+    from pipeline.body.device import torch_device
+
+    return _model().on(torch_device(cfg.torch_device))
 
 
 def _detector(name: str, seed: int):
@@ -243,7 +262,7 @@ def _run_occlusion(case, resolved, world, detector_name: str, cfg: RunConfig) ->
         obs = world.observe_view(view)
     ev = observation_evidence(obs, _detector(detector_name, case.spec.seed))
     det = ev.detection
-    estimator = make_estimator(cfg.estimator, _model(), resolved.spec.human.support, _CACHE)
+    estimator = make_estimator(cfg.estimator, _compute_model(cfg), resolved.spec.human.support, _CACHE)
     t = time.perf_counter()
     hint = support_hint(resolved.spec, resolved.placement.furniture, cfg.support)
     dist = estimator.fit(ev, support_hint=hint, num_samples=cfg.num_samples,
@@ -251,7 +270,7 @@ def _run_occlusion(case, resolved, world, detector_name: str, cfg: RunConfig) ->
     fit_s = time.perf_counter() - t
     res = occlusion.evaluate_case(_model(), dist, resolved.human_vertices, resolved.body.joints[0].double().numpy(),
                                   seed=case.spec.seed, am_rule=cfg.am_rule, person_found=bool(det.person_found),
-                                  compare_rules=cfg.compare_rules)
+                                  compare_rules=cfg.compare_rules, fusion_model=_compute_model(cfg))
     out = res.to_dict()
     out["timings"]["fit_s"] = [fit_s]
     extra = {k: out[k] for k in ("rows_by_rule", "chosen_by_rule", "timings_by_rule") if k in out}
@@ -271,7 +290,7 @@ def episode_options(cfg: RunConfig, detector_name: str):
 
     return EpisodeOptions(detector=detector_name, estimator=cfg.estimator, num_samples=cfg.num_samples,
                           touches=cfg.touches, am_rule=cfg.am_rule, support=cfg.support,
-                          touch_base="free", lidar_only_stage=True)
+                          touch_base="free", lidar_only_stage=True, torch_device=cfg.torch_device)
 
 
 def _run_episode(case, resolved, world, detector_name: str, cfg: RunConfig) -> dict:
@@ -406,7 +425,7 @@ RUN_FILE = "run.json"
 
 # settings added after runs were committed, and the value those runs had
 _ADDED_LATER = {"estimator": "fit", "am_rule": "argmax", "compare_rules": [], "cases": None, "estimator_model": None,
-                "support": "floor", "every": None, "select": None, "exclude": None}
+                "support": "floor", "every": None, "select": None, "exclude": None, "torch_device": "cpu"}
 # settings that only select cases (case i is the same whatever they are): a run may grow or shrink
 _SELECTS_CASES = ("limit", "cases", "every", "select", "exclude")
 
@@ -736,7 +755,7 @@ def main_evaluate(args) -> int:
 
         cfg = RunConfig(args.suite, args.quick, dets, args.seed, args.num_samples, args.touches, args.all_starts,
                         args.limit, args.estimator, am_rule, compare, cases, estimator_model_id(args.estimator),
-                        getattr(args, "support", "map"), every, select, exclude)
+                        getattr(args, "support", "map"), every, select, exclude, _torch_device(args))
         _check_selection(cfg)
         check_out_dir(args.out, cfg)
     except (RunError, OutputDirError) as e:

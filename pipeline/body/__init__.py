@@ -1,4 +1,4 @@
-"""The body: Anny, its skeleton and parts, joint limits, the pose library, samplers, appearance, the down-sampled surface.
+"""The body: the torch device, Anny, its skeleton and parts, joint limits, the pose library, samplers, appearance, the down-sampled surface.
 
 Its public names, by module, are the table below (imported on first use).
 """
@@ -6,6 +6,7 @@ from pipeline import exports_of, lazy_exports
 
 __getattr__, __dir__, __all__ = lazy_exports(__name__, exports_of({
     "model": "BodyModel BodyParams BodyOutput PHENOTYPE_NAMES stack_params",
+    "device": "torch_device to_device to_cpu device_discipline DeviceError TORCH_DEVICES",
     "skeleton": "EVAL_JOINT_NAMES COCO_KEYPOINT_NAMES POSE_JOINTS joints_by_name part_of_bone",
     "joint_limits": "JointLimits load_joint_limits default_joint_limits",
     "pose_library": "PoseEntry PoseNotFoundError load_pose_library pose_names get_pose GROUPS",

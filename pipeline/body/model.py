@@ -126,6 +126,14 @@ def _load_anny():
     return model, coco
 
 
+@functools.lru_cache(maxsize=None)
+def _anny_on(device: torch.device):
+    """Anny's model with its data on ``device`` (a copy, once per process and device)."""
+    import copy
+
+    return copy.deepcopy(_load_anny()[0]).to(device)
+
+
 def _cache_skinning_kernel() -> None:
     """Anny's warp skinning builds its ``@wp.kernel`` anew in every forward
     (``anny.skinning.warp_skinning.get_kernel``), and warp then re-hashes the kernel's source: about
@@ -146,25 +154,42 @@ def _cache_skinning_kernel() -> None:
 class BodyModel(torch.nn.Module):
     """Anny with our posable joints, evaluation joints, COCO keypoints and body parts."""
 
-    def __init__(self, dtype: torch.dtype = torch.float32):
+    def __init__(self, dtype: torch.dtype = torch.float32, device: str | torch.device | None = None):
         super().__init__()
+        self.device = torch.device("cpu" if device is None else device)
         anny_model, coco = _load_anny()
+        if self.device.type != "cpu":
+            anny_model = _anny_on(self.device)
         self._anny = anny_model
-        self._coco_weights = coco.regression_weights.to(dtype)  # (17, V)
+        self._coco_weights = coco.regression_weights.to(dtype=dtype, device=self.device)  # (17, V)
         self.dtype = dtype
         self.bone_labels: list[str] = list(anny_model.bone_labels)
         self._pose_bone_index = torch.tensor(
-            [self.bone_labels.index(b) for b in skeleton.POSE_JOINTS.values()], dtype=torch.long
+            [self.bone_labels.index(b) for b in skeleton.POSE_JOINTS.values()], dtype=torch.long, device=self.device
         )
         kinds, bones = zip(*skeleton.EVAL_JOINTS.values())
         self._eval_bone_index = torch.tensor(
-            [self.bone_labels.index(b) if k == "head" else 0 for k, b in zip(kinds, bones)], dtype=torch.long
+            [self.bone_labels.index(b) if k == "head" else 0 for k, b in zip(kinds, bones)], dtype=torch.long,
+            device=self.device,
         )
-        self._eval_is_ears = torch.tensor([k == "ears" for k in kinds])
+        self._eval_is_ears = torch.tensor([k == "ears" for k in kinds], device=self.device)
+        self._on: dict[str, BodyModel] = {}
         self._ear_index = [skeleton.COCO_KEYPOINT_NAMES.index(n) for n in ("left_ear", "right_ear")]
         self.faces: np.ndarray = anny_model.faces.cpu().numpy().astype(np.int64)  # (F, 3)
         self.vertex_parts: np.ndarray = self._vertex_parts()  # (V,) part ids 1..16
         self.face_parts: np.ndarray = self._face_parts()  # (F,) part ids 1..16
+
+    def on(self, device: str | torch.device | None) -> "BodyModel":
+        """This model computing on ``device`` (None: this one): itself where it already does, else a
+        copy made once and kept (the same dtype; Anny's data moved there). Its outputs live on
+        ``device``; its inputs may be anywhere (moved in)."""
+        device = self.device if device is None else torch.device(device)
+        if device == self.device:
+            return self
+        key = str(device)
+        if key not in self._on:
+            self._on[key] = BodyModel(self.dtype, device)
+        return self._on[key]
 
     @property
     def num_vertices(self) -> int:
@@ -209,21 +234,22 @@ class BodyModel(torch.nn.Module):
     def _posed_local(self, params: BodyParams):
         """Anny's output in the body frame and the map ``to_world`` (body -> world, in ``self.dtype``)."""
         B = params.batch_size
-        dtype = self._anny.dtype
-        pose = params.pose.to(dtype)
+        dtype, dev = self._anny.dtype, self.device
+        pose = params.pose.to(dtype=dtype, device=dev)
         R_joints = euler_xyz_to_matrix(pose)  # (B, J, 3, 3)
         n_bones = len(self.bone_labels)
-        deltas = torch.eye(4, dtype=dtype).repeat(B, n_bones, 1, 1)
+        deltas = torch.eye(4, dtype=dtype, device=dev).repeat(B, n_bones, 1, 1)
         rot = deltas[:, :, :3, :3].index_copy(1, self._pose_bone_index, R_joints)
         deltas = torch.cat(
             [torch.cat([rot, deltas[:, :, :3, 3:]], -1), deltas[:, :, 3:, :]], -2
         )
-        out = self._anny(
-            pose_parameters=deltas,
-            phenotype_kwargs=params.phenotype.to(dtype),
-        )
-        R_p = axis_angle_to_matrix(params.global_orient.to(dtype))  # (B, 3, 3)
-        t_p = params.transl.to(dtype)[:, None, :]
+        with torch.device(dev):  # what Anny and roma create inside lives on the model's device too
+            out = self._anny(
+                pose_parameters=deltas,
+                phenotype_kwargs=params.phenotype.to(dtype=dtype, device=dev),
+            )
+        R_p = axis_angle_to_matrix(params.global_orient.to(dtype=dtype, device=dev))  # (B, 3, 3)
+        t_p = params.transl.to(dtype=dtype, device=dev)[:, None, :]
 
         def to_world(x: torch.Tensor) -> torch.Tensor:
             # x R^T + t in one fused batched product (the same float64 arithmetic as ``x @ R.T + t``,

@@ -164,9 +164,11 @@ def build_downsampled_surface(vertices: np.ndarray, faces: np.ndarray, n_vertice
 def _downsampled_surface_cached(n_vertices: int) -> DownsampledSurface:
     from pipeline.body.model import BodyModel, BodyParams
 
-    model = BodyModel()
-    with torch.no_grad():
-        v = model(BodyParams.neutral(1)).vertices[0].double().numpy()
+    # built on the CPU whatever the default device: the surface is numpy arrays (their tensors on a
+    # device: ``DownsampledSurface.torch_tensors(device)``)
+    with torch.device("cpu"), torch.no_grad():
+        model = BodyModel()
+        v = model(BodyParams.neutral(1)).vertices[0].double().cpu().numpy()
     faces = model.faces
     h = hashlib.sha256()
     h.update(f"v{_KEY_VERSION} n{n_vertices}".encode())
@@ -292,7 +294,7 @@ def point_to_surface(
     if vertices.shape[1] != surface.num_vertices:
         vertices = vertices[:, vi]
     S = vertices.shape[0]
-    points = points.to(vertices.dtype)
+    points = points.to(dtype=vertices.dtype, device=vertices.device)
     pts = points.expand(S, -1, -1) if points.dim() == 3 else points[None].expand(S, -1, -1)
     K = pts.shape[1]
     with torch.no_grad():
@@ -321,7 +323,7 @@ def nearest_vertex(vertices: torch.Tensor, points: torch.Tensor) -> tuple[torch.
     """(S, N, 3) vertices, (K, 3) or (S, K, 3) points -> distances (S, K), nearest vertices (S, K, 3)
     (the paper's w_k = argmin_i |v_i - m_k|, eq. 12)."""
     S = vertices.shape[0]
-    pts = points.to(vertices.dtype)
+    pts = points.to(dtype=vertices.dtype, device=vertices.device)
     pts = pts.expand(S, -1, -1) if pts.dim() == 3 else pts[None].expand(S, -1, -1)
     with torch.no_grad():
         idx = torch.cdist(pts.detach(), vertices.detach()).argmin(-1)  # (S, K)

@@ -185,7 +185,7 @@ def moment_matched(dist: PoseDistributionBase, covariance_floor: float = 1e-4) -
     x = params_to_vector(dist.samples).double()
     mean = params_to_vector(dist.ml).double()[0]
     d = x - mean
-    cov = d.T @ d / max(1, len(x) - 1) + covariance_floor * torch.eye(PARAM_DIM, dtype=torch.float64)
+    cov = d.T @ d / max(1, len(x) - 1) + covariance_floor * torch.eye(PARAM_DIM, dtype=torch.float64, device=x.device)
     return GaussianPoseDistribution(samples=dist.samples, ml=dist.ml, mean=mean, precision=torch.linalg.inv(cov),
                                     detector=dist.detector, diagnostics=dict(dist.diagnostics))
 
@@ -195,8 +195,8 @@ def sample_gaussian(mean: torch.Tensor, chol_precision: torch.Tensor, n: int, se
     pose clamped to ``limits`` (default: the repository's joint limits) and phenotype to [0, 1]."""
     from pipeline.body.joint_limits import default_joint_limits
 
-    g = torch.Generator().manual_seed(int(seed))
-    eps = torch.randn(PARAM_DIM, n, generator=g, dtype=torch.float64)
+    g = torch.Generator().manual_seed(int(seed))  # drawn on the CPU: the same draws on every device
+    eps = torch.randn(PARAM_DIM, n, generator=g, dtype=torch.float64, device="cpu").to(mean.device)
     d = torch.linalg.solve_triangular(chol_precision.T, eps, upper=True)  # L^T d = eps
     x = (mean[:, None] + d).T
     p = vector_to_params(x)

@@ -41,6 +41,7 @@ from scipy import ndimage
 from scipy.spatial.transform import Rotation
 
 from pipeline.body import skeleton
+from pipeline.body.device import to_cpu
 from pipeline.body.model import BodyModel, BodyParams
 from pipeline.sensing.detections import Evidence, Support, as_support
 from pipeline.estimation.distribution import PARAM_DIM, SLICES, PoseDistribution, sample_gaussian, vector_to_params
@@ -153,21 +154,23 @@ class CameraEstimator:
         **overrides,
     ):
         # Anny computes in float64; a float64 wrapper keeps the finite-difference Jacobian exact
-        self.model = model if model.dtype == torch.float64 else BodyModel(torch.float64)
+        self.model = model if model.dtype == torch.float64 else BodyModel(torch.float64, device=model.device)
         self.out_dtype = model.dtype
+        # computes on its model's device; takes and returns CPU data (pipeline/body/device.py)
+        self.device = dev = self.model.device
         self.prior = prior or default_pose_prior("standing")
         self.phenotype_prior = phenotype_prior or PhenotypePrior()
         self.config = dataclasses.replace(config or EstimatorConfig(), **overrides)
         c = self.config
         V = self.model.num_vertices
-        self._sil_idx = torch.arange(0, V, c.silhouette_vertex_step)
-        self._cov_idx = torch.arange(0, V, c.coverage_vertex_step)
+        self._sil_idx = torch.arange(0, V, c.silhouette_vertex_step, device=dev)
+        self._cov_idx = torch.arange(0, V, c.coverage_vertex_step, device=dev)
         parts = self.model.vertex_parts
         feet = np.isin(parts, [skeleton.BODY_PART_IDS["foot.L"], skeleton.BODY_PART_IDS["foot.R"]])
-        self._foot_idx = torch.from_numpy(np.nonzero(feet)[0])
+        self._foot_idx = torch.from_numpy(np.nonzero(feet)[0]).to(dev)
         seat = np.isin(parts, [skeleton.BODY_PART_IDS[n] for n in ("pelvis", "thigh.L", "thigh.R")])
-        self._seat_idx = torch.from_numpy(np.nonzero(seat)[0])
-        self._bed_idx = torch.arange(0, V, c.bed_vertex_step)
+        self._seat_idx = torch.from_numpy(np.nonzero(seat)[0]).to(dev)
+        self._bed_idx = torch.arange(0, V, c.bed_vertex_step, device=dev)
         self.name = "camera-laplace"
         # the mixture's -log p at its best point, so the reported pose_prior term is >= ~0
         self._pose_nll_floor = float(self.prior.neg_log_prob(self.prior.mean_pose[None].double())[0])
@@ -192,11 +195,11 @@ class CameraEstimator:
     # ------------------------------------------------------------------------------------ scales
     def _scale(self) -> torch.Tensor:
         """(69,) a natural unit per parameter: the optimiser works in x = x0 + scale * z."""
-        s = torch.empty(PARAM_DIM, dtype=_DT)
-        s[SLICES["pose"]] = self.prior.scale
+        s = torch.empty(PARAM_DIM, dtype=_DT, device=self.device)
+        s[SLICES["pose"]] = self.prior.scale.to(s.device)
         s[SLICES["global_orient"]] = 0.1
         s[SLICES["transl"]] = 0.05
-        s[SLICES["phenotype"]] = self.phenotype_prior.gaussian.std
+        s[SLICES["phenotype"]] = self.phenotype_prior.gaussian.std.to(s.device)
         return s
 
     # ---------------------------------------------------------------------------------- evidence
@@ -207,19 +210,21 @@ class CameraEstimator:
         det = ev.detection
         idx = np.nonzero(det.confidence > 0)[0] if det.person_found else np.zeros(0, int)
         dt = contour = None
+        dev = self.device
         if ev.silhouette is not None and det.person_found and ev.silhouette.any():
             mask = ev.silhouette
             allowed = mask | ev.occluders if ev.occluders is not None else mask
-            dt = torch.from_numpy(ndimage.distance_transform_edt(~allowed)).to(_DT)
-            contour = torch.from_numpy(_contour_points(mask, ev.occluders, self.config.n_contour)).to(_DT)
+            dt = torch.from_numpy(ndimage.distance_transform_edt(~allowed)).to(dtype=_DT, device=dev)
+            contour = torch.from_numpy(_contour_points(mask, ev.occluders, self.config.n_contour)).to(dtype=_DT, device=dev)
             if contour.shape[0] == 0:
                 contour = None
         return _View(
-            R_cw=torch.from_numpy(T[:3, :3]).to(_DT), t_cw=torch.from_numpy(T[:3, 3]).to(_DT),
+            R_cw=torch.from_numpy(T[:3, :3]).to(dtype=_DT, device=dev),
+            t_cw=torch.from_numpy(T[:3, 3]).to(dtype=_DT, device=dev),
             fx=i.fx, fy=i.fy, cx=i.cx, cy=i.cy, W=i.width, H=i.height,
-            kp_uv=torch.from_numpy(det.keypoints_uv[idx]).to(_DT),
-            kp_conf=torch.from_numpy(det.confidence[idx]).to(_DT),
-            kp_index=torch.from_numpy(idx).long(),
+            kp_uv=torch.from_numpy(det.keypoints_uv[idx]).to(dtype=_DT, device=dev),
+            kp_conf=torch.from_numpy(det.confidence[idx]).to(dtype=_DT, device=dev),
+            kp_index=torch.from_numpy(idx).long().to(dev),
             dt=dt, contour=contour,
         )
 
@@ -318,13 +323,13 @@ class CameraEstimator:
         terms.update(self._orientation_terms(p.global_orient))
         terms["transl_prior"] = (p.transl - ctx.transl0) / c.transl_sigma_m
         if ctx.support is not None and ctx.support.place_xy is not None:
-            place = torch.tensor(ctx.support.place_xy, dtype=p.transl.dtype)
+            place = torch.tensor(ctx.support.place_xy, dtype=p.transl.dtype, device=p.transl.device)
             terms["place"] = (p.transl[:, :2] - place) / ctx.support.place_sigma_m
         if ctx.support is not None and ctx.support.facing_xy is not None:
             # the body's front (-Y at yaw 0, docs/conventions.md) on the floor plane, against the map's facing
             front = -axis_angle_to_matrix(p.global_orient)[:, :2, 1]
             front = front / front.norm(dim=-1, keepdim=True).clamp_min(1e-6)
-            facing = torch.tensor(ctx.support.facing_xy, dtype=front.dtype)
+            facing = torch.tensor(ctx.support.facing_xy, dtype=front.dtype, device=front.device)
             terms["facing"] = (front - facing) / ctx.support.facing_sigma_rad
         kind = None if ctx.support is None else ctx.support.kind
         if kind == "floor" or (kind == "chair" and c.chair_feet_on_floor):
@@ -466,18 +471,20 @@ class CameraEstimator:
         """(Hyp, 69) initial parameter vectors."""
         from pipeline.estimation.distribution import params_to_vector
 
+        dev = self.device
         if init is not None:  # every row is a start (stage 1 places each, the best one goes on)
-            return params_to_vector(init.to(_DT)).detach()
-        pose = self.prior.mean_pose.to(_DT)
-        phen = self.phenotype_prior.mean.to(_DT)
-        local = BodyParams(pose[None], torch.zeros(1, 3, dtype=_DT), torch.zeros(1, 3, dtype=_DT), phen[None])
+            return params_to_vector(init.to(dtype=_DT, device=dev)).detach()
+        pose = self.prior.mean_pose.to(dtype=_DT, device=dev)
+        phen = self.phenotype_prior.mean.to(dtype=_DT, device=dev)
+        zero = torch.zeros(1, 3, dtype=_DT, device=dev)
+        local = BodyParams(pose[None], zero, zero, phen[None])
         with torch.no_grad():
-            kp_local = self.model(local).keypoints[0].numpy()
+            kp_local = self.model(local).keypoints[0].cpu().numpy()
         xs = []
         for R in self._hypotheses(ev):
             t = self._init_transl(ev, R, kp_local)
             rv = Rotation.from_matrix(R).as_rotvec()
-            xs.append(torch.cat([pose.flatten(), torch.from_numpy(rv), torch.from_numpy(t), phen]))
+            xs.append(torch.cat([pose.flatten(), torch.from_numpy(rv).to(dev), torch.from_numpy(t).to(dev), phen]))
         return torch.stack(xs).to(_DT)
 
     # --------------------------------------------------------------------------------------- fit
@@ -544,8 +551,8 @@ class CameraEstimator:
             # floor, a seat under the pelvis and thighs) by the same staged optimisation over the
             # priors and support terms alone. (Lying: init as given.)
             x0 = x0s[:1].clone()
-            x0[:, SLICES["pose"]] = self.prior.mean_pose.to(_DT).flatten()
-            x0[:, SLICES["phenotype"]] = self.phenotype_prior.mean.to(_DT)
+            x0[:, SLICES["pose"]] = self.prior.mean_pose.to(dtype=_DT, device=x0.device).flatten()
+            x0[:, SLICES["phenotype"]] = self.phenotype_prior.mean.to(dtype=_DT, device=x0.device)
             x, best_hyp, n_iter = self._optimise(x0, dataclasses.replace(ctx, image_prior=None), scale)
             settled = True
             timings["optimise"] = time.perf_counter() - t0
@@ -562,7 +569,7 @@ class CameraEstimator:
             for vi, view in enumerate(ctx.views):
                 r = terms.get(f"keypoints:{vi}")
                 if r is None:
-                    kp_weights.append(torch.zeros(0, dtype=_DT))
+                    kp_weights.append(torch.zeros(0, dtype=_DT, device=x.device))
                 else:
                     s = (r[0] ** 2).sum(-1)
                     kp_weights.append(view.kp_conf / (1.0 + s / cfg.robust_c ** 2))  # conf x IRLS weight
@@ -621,14 +628,14 @@ class CameraEstimator:
                 f"{name}@{vi}": e for vi, v in enumerate(views) for name, e in v.get("keypoint_residual_px", {}).items()
             }
         detectors = list(dict.fromkeys(ev.detection.detector for ev in evs))
-        return PoseDistribution(
+        return to_cpu(PoseDistribution(
             samples=samples,
             ml=vector_to_params(x).to(self.out_dtype),
             mean=x[0],
             precision=H,
             detector="+".join(detectors),
             diagnostics=diag,
-        )
+        ))
 
     def _optimise(self, x0s: torch.Tensor, ctx: _Context, scale: torch.Tensor) -> tuple[torch.Tensor, int, int]:
         """Staged L-BFGS: (1) the global placement of every orientation hypothesis at once, keypoints
@@ -638,10 +645,10 @@ class CameraEstimator:
         Stage 1 moves only global_orient and transl, and every hypothesis has the same pose and
         phenotype: the body is posed once and only placed rigidly in each evaluation."""
         cfg = self.config
-        mask = torch.zeros(PARAM_DIM, dtype=_DT)
+        mask = torch.zeros(PARAM_DIM, dtype=_DT, device=x0s.device)
         mask[SLICES["global_orient"]] = 1
         mask[SLICES["transl"]] = 1
-        ones = torch.ones(PARAM_DIM, dtype=_DT)
+        ones = torch.ones(PARAM_DIM, dtype=_DT, device=x0s.device)
         w0 = cfg.silhouette_weight_init if ctx.num_keypoints >= 2 else 1.0
         shape = torch.cat([x0s[:, SLICES["pose"]], x0s[:, SLICES["phenotype"]]], 1)
         local = None
@@ -691,7 +698,7 @@ class CameraEstimator:
         X = torch.cat([x + E, x - E])  # (138, 69)
         assign = self._coverage_assignment(x[None], ctx)
         comp = self.prior.responsible(vector_to_params(x[None]).pose)
-        col = torch.arange(2 * n) % n
+        col = torch.arange(2 * n, device=x.device) % n
         rigid = (col >= SLICES["global_orient"].start) & (col < SLICES["transl"].stop)
         phen = (col >= SLICES["phenotype"].start) & (col < SLICES["phenotype"].stop)
         chunk = self.config.fd_chunk
@@ -706,7 +713,7 @@ class CameraEstimator:
                     sub = idx[start : start + chunk]
                     rows.append(self._residual_vector(X[sub], ctx, kp_weights, assign, comp))
                     order.append(sub)
-        r = torch.empty(2 * n, rows[0].shape[1], dtype=_DT)
+        r = torch.empty(2 * n, rows[0].shape[1], dtype=_DT, device=x.device)
         r[torch.cat(order)] = torch.cat(rows)
         return ((r[:n] - r[n:]) / (2 * h[:, None])).T
 
@@ -715,7 +722,7 @@ def _canonical(x: torch.Tensor) -> torch.Tensor:
     """The same bodies with global_orient wrapped to a rotation angle <= pi (the axis-angle map is
     singular at 2 pi, where the Laplace step would see no curvature)."""
     x = x.clone()
-    rv = x[:, SLICES["global_orient"]].detach().numpy()
+    rv = x[:, SLICES["global_orient"]].detach().cpu().numpy()
     x[:, SLICES["global_orient"]] = torch.from_numpy(Rotation.from_rotvec(rv).as_rotvec()).to(x)
     return x
 
@@ -728,7 +735,7 @@ def _nearest(contour: torch.Tensor, uv: torch.Tensor, inside: torch.Tensor) -> t
     c = contour.float()
     cc = (c * c).sum(-1)[None, :, None]
     p = uv.detach().float()
-    out = torch.zeros(p.shape[0], c.shape[0], dtype=torch.long)
+    out = torch.zeros(p.shape[0], c.shape[0], dtype=torch.long, device=p.device)
     for b in range(p.shape[0]):
         idx = torch.nonzero(inside[b])[:, 0]
         if idx.numel() == 0:

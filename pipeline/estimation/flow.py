@@ -114,7 +114,9 @@ class TargetCodec:
         """(B, 72) targets of ``t`` in ``dtype`` (float32: the training's; float64 for a float64
         flow's differentiable density)."""
         B = t.pose.shape[0]
-        pose = _logit((t.pose.to(dtype) - self.lower.to(dtype)) / self.range.to(dtype)).reshape(B, NUM_POSE)
+        dev = t.pose.device
+        pose = _logit((t.pose.to(dtype) - self.lower.to(dtype=dtype, device=dev))
+                      / self.range.to(dtype=dtype, device=dev)).reshape(B, NUM_POSE)
         r = t.rotation.to(dtype)
         orient = torch.cat([r[..., :, 0], r[..., :, 1]], -1)
         phen = _logit(t.phenotype.to(dtype))
@@ -129,7 +131,7 @@ class TargetCodec:
         float64 :class:`pipeline.estimation.flow_distribution.WorldTargets` clamps the same box).
         Training decodes unclamped (a clamp would stop the gradient of the root losses)."""
         B = y.shape[0]
-        pose = self.lower + self.range * torch.sigmoid(y[:, TARGET_SLICES["pose"]].reshape(B, -1, 3))
+        pose = self.lower.to(y.device) + self.range.to(y.device) * torch.sigmoid(y[:, TARGET_SLICES["pose"]].reshape(B, -1, 3))
         rot = rotation_from_6d(y[:, TARGET_SLICES["orient6d"]])
         phen = torch.sigmoid(y[:, TARGET_SLICES["phenotype"]])
         root = y[:, TARGET_SLICES["root"]]
@@ -231,7 +233,8 @@ class ConditionalFlow(torch.nn.Module):
 
     def distribution(self, feats: torch.Tensor):
         """The flow's distribution given (B, 71) features (zuko ``NormalizingFlow``)."""
-        return self.flow(self.embed(feats))
+        with torch.device(feats.device):  # what zuko makes inside lives on the features' device too
+            return self.flow(self.embed(feats))
 
     def log_prob(self, y: torch.Tensor, feats: torch.Tensor) -> torch.Tensor:
         """(B,) log-density of targets y (B, 72) given features (B, 71)."""
@@ -241,13 +244,14 @@ class ConditionalFlow(torch.nn.Module):
                temperature: float = 1.0) -> torch.Tensor:
         """(num_samples, B, 72) draws; ``generator`` makes them reproducible."""
         dist = self.distribution(feats)
-        z = torch.randn((num_samples, feats.shape[0], TARGET_DIM), generator=generator) * temperature
+        # drawn on the CPU (the same draws on every device), then moved to the features' device
+        z = torch.randn((num_samples, feats.shape[0], TARGET_DIM), generator=generator, device="cpu").to(feats.device) * temperature
         return dist.transform.inv(z)
 
     def mode(self, feats: torch.Tensor) -> torch.Tensor:
         """(B, 72): the image of the base distribution's mode (z = 0), ProHMR's point estimate."""
         dist = self.distribution(feats)
-        return dist.transform.inv(torch.zeros(feats.shape[0], TARGET_DIM))
+        return dist.transform.inv(torch.zeros(feats.shape[0], TARGET_DIM, device=feats.device))
 
     def num_parameters(self) -> int:
         return sum(p.numel() for p in self.parameters())

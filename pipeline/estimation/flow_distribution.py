@@ -80,12 +80,12 @@ class WorldTargets:
     def of(world_from_camera) -> "WorldTargets":
         lim = default_joint_limits()
         T = torch.as_tensor(np.asarray(world_from_camera, dtype=np.float64) if not torch.is_tensor(world_from_camera)
-                            else world_from_camera).to(_DT)
-        return WorldTargets(T, lim.lower.to(_DT), (lim.upper - lim.lower).to(_DT), torch.zeros(3, dtype=_DT))
+                            else world_from_camera, device="cpu").to(_DT)
+        return WorldTargets(T, lim.lower.to(_DT), (lim.upper - lim.lower).to(_DT), torch.zeros(3, dtype=_DT, device="cpu"))
 
     def shifted(self, offset: torch.Tensor) -> "WorldTargets":
         """The same map with ``offset`` (3,) more taken off every decoded body."""
-        return dataclasses.replace(self, offset=self.offset + offset.to(_DT))
+        return dataclasses.replace(self, offset=self.offset + offset.to(dtype=_DT, device=self.offset.device))
 
     def to_targets(self, params: BodyParams, fibre: torch.Tensor) -> torch.Tensor:
         """(B, 72) float64 flow targets of world BodyParams (differentiable), the 6D orientation at
@@ -184,7 +184,7 @@ class FlowPoseDistribution(PoseDistributionBase):
         """(B, 3) fibre coordinates of latents ``like`` (B, 72); None: the mode's (1, 3)."""
         nf = self._nf()
         if like is None:
-            like = torch.zeros(1, TARGET_DIM, dtype=_DT)
+            like = torch.zeros(1, TARGET_DIM, dtype=_DT, device=self.features.device)
         return fibre_of(nf.transform.inv(like.to(_DT)))
 
     def best_fibre(self, params: BodyParams, iters: int = 20) -> torch.Tensor:
@@ -230,7 +230,7 @@ class FlowPoseDistribution(PoseDistributionBase):
 
     def draw(self, n: int, seed: int = 0) -> BodyParams:
         """``n`` samples, z from ``torch.Generator(seed)`` (the draw of ``ConditionalFlow.sample``)."""
-        return self.decode(_base_draw(n, seed)).to(self.samples.pose.dtype)
+        return self.decode(_base_draw(n, seed).to(self.features.device)).to(self.samples.pose.dtype)
 
     def with_samples(self, samples: BodyParams, ml: BodyParams, diagnostics: dict | None = None,
                      latent: torch.Tensor | None = None, latent_ml: torch.Tensor | None = None,
@@ -253,7 +253,7 @@ class FlowPoseDistribution(PoseDistributionBase):
 def _base_draw(n: int, seed: int) -> torch.Tensor:
     """(n, 72) float64 standard normal draws, the same numbers ``ConditionalFlow.sample`` draws."""
     g = torch.Generator().manual_seed(int(seed))
-    return torch.randn((n, 1, TARGET_DIM), generator=g)[:, 0].to(_DT)
+    return torch.randn((n, 1, TARGET_DIM), generator=g, device="cpu")[:, 0].to(_DT)
 
 
 def float64_flow(flow: ConditionalFlow) -> ConditionalFlow:
@@ -285,6 +285,6 @@ def flow_distribution(flow64: ConditionalFlow, features: torch.Tensor, world_fro
     if samples is None:
         samples = frame.to_params(nf.transform.inv(z)).to(torch.float32)
     if ml is None:
-        ml = frame.to_params(nf.transform.inv(torch.zeros(1, TARGET_DIM, dtype=_DT))).to(torch.float32)
+        ml = frame.to_params(nf.transform.inv(torch.zeros(1, TARGET_DIM, dtype=_DT, device=feats.device))).to(torch.float32)
     return FlowPoseDistribution(samples=samples, ml=ml, detector=detector, flow=flow64, features=feats, frame=frame,
                                 latent=z, diagnostics=dict(diagnostics or {}))

@@ -56,6 +56,11 @@ switches named below (``data_term``, ``prior``, ``free_offset``, ...) are the fi
   the density term is ``1/2 |z|^2`` and the problem is well conditioned.
 
 Measurements are world points (``SurfacePoints``); nothing here imports Blender.
+
+Devices (``pipeline.body.device``): :func:`fuse` and :func:`closest_sample` take CPU inputs and
+return CPU results (``FusionResult``'s diagnostics included), computing on ``model.device``
+(``BodyModel.on``); the measurement-noise draws come from CPU generators, so a seed draws the same
+numbers on every device. :func:`global_offset` computes on its vertices' device.
 """
 from __future__ import annotations
 
@@ -67,6 +72,7 @@ import numpy as np
 import torch
 
 from pipeline.body import skeleton
+from pipeline.body.device import to_cpu, to_device
 from pipeline.body.model import BodyModel, BodyParams, stack_params
 from pipeline.sensing.measurements import FreeSpaceCapsule, SurfacePoints
 from pipeline.estimation.distribution import (PARAM_DIM, SLICES, PoseDistribution, PoseDistributionBase,
@@ -88,17 +94,21 @@ class SurfaceForward:
     ``rest_state(phenotype)`` -> per-sample constants (differentiable w.r.t. the phenotype);
     ``vertices(state, pose, global_orient, transl)`` -> (S, n, 3) world vertices (float32 by default).
     Exact to float32 rounding (< 1 um, tests/pipeline/estimation/test_fusion.py).
+
+    Its tensors live on ``model.device`` (build it from the model on the device it computes on);
+    so do its outputs.
     """
 
     def __init__(self, model: BodyModel, surface: DownsampledSurface | None = None, dtype=torch.float32):
         self.model = model
+        self.device = dev = model.device
         self.surface = surface or downsampled_surface()
         self.dtype = dtype
         a = model._anny
         self._anny = a
-        self._vi = torch.as_tensor(self.surface.vertex_index, dtype=torch.long)
+        self._vi = torch.as_tensor(self.surface.vertex_index, dtype=torch.long, device=dev)
         parents = [int(p) for p in a.bone_parents]
-        self._parents = torch.tensor([0] + parents[1:], dtype=torch.long)
+        self._parents = torch.tensor([0] + parents[1:], dtype=torch.long, device=dev)
         nb = len(parents)
         posed = model._pose_bone_index.tolist()  # bone index of each posable joint
         eff_nodes = [0] + posed  # effective bones: root + 19 posed
@@ -109,7 +119,7 @@ class SurfaceForward:
             while b not in node_of:
                 b = parents[b]
             eff.append(node_of[b])
-        self._eff = torch.tensor(eff, dtype=torch.long)
+        self._eff = torch.tensor(eff, dtype=torch.long, device=dev)
         # effective parent of each posed node, in a topological order (parents first)
         eff_parent = [0] + [eff[parents[b]] for b in posed]
         depth = [0] * len(eff_nodes)
@@ -120,9 +130,10 @@ class SurfaceForward:
             depth[i] = d
         self._order = sorted(range(1, len(eff_nodes)), key=lambda i: (depth[i], i))
         self._eff_parent = eff_parent
-        self._posed = torch.tensor(posed, dtype=torch.long)
+        self._posed = torch.tensor(posed, dtype=torch.long, device=dev)
         # ancestors (inclusive) matrix for the reference-pose heads: w_c = sum_{b in path} q_off_b
-        anc = torch.zeros(nb, nb, dtype=a.template_vertices.dtype)
+        # (filled on the CPU, element by element, then moved)
+        anc = torch.zeros(nb, nb, dtype=a.template_vertices.dtype, device="cpu")
         for c in range(nb):
             b = c
             while True:
@@ -130,12 +141,12 @@ class SurfaceForward:
                 if b == 0:
                     break
                 b = parents[b]
-        self._anc = anc
+        self._anc = anc.to(dev)
         w_idx = a.vertex_bone_indices[self._vi].long()  # (n, 9)
         w = a.vertex_bone_weights[self._vi]  # (n, 9)
         nz = w > 0
         N = 1 + len(posed)
-        pv = torch.arange(len(self._vi))[:, None].expand_as(w_idx)[nz]  # (P,) kept vertex of each pair
+        pv = torch.arange(len(self._vi), device=dev)[:, None].expand_as(w_idx)[nz]  # (P,) kept vertex of each pair
         pb = w_idx[nz]  # (P,) bone
         pw = w[nz]  # (P,) weight
         # pairs grouped by bone (one batched product per bone in rest_state)
@@ -165,10 +176,11 @@ class SurfaceForward:
     def rest_state(self, phenotype: torch.Tensor) -> dict[str, torch.Tensor]:
         """Per-sample constants of the skinning for phenotypes (S, 6)."""
         a = self._anny
-        dt = a.template_vertices.dtype
+        dt, dev = a.template_vertices.dtype, self.device
         S = phenotype.shape[0]
-        _, ph, lc, fa = a.get_tensor_inputs(None, phenotype.to(dt), None, None)
-        coeffs = a._get_phenotype_blendshape_coefficients(ph, lc, fa)  # (S, C)
+        with torch.device(dev):  # what Anny creates inside lives on the device too (as in BodyModel)
+            _, ph, lc, fa = a.get_tensor_inputs(None, phenotype.to(dtype=dt, device=dev), None, None)
+            coeffs = a._get_phenotype_blendshape_coefficients(ph, lc, fa)  # (S, C)
         n = self._tmpl.shape[0]
         rest_v = self._tmpl[None] + (coeffs @ self._bs).reshape(S, n, 3)  # (S, n, 3)
         h = a.template_bone_heads[None] + torch.einsum("cbd,sc->sbd", a.bone_heads_blendshapes, coeffs)
@@ -178,18 +190,20 @@ class SurfaceForward:
             M = a.bone_template_orientation_matrices[None] + torch.einsum(
                 "sa,akij->skij", coeffs, a.bone_orientation_blendshapes
             )
-            R = roma.special_procrustes(M)
+            with torch.device(dev):
+                R = roma.special_procrustes(M)
             if a.root_identity_orientation:
-                R = torch.cat([torch.eye(3, dtype=dt).expand(S, 1, 3, 3), R[:, 1:]], 1)
+                R = torch.cat([torch.eye(3, dtype=dt, device=dev).expand(S, 1, 3, 3), R[:, 1:]], 1)
         else:  # other rig variants: Anny's own rest model (slower, same result)
-            rm = a.get_rest_model(coeffs)
+            with torch.device(dev):
+                rm = a.get_rest_model(coeffs)
             R, h = rm["rest_bone_poses"][..., :3, :3], rm["rest_bone_poses"][..., :3, 3]
         U = a.reference_bone_orientations.to(dt)  # (nb, 3, 3), constant
         par = self._parents
         # identity-pose ("reference") bone poses W0_c = [U_c | w_c], w_c = sum over the path of
         # A_p (h_c - h_p) with A_p = U_p R_p^T (A_root = I); see anny.utils.kinematics.forward_kinematic
         A = U[None] @ R.transpose(-1, -2)
-        A = torch.cat([torch.eye(3, dtype=dt).expand(S, 1, 3, 3), A[:, 1:]], 1)
+        A = torch.cat([torch.eye(3, dtype=dt, device=dev).expand(S, 1, 3, 3), A[:, 1:]], 1)
         q_off = (A[:, par] @ (h - h[:, par])[..., None])[..., 0]  # (S, nb, 3)
         w_ref = torch.einsum("cb,sbd->scd", self._anc, q_off)  # (S, nb, 3)
         # T0_c = W0_c P_c^-1 = [U_c R_c^T | w_c - U_c R_c^T h_c]
@@ -204,20 +218,20 @@ class SurfaceForward:
         wj = self._pair_w[None, :, None].expand(S, -1, 1)
         vals = torch.cat([pj * wj, wj], -1)  # (S, P, 4)
         nslot = self._slot_vertex.shape[0]
-        u = torch.zeros(S, nslot, 4, dtype=dt).index_add(1, self._pair_slot, vals)  # (S, Q, 4)
+        u = torch.zeros(S, nslot, 4, dtype=dt, device=dev).index_add(1, self._pair_slot, vals)  # (S, Q, 4)
         heads = w_ref[:, self._posed]  # (S, 19, 3) reference-pose heads of the posed joints
         return {"u": u.to(self.dtype), "heads": heads.to(self.dtype)}
 
     def vertices(self, state: dict, pose: torch.Tensor, global_orient: torch.Tensor, transl: torch.Tensor) -> torch.Tensor:
         """(S, n, 3) world positions of the kept vertices."""
-        dt = self.dtype
+        dt, dev = self.dtype, self.device
         S = pose.shape[0]
-        D = euler_xyz_to_matrix(pose.to(dt))  # (S, 19, 3, 3)
+        D = euler_xyz_to_matrix(pose.to(dtype=dt, device=dev))  # (S, 19, 3, 3)
         heads = state["heads"]
         t_local = heads - (D @ heads[..., None])[..., 0]  # rotation of joint a about its head
-        eye = torch.eye(3, dtype=dt).expand(S, 3, 3)
+        eye = torch.eye(3, dtype=dt, device=dev).expand(S, 3, 3)
         Zr = [eye] + [None] * len(self._order)
-        Zt = [torch.zeros(S, 3, dtype=dt)] + [None] * len(self._order)
+        Zt = [torch.zeros(S, 3, dtype=dt, device=dev)] + [None] * len(self._order)
         for i in self._order:  # Z_a = Z_parent [D_a | h_a - D_a h_a]
             p = self._eff_parent[i]
             Zr[i] = Zr[p] @ D[:, i - 1]
@@ -227,11 +241,12 @@ class SurfaceForward:
         u = state["u"]  # (S, Q, 4) per (vertex, effective bone) slot: weighted T0 v_rest, weight
         contrib = torch.cat([torch.bmm(u[:, s0:s1], Z[:, a_]) for a_, s0, s1 in self._node_segments], 1)
         n = self._vi.shape[0]
-        v = torch.zeros(S, n, 3, dtype=dt).index_add(1, self._slot_vertex, contrib)
-        R_p = axis_angle_to_matrix(global_orient.to(dt))
-        return v @ R_p.transpose(-1, -2) + transl.to(dt)[:, None, :]
+        v = torch.zeros(S, n, 3, dtype=dt, device=dev).index_add(1, self._slot_vertex, contrib)
+        R_p = axis_angle_to_matrix(global_orient.to(dtype=dt, device=dev))
+        return v @ R_p.transpose(-1, -2) + transl.to(dtype=dt, device=dev)[:, None, :]
 
     def __call__(self, params: BodyParams) -> torch.Tensor:
+        params = params.to(device=self.device)
         state = self.rest_state(params.phenotype)
         return self.vertices(state, params.pose, params.global_orient, params.transl)
 
@@ -240,11 +255,11 @@ _FORWARDS: dict[int, tuple[BodyModel, DownsampledSurface, SurfaceForward]] = {}
 
 
 def surface_forward(model: BodyModel, surface: DownsampledSurface | None = None) -> SurfaceForward:
-    """The (cached per model and surface) :class:`SurfaceForward`."""
+    """The (cached per model and surface) :class:`SurfaceForward`, on ``model.device``."""
     surface = surface or downsampled_surface()
     key = (id(model), id(surface))
     hit = _FORWARDS.get(key)
-    if hit is None or hit[0] is not model or hit[1] is not surface:
+    if hit is None or hit[0] is not model or hit[1] is not surface or hit[2].device != model.device:
         hit = (model, surface, SurfaceForward(model, surface))
         _FORWARDS[key] = hit
     return hit[2]
@@ -254,10 +269,16 @@ def surface_forward(model: BodyModel, surface: DownsampledSurface | None = None)
 # global offset (eq. 11-12)
 
 
-def _as_points(points, dtype=torch.float32) -> torch.Tensor:
+def _as_points(points, dtype=torch.float32, device=None) -> torch.Tensor:
+    """(K, 3) points of a SurfacePoints, an array or a tensor, in ``dtype`` on ``device`` (None: a
+    tensor's own device, the CPU for an array)."""
     if isinstance(points, SurfacePoints):
         points = points.points
-    return torch.as_tensor(np.asarray(points) if not torch.is_tensor(points) else points).to(dtype).reshape(-1, 3)
+    if torch.is_tensor(points):
+        t = points if device is None else points.to(device)
+    else:
+        t = torch.as_tensor(np.asarray(points), device="cpu" if device is None else device)
+    return t.to(dtype).reshape(-1, 3)
 
 
 def global_offset(
@@ -292,30 +313,35 @@ def global_offset(
         ``(t - prior_center)^T prior_cov^-1 (t - prior_center)`` (``fuse`` passes the image
         density's translation covariance): without it a translation-only fit of badly posed
         samples can slide far along a limb.
+
+    Computes on the device of ``dist_vertices`` (the other tensors are moved there) and returns
+    t_offset there (CPU vertices: a CPU result).
     """
-    pts = _as_points(points, torch.float64)
     V = dist_vertices.detach().double()
+    dev = V.device
+    pts = _as_points(points, torch.float64, dev)
     K = pts.shape[0]
     if K == 0:
-        return torch.zeros(3, dtype=torch.float64)
+        return torch.zeros(3, dtype=torch.float64, device=dev)
     if method == "paper":
         _, w = nearest_vertex(V, pts)
         return (w - pts[None]).reshape(-1, 3).mean(0)
     if method != "icp":
         raise ValueError(f"unknown offset method {method!r}; expected 'icp' or 'paper'")
     surface = surface or downsampled_surface()
-    vi, faces, _ = surface.torch_tensors()
+    vi, faces, _ = surface.torch_tensors(dev)
     if V.shape[1] != surface.num_vertices:
         V = V[:, vi]
     S = V.shape[0]
-    sig2 = torch.as_tensor(sigma_m, dtype=torch.float64).expand(K) ** 2
+    sig2 = torch.as_tensor(sigma_m, dtype=torch.float64, device=dev).expand(K) ** 2
     tri = V[:, faces]  # (S, F, 3, 3)
     fn = torch.linalg.cross(tri[:, :, 1] - tri[:, :, 0], tri[:, :, 2] - tri[:, :, 0])
     fn = fn / fn.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-    eye = torch.eye(3, dtype=torch.float64)
-    Lam = torch.zeros(3, 3, dtype=torch.float64) if prior_cov is None else torch.linalg.inv(prior_cov.double())
-    c = torch.zeros(3, dtype=torch.float64) if prior_center is None else prior_center.double()
-    t = torch.zeros(3, dtype=torch.float64)
+    eye = torch.eye(3, dtype=torch.float64, device=dev)
+    Lam = (torch.zeros(3, 3, dtype=torch.float64, device=dev) if prior_cov is None
+           else torch.linalg.inv(prior_cov.to(dev).double()))
+    c = torch.zeros(3, dtype=torch.float64, device=dev) if prior_center is None else prior_center.to(dev).double()
+    t = torch.zeros(3, dtype=torch.float64, device=dev)
     for _ in range(max(1, int(iters))):
         # meshes shifted by -t vs points m  <=>  meshes vs points m + t
         _, w, face = point_to_surface(V, pts + t, surface, return_faces=True)
@@ -323,9 +349,9 @@ def global_offset(
         if point_var is None:
             spread = ((w - w.mean(0, keepdim=True)) ** 2).sum(-1).mean(0) / 3.0  # (K,)
         else:
-            spread = torch.as_tensor(point_var, dtype=torch.float64).expand(K)
+            spread = torch.as_tensor(point_var, dtype=torch.float64, device=dev).expand(K)
         wk = (1.0 / (S * (sig2 + spread)))[None, :, None, None]  # (1, K, 1, 1)
-        n = fn[torch.arange(S)[:, None], face]  # (S, K, 3)
+        n = fn[torch.arange(S, device=dev)[:, None], face]  # (S, K, 3)
         Wm = (n[..., :, None] * n[..., None, :] + blend * eye) * wk  # (S, K, 3, 3)
         A = Wm.sum((0, 1)) + Lam
         b = (Wm @ r[..., None]).sum((0, 1))[:, 0] - Lam @ (t - c)
@@ -509,30 +535,33 @@ class FusionResult:
     diagnostics: dict = dataclasses.field(default_factory=dict)
 
 
-def _measurement_sigmas(measurements: SurfacePoints, floor: float) -> torch.Tensor:
+def _measurement_sigmas(measurements: SurfacePoints, floor: float, device=None) -> torch.Tensor:
     """(K,) float64 sigma_k = max(sigma_m, floor), a non-finite sigma_m replaced by the floor."""
     s = np.asarray(measurements.sigma_m, dtype=np.float64)
     s = np.where(np.isfinite(s), s, floor)
-    return torch.as_tensor(np.maximum(s, floor))
+    return torch.as_tensor(np.maximum(s, floor), device="cpu" if device is None else device)
 
 
-def _noise(S: int, K: int, seed: int) -> torch.Tensor:
+def _noise(S: int, K: int, seed: int, device=None) -> torch.Tensor:
     """(S, K, 3) standard normal draws, column k from its own generator (seed, k): the draw of a
-    measurement does not change when more measurements are added later."""
+    measurement does not change when more measurements are added later. Drawn on the CPU (the same
+    numbers on every device), then moved to ``device``."""
     cols = []
     for k in range(K):
         g = torch.Generator().manual_seed(int(seed) * 1_000_003 + 7919 * k + 1)
-        cols.append(torch.randn(S, 3, generator=g, dtype=torch.float64))
-    return torch.stack(cols, 1) if cols else torch.zeros(S, 0, 3, dtype=torch.float64)
+        cols.append(torch.randn(S, 3, generator=g, dtype=torch.float64, device="cpu"))
+    out = torch.stack(cols, 1) if cols else torch.zeros(S, 0, 3, dtype=torch.float64, device="cpu")
+    return out if device is None else out.to(device)
 
 
 def _fusion_state(dist: PoseDistribution) -> tuple[torch.Tensor, torch.Tensor]:
     """(anchor (S, 69) in the image frame, accumulated offset (3,)) from an earlier fusion, or the
-    samples themselves and 0."""
+    samples themselves and 0; on the device of the distribution's samples."""
+    dev = dist.samples.pose.device
     st = dist.diagnostics.get("fusion_state") if dist.diagnostics else None
     if st is not None and st["anchor"].shape[0] == dist.num_samples:
-        return st["anchor"].double(), st["t_offset_total"].double()
-    return params_to_vector(dist.samples).double(), torch.zeros(3, dtype=torch.float64)
+        return st["anchor"].to(dev).double(), st["t_offset_total"].to(dev).double()
+    return params_to_vector(dist.samples).double(), torch.zeros(3, dtype=torch.float64, device=dev)
 
 
 # the objective (eq. 14) of the R candidates: rows [ml (if included), samples]
@@ -592,8 +621,9 @@ def _data_cost(d: torch.Tensor, sigma: torch.Tensor, data_term: str, alpha: floa
     return alpha / max(d.shape[-1], 1) * d.sum(-1)
 
 
-def capsule_tensor(capsules) -> torch.Tensor | None:
-    """(C, 7) float64 [start, end, radius] of FreeSpaceCapsules (None for none)."""
+def capsule_tensor(capsules, device=None) -> torch.Tensor | None:
+    """(C, 7) float64 [start, end, radius] of FreeSpaceCapsules (None for none), on ``device``
+    (None: the CPU)."""
     caps = list(capsules or [])
     if not caps:
         return None
@@ -602,7 +632,7 @@ def capsule_tensor(capsules) -> torch.Tensor | None:
         if not isinstance(c, FreeSpaceCapsule):
             raise TypeError(f"fuse: free_space[{i}] must be a FreeSpaceCapsule (got {type(c).__name__})")
         rows.append(np.r_[c.start, c.end, c.radius])
-    return torch.as_tensor(np.stack(rows), dtype=torch.float64)
+    return torch.as_tensor(np.stack(rows), dtype=torch.float64, device="cpu" if device is None else device)
 
 
 def free_space_cost(verts: torch.Tensor, capsules: torch.Tensor, sigma: float) -> torch.Tensor:
@@ -610,6 +640,7 @@ def free_space_cost(verts: torch.Tensor, capsules: torch.Tensor, sigma: float) -
     -> (R,) float64 sum over vertices and capsules of e^2 / (2 sigma^2), e = max(0, radius -
     distance to the capsule's axis segment) the vertex's depth inside the capsule."""
     v = verts.double()
+    capsules = capsules.to(v.device)
     a, b, r = capsules[:, 0:3], capsules[:, 3:6], capsules[:, 6]
     ab = b - a  # (C, 3)
     L2 = (ab * ab).sum(-1).clamp_min(1e-18)
@@ -641,7 +672,8 @@ def support_terms(model: BodyModel, surface: DownsampledSurface, support, sigma:
     ``support_hint``) for the kept vertices of ``surface``: standing on the floor, the kept foot
     vertices at z = 0; on a chair, the feet on the floor and the kept pelvis and thigh vertices on
     the seat's top; on a bed, every kept vertex on the mattress's top (as the camera estimator's
-    floor, seat and bed terms, ``pipeline.estimation.estimator``). None for no support."""
+    floor, seat and bed terms, ``pipeline.estimation.estimator``). None for no support. The
+    indices live on ``model.device``."""
     from pipeline.sensing.detections import as_support
 
     sup = as_support(support)
@@ -649,9 +681,10 @@ def support_terms(model: BodyModel, surface: DownsampledSurface, support, sigma:
         return None
     parts = np.asarray(model.vertex_parts)[np.asarray(surface.vertex_index)]
     ids = skeleton.BODY_PART_IDS
+    dev = model.device
 
     def group(names):
-        return torch.from_numpy(np.nonzero(np.isin(parts, [ids[n] for n in names]))[0]).long()
+        return torch.as_tensor(np.nonzero(np.isin(parts, [ids[n] for n in names]))[0], device=dev).long()
 
     terms = []
     if sup.kind in ("floor", "chair"):
@@ -659,7 +692,7 @@ def support_terms(model: BodyModel, surface: DownsampledSurface, support, sigma:
     if sup.kind == "chair":
         terms.append((group(("pelvis", "thigh.L", "thigh.R")), float(sup.height_m), float(seat_softmin), False))
     elif sup.kind == "bed":
-        terms.append((torch.arange(len(parts)), float(sup.height_m), float(seat_softmin), False))
+        terms.append((torch.arange(len(parts), device=dev), float(sup.height_m), float(seat_softmin), False))
     terms = tuple(t for t in terms if t[0].numel())
     return SupportTerms(terms, float(sigma)) if terms else None
 
@@ -669,9 +702,9 @@ def support_cost(verts: torch.Tensor, support: SupportTerms) -> torch.Tensor:
     sum over the terms of (softmin_tau(z of the group) - h0)^2 / (2 sigma^2), softmin_tau(z) =
     -tau log sum exp(-z / tau) (+ tau log m, m the group's size, in the "mean" form)."""
     z = verts[..., 2].double()
-    cost = torch.zeros(verts.shape[0], dtype=torch.float64)
+    cost = torch.zeros(verts.shape[0], dtype=torch.float64, device=verts.device)
     for idx, h0, tau, mean in support.terms:
-        low = -tau * torch.logsumexp(-z[:, idx] / tau, 1)
+        low = -tau * torch.logsumexp(-z[:, idx.to(z.device)] / tau, 1)
         if mean:
             low = low + tau * math.log(idx.numel())
         cost = cost + 0.5 * ((low - h0) / support.sigma) ** 2
@@ -685,8 +718,8 @@ def _surface_cost(obj: "_Objective", verts: torch.Tensor, pts_rows: torch.Tensor
         d, _ = point_to_surface(verts, pts_rows, obj.surface)
         cost = _data_cost(d, obj.sigma, obj.data_term, obj.alpha, obj.robust, obj.robust_scale)
     else:
-        d = torch.zeros(verts.shape[0], 0, dtype=verts.dtype)
-        cost = torch.zeros(verts.shape[0], dtype=torch.float64)
+        d = torch.zeros(verts.shape[0], 0, dtype=verts.dtype, device=verts.device)
+        cost = torch.zeros(verts.shape[0], dtype=torch.float64, device=verts.device)
     if obj.free_space is not None:
         cost = cost + free_space_cost(verts, obj.free_space, obj.free_space_sigma)
     if obj.support is not None:
@@ -741,8 +774,9 @@ def _unoptimised_result(model: BodyModel, dist: PoseDistribution, measurements: 
     K, S = len(measurements), dist.num_samples
     best = closest_sample(model, dist, measurements, surface=surface) if K else dist.ml
     timings = {"total": time.perf_counter() - t_start}
-    zero = torch.zeros(S, dtype=torch.float64)
-    return FusionResult(dist.samples, best, torch.zeros(3, dtype=torch.float64), zero, float("nan"),
+    dev = model.device
+    zero = torch.zeros(S, dtype=torch.float64, device=dev)
+    return FusionResult(dist.samples, best, torch.zeros(3, dtype=torch.float64, device=dev), zero, float("nan"),
                         "closest sample" if K else "ml", timings, 0, {"method": method, "K": K})
 
 
@@ -785,7 +819,7 @@ def _update_offset(cfg: FusionConfig, fwd: SurfaceForward, surface: DownsampledS
     o_prev (3,) the accumulated offset of earlier updates (the prior's centre is -o_prev, its
     covariance the image density's translation covariance)."""
     if cfg.offset == "none":
-        return torch.zeros(3, dtype=torch.float64)
+        return torch.zeros(3, dtype=torch.float64, device=V0.device)
     cov_t = dist.covariance[SLICES["transl"], SLICES["transl"]]
     if cfg.offset_from == "ml":  # the paper's text: nearest vertices of V_ML
         if r0:
@@ -810,7 +844,7 @@ def _measurement_rows(pts: torch.Tensor, R: int, r0: int, sig: torch.Tensor, per
     (randomised maximum likelihood)."""
     rows = pts[None].expand(R, -1, -1).double().clone()
     if perturbed:
-        rows[r0:] += _noise(R - r0, pts.shape[0], seed) * sig[None, :, None]
+        rows[r0:] += _noise(R - r0, pts.shape[0], seed, pts.device) * sig[None, :, None]
     return rows.float()
 
 
@@ -838,7 +872,7 @@ def _whitening(precision: torch.Tensor, nopt: int) -> torch.Tensor:
     """L^-T (nopt, nopt) float64 for the leading block P = precision[:nopt, :nopt] = L L^T: the
     optimised coordinates x[:, :nopt] = x0 + z L^-1, so the density term is 1/2 |z|^2."""
     L = torch.linalg.cholesky(precision[:nopt, :nopt])
-    return torch.linalg.solve_triangular(L.T, torch.eye(nopt, dtype=torch.float64), upper=True)
+    return torch.linalg.solve_triangular(L.T, torch.eye(nopt, dtype=torch.float64, device=L.device), upper=True)
 
 
 def _from_whitened(z: torch.Tensor, X0s: torch.Tensor, minv_t: torch.Tensor) -> torch.Tensor:
@@ -856,7 +890,7 @@ def _optimise(obj: _Objective, X0s: torch.Tensor, minv_t: torch.Tensor, pts_rows
 
     minv_t: (nopt, nopt) from :func:`_whitening`; pts_rows (R, K, 3); state as in
     :func:`_candidate_costs`. -> (optimised candidates (R, 69) float64, objective evaluations)."""
-    z = torch.zeros(X0s.shape[0], minv_t.shape[0], dtype=torch.float64, requires_grad=True)
+    z = torch.zeros(X0s.shape[0], minv_t.shape[0], dtype=torch.float64, device=X0s.device, requires_grad=True)
     evaluations = 0
     if iters > 0:
         evaluations = _lbfgs_sum(z, iters, lambda zz: _candidate_costs(obj, _from_whitened(zz, X0s, minv_t), pts_rows,
@@ -942,21 +976,23 @@ def fuse(
     cfg = config
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
+    dev = model.device  # computes there; the inputs and the result are on the CPU
+    dist = to_device(dist, dev)  # itself on the CPU
     surface = surface or downsampled_surface()
     fwd = surface_forward(model, surface)
     K, S = len(measurements), dist.num_samples
-    pts = _as_points(measurements, torch.float32)  # (K, 3)
-    sig = _measurement_sigmas(measurements, cfg.sigma_floor_m)  # (K,)
-    caps = capsule_tensor(free_space)
+    pts = _as_points(measurements, torch.float32, dev)  # (K, 3)
+    sig = _measurement_sigmas(measurements, cfg.sigma_floor_m, dev)  # (K,)
+    caps = capsule_tensor(free_space, dev)
     latent = _uses_latent(dist, cfg)
     if latent:  # the distribution's own decode carries any earlier offset (its frame's)
-        anchor, o_prev = _latent_fusion_state(dist), torch.zeros(3, dtype=torch.float64)
+        anchor, o_prev = _latent_fusion_state(dist), torch.zeros(3, dtype=torch.float64, device=dev)
         chol = None
     else:
         anchor, o_prev = _fusion_state(dist)
         chol = torch.linalg.cholesky(dist.precision)  # (69, 69); before the early return: raises for any method
     if cfg.method == "cs" or (K == 0 and caps is None):
-        return _unoptimised_result(model, dist, measurements, cfg.method, surface, t_start)
+        return _result_to_cpu(_unoptimised_result(model, dist, measurements, cfg.method, surface, t_start))
 
     X0, r0 = _candidates(dist, cfg.include_ml)  # (R, 69): [ml, samples]
     R = X0.shape[0]
@@ -966,11 +1002,11 @@ def fuse(
 
     t = time.perf_counter()
     t_off = (_update_offset(cfg, fwd, surface, dist, V0, r0, pts, sig, o_prev) if K
-             else torch.zeros(3, dtype=torch.float64))
+             else torch.zeros(3, dtype=torch.float64, device=dev))
     timings["offset"] = time.perf_counter() - t
     free_offset = cfg.free_offset or (latent and cfg.latent_free_offset)
-    o_total = o_prev + t_off if free_offset else torch.zeros(3, dtype=torch.float64)
-    o_vec = torch.zeros(PARAM_DIM, dtype=torch.float64)
+    o_total = o_prev + t_off if free_offset else torch.zeros(3, dtype=torch.float64, device=dev)
+    o_vec = torch.zeros(PARAM_DIM, dtype=torch.float64, device=dev)
     o_vec[SLICES["transl"]] = o_total
     sup = support_terms(model, surface, support, cfg.support_sigma_m, cfg.floor_softmin_m, cfg.seat_softmin_m)
     if latent:
@@ -983,8 +1019,8 @@ def fuse(
         d_before = point_to_surface(V0[r0:], pts, surface)[0].double().mean().item() if K else float("nan")
     pts_rows = _measurement_rows(pts, R, r0, sig, cfg.prior == "sample" and cfg.perturb, seed)
     if latent:
-        return _fuse_latent(obj, dist, cfg, X0, state, t_off, pts, pts_rows, S, d_before, o_total, free_offset,
-                            timings, t_start)
+        return _result_to_cpu(_fuse_latent(obj, dist, cfg, X0, state, t_off, pts, pts_rows, S, d_before, o_total,
+                                           free_offset, timings, t_start))
     fixed_state = None if cfg.optimise_phenotype else state  # None: recomputed from the phenotype
     X0s, gated = _starting_points(obj, X0, t_off, pts_rows, fixed_state, cfg)
 
@@ -1001,7 +1037,7 @@ def fuse(
     timings["final"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - t_start
     dtype = dist.samples.pose.dtype
-    return FusionResult(
+    return _result_to_cpu(FusionResult(
         samples=vector_to_params(X[r0:]).to(dtype),
         ml=vector_to_params(X[best : best + 1]).to(dtype),
         t_offset=t_off,
@@ -1011,7 +1047,17 @@ def fuse(
         timings=timings,
         iterations=iterations,
         diagnostics=_diagnostics(cfg, K, S, d_before, gated, d_after, r0, o_total, anchor),
-    )
+    ))
+
+
+def _result_to_cpu(result: FusionResult) -> FusionResult:
+    """``result`` with its tensors on the CPU, its diagnostics' too (what :func:`fuse` hands back);
+    ``result`` itself where they already are."""
+    result = to_cpu(result)
+    diag = {k: to_cpu(v) for k, v in result.diagnostics.items()}
+    if any(diag[k] is not v for k, v in result.diagnostics.items()):
+        result = dataclasses.replace(result, diagnostics=diag)
+    return result
 
 
 def posterior_after(dist: PoseDistribution, result: FusionResult) -> PoseDistribution:
@@ -1046,7 +1092,7 @@ def _latent_fusion_state(dist) -> torch.Tensor:
     samples' latents."""
     st = dist.diagnostics.get("fusion_state") if dist.diagnostics else None
     if st is not None and "latent_anchor" in st and st["latent_anchor"].shape[0] == dist.num_samples:
-        return st["latent_anchor"].double()
+        return st["latent_anchor"].to(dist.latent.device).double()
     return dist.latent.double()
 
 
@@ -1095,7 +1141,8 @@ def _fuse_latent(obj: _Objective, dist, cfg: FusionConfig, X0: torch.Tensor, sta
     the joint limits."""
     r0 = obj.r0
     latent_ml = getattr(dist, "latent_ml", None)
-    zml = torch.zeros(1, dist.latent_dim, dtype=torch.float64) if latent_ml is None else latent_ml.double()
+    zml = (torch.zeros(1, dist.latent_dim, dtype=torch.float64, device=dist.latent.device) if latent_ml is None
+           else latent_ml.double())
     Z0 = torch.cat([zml, dist.latent.double()], 0) if r0 else dist.latent.double()
     phen = None if cfg.optimise_phenotype else X0[:, SLICES["phenotype"]]
     fixed_state = None if cfg.optimise_phenotype else state
@@ -1253,10 +1300,12 @@ def closest_sample(
     return_index: bool = False,
 ):
     """The paper's CS baseline: the sample whose (coarse) surface is closest to the measurements
-    (mean point-to-surface distance over them), without offset or optimisation. BodyParams (1)."""
+    (mean point-to-surface distance over them), without offset or optimisation. BodyParams (1),
+    on the CPU (computed on ``model.device``)."""
+    dist = to_device(dist, model.device)
     surface = surface or downsampled_surface()
     fwd = surface_forward(model, surface)
-    pts = _as_points(measurements, torch.float32)
+    pts = _as_points(measurements, torch.float32, model.device)
     with torch.no_grad():
         # the samples' surfaces as fusion poses them (rows 1: of its candidates [ml, samples], so
         # that a CS row and an SF row of the same posterior share one forward)
@@ -1269,5 +1318,5 @@ def closest_sample(
         if not bool(finite.any()):
             raise ValueError(f"closest_sample: none of the {len(m)} samples has a finite surface")
         i = int(torch.argmin(torch.where(finite, m, torch.full_like(m, math.inf))))
-    best = dist.samples.index(i)
+    best = to_cpu(dist.samples.index(i))
     return (best, i) if return_index else best

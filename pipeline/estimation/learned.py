@@ -24,6 +24,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
+from pipeline.body.device import module_on
 from pipeline.body.model import BodyModel, BodyParams
 from pipeline.body.joint_limits import default_joint_limits
 from pipeline.estimation.distribution import PoseDistributionBase
@@ -71,7 +72,9 @@ def evidence_features(ev: Evidence, mask_grid: tuple[int, int] | None = None) ->
     xy = (uv - K[:2, 2]) / np.array([K[0, 0], K[1, 1]])
     detected = np.asarray(det.confidence) > 0
     h, p, r = camera_attitude(ev.camera.world_from_camera)
-    t = torch.as_tensor
+    def t(a):  # the features are CPU data (the flow moves them where it computes)
+        return torch.as_tensor(a, device="cpu")
+
     mask = None if mask_grid is None else t(mask_cells(ev.silhouette, mask_grid)[None])
     return features(t(xy[None]), t(detected[None]), t(np.asarray(det.confidence, dtype=np.float64)[None]),
                     t(np.array([h])), t(np.array([p])), t(np.array([r])), mask)
@@ -79,7 +82,7 @@ def evidence_features(ev: Evidence, mask_grid: tuple[int, int] | None = None) ->
 
 def to_world(params_cam: BodyParams, world_from_camera: np.ndarray) -> BodyParams:
     """Camera-frame bodies (global orientation = camera_from_body) placed in the world."""
-    T = torch.as_tensor(np.asarray(world_from_camera), dtype=torch.float32)
+    T = torch.as_tensor(np.asarray(world_from_camera), dtype=torch.float32, device=params_cam.transl.device)
     R = T[:3, :3] @ axis_angle_to_matrix(params_cam.global_orient.float())
     t = params_cam.transl.float() @ T[:3, :3].T + T[:3, 3]
     return BodyParams(params_cam.pose.float(), matrix_to_axis_angle_stable(R), t, params_cam.phenotype.float())
@@ -107,7 +110,8 @@ class FlowImagePrior:
         grid = flow64.config.mask_grid
         views = [ev for ev in evidence if ev.detection.person_found] or list(evidence[:1])
         self.feats = [evidence_features(ev, grid).to(torch.float64) for ev in views]
-        self.T = [torch.as_tensor(np.asarray(ev.camera.world_from_camera), dtype=torch.float64) for ev in views]
+        self.T = [torch.as_tensor(np.asarray(ev.camera.world_from_camera), dtype=torch.float64, device="cpu")
+                  for ev in views]
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         from pipeline.estimation.distribution import vector_to_params
@@ -115,13 +119,15 @@ class FlowImagePrior:
 
         p = vector_to_params(x)
         R_w = axis_angle_to_matrix(p.global_orient)
+        flow64 = module_on(self.flow64, x.device)  # the fit's device (pipeline/body/device.py)
         nll = 0.0
         for f, T in zip(self.feats, self.T):
+            f, T = f.to(x.device), T.to(x.device)
             R = T[:3, :3]
             t_cam = (p.transl - T[:3, 3]) @ R  # R^T (t - c) per row
             t_cam = torch.cat([t_cam[:, :2], t_cam[:, 2:3].clamp_min(0.05)], 1)
             y = self.codec.encode(Targets(p.pose, R.T @ R_w, p.phenotype, t_cam), dtype=torch.float64)
-            nll = nll - self.flow64.log_prob(y, f.expand(x.shape[0], -1))
+            nll = nll - flow64.log_prob(y, f.expand(x.shape[0], -1))
         return self.weight * nll / len(self.feats)
 
 

@@ -82,8 +82,8 @@ class GaussianPrior:
 
     def whiten(self, x: torch.Tensor) -> torch.Tensor:
         """(B, D) -> (B, D) residuals L^-1 (x - mean): their squared sum is the Mahalanobis distance."""
-        d = (x.double() - self.mean).T  # (D, B)
-        return torch.linalg.solve_triangular(self.chol, d, upper=False).T.to(x.dtype)
+        d = (x.double() - self.mean.to(x.device)).T  # (D, B)
+        return torch.linalg.solve_triangular(self.chol.to(x.device), d, upper=False).T.to(x.dtype)
 
     def neg_log_prob(self, x: torch.Tensor) -> torch.Tensor:
         r = self.whiten(x)
@@ -180,8 +180,8 @@ class PosePrior:
         if component is None:
             component = self.responsible(pose)
         r = self._component_residuals(pose.flatten(1))
-        k = torch.as_tensor(component).reshape(-1).expand(pose.shape[0])
-        rk = r[torch.arange(pose.shape[0]), k]
+        k = torch.as_tensor(component, device=pose.device).reshape(-1).expand(pose.shape[0])
+        rk = r[torch.arange(pose.shape[0], device=pose.device), k]
         return torch.cat([rk, self.limit_residuals(pose)], 1)
 
     def neg_log_prob(self, pose: torch.Tensor) -> torch.Tensor:

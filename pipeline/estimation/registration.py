@@ -71,7 +71,7 @@ def align_yaw(vertices: torch.Tensor, points: torch.Tensor, starts=YAW_STARTS, i
     P = points.detach().double()
     R, H = V.shape[0], len(starts)
     centroid = V.mean(1)  # (R, 3)
-    rot = rotation_z(torch.tensor(starts, dtype=torch.float64))[None].expand(R, H, 3, 3).clone()  # (R, H, 3, 3)
+    rot = rotation_z(torch.tensor(starts, dtype=torch.float64, device=V.device))[None].expand(R, H, 3, 3).clone()  # (R, H, 3, 3)
     trans = (centroid[:, None, :] - (centroid[:, None, None, :] @ rot.transpose(-1, -2))[:, :, 0])  # keeps the centroid
     Vh = V[:, None]  # (R, 1, n, 3)
 
@@ -95,7 +95,7 @@ def align_yaw(vertices: torch.Tensor, points: torch.Tensor, starts=YAW_STARTS, i
     after, _ = _nearest_sq(P, moved())
     score = after.mean(-1).reshape(R, H)
     best = score.argmin(1)
-    rows = torch.arange(R)
+    rows = torch.arange(R, device=V.device)
     return YawAlignment(rot[rows, best], trans[rows, best], before.mean(-1).sqrt(), score[rows, best].sqrt(), best)
 
 

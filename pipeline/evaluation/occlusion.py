@@ -115,7 +115,8 @@ def greedy_uncertain(sigma: np.ndarray, vertices: np.ndarray, n: int, exclude_po
 
 def evaluate_case(model: BodyModel, dist, gt_vertices: np.ndarray, gt_joints: np.ndarray,
                   ns: tuple[int, ...] = MEASURED_NS, seed: int = 0, am_rule: str = "argmax",
-                  person_found: bool = True, compare_rules: tuple[str, ...] = ()) -> OcclusionResult:
+                  person_found: bool = True, compare_rules: tuple[str, ...] = (),
+                  fusion_model: BodyModel | None = None) -> OcclusionResult:
     """All rows of Table I for one case, from the image posterior ``dist`` (a PoseDistribution).
 
     gt_vertices: (V, 3) ground-truth mesh [m]; gt_joints: (17, 3) [m]; ``seed`` fixes the RM draw
@@ -127,11 +128,13 @@ def evaluate_case(model: BodyModel, dist, gt_vertices: np.ndarray, gt_joints: np
     measure the same nested prefixes and AM+SF fuses only at the ``ns``.
     ``compare_rules``: further rules whose AM+CS and AM+SF rows are computed on the same image
     posterior, RM draw and measurement noise (``OcclusionResult.by_rule``), so the rules can be
-    compared case by case; the primary ``am_rule``'s rows are ``rows["AM+CS"]``/``rows["AM+SF"]``."""
+    compared case by case; the primary ``am_rule``'s rows are ``rows["AM+CS"]``/``rows["AM+SF"]``.
+    ``fusion_model``: the body model CS and SF compute with (its device; default ``model``)."""
     from pipeline.estimation import fusion
     from pipeline.estimation.uncertainty import forward_samples
 
     ns = tuple(sorted(ns))
+    fmodel = model if fusion_model is None else fusion_model
     n_max = ns[-1]
     V = len(gt_vertices)
     rules = (am_rule,) + tuple(r for r in compare_rules if r != am_rule)
@@ -152,13 +155,13 @@ def evaluate_case(model: BodyModel, dist, gt_vertices: np.ndarray, gt_joints: np
 
     def cs(idx, tm):
         t = time.perf_counter()
-        best = fusion.closest_sample(model, dist, pts(idx))
+        best = fusion.closest_sample(fmodel, dist, pts(idx))
         tm["cs_ms"].append(1000 * (time.perf_counter() - t))
         return best
 
     def sf(idx, tm):
         t = time.perf_counter()
-        res = fusion.fuse(model, dist, pts(idx))
+        res = fusion.fuse(fmodel, dist, pts(idx))
         tm["fusion_ms"].append(1000 * (time.perf_counter() - t))
         return fusion.posterior_after(dist, res)
 

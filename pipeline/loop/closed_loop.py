@@ -388,8 +388,10 @@ class ClosedLoop:
     """Runs episodes against a world: ``run(world, detector, start_state)``."""
 
     def __init__(self, model: BodyModel, estimator, config: LoopConfig = LoopConfig(),
-                 progress: Callable[[str], None] | None = None):
+                 progress: Callable[[str], None] | None = None, fusion_model: BodyModel | None = None):
         self.model = model
+        # fusion computes on this model's device (``model`` itself by default; pipeline/body/device.py)
+        self.fusion_model = model if fusion_model is None else fusion_model
         self.estimator = estimator
         self.config = config
         self.progress = progress or (lambda msg: None)
@@ -1068,13 +1070,13 @@ class ClosedLoop:
     def _fuse(self, image_dist, measurements: SurfacePoints, timings, free_space=None):
         t = time.perf_counter()
         if self.config.fusion == "cs":
-            best = fusion.closest_sample(self.model, image_dist, measurements)
+            best = fusion.closest_sample(self.fusion_model, image_dist, measurements)
             out = dataclasses.replace(image_dist, ml=best)
         elif len(measurements) == 0 and not free_space:
             out = image_dist
         else:
             support = self.config.support_hint if self.config.fusion_support else None
-            res = fusion.fuse(self.model, image_dist, measurements, free_space=free_space or None, support=support)
+            res = fusion.fuse(self.fusion_model, image_dist, measurements, free_space=free_space or None, support=support)
             out = fusion.posterior_after(image_dist, res)
         timings["fusion_ms"].append(1000 * (time.perf_counter() - t))
         return out

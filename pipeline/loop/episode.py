@@ -78,6 +78,8 @@ class EpisodeOptions:
                          or "floor" (only a standing person's floor: the runs before session 8)
     am_rule:             the active-measurement rule, one of ``pipeline.loop.am_rules.AM_RULES``
                          (docs/active_measurement.md)
+    torch_device:        where the estimator and fusion compute: "cpu", "cuda[:N]" or "auto"
+                         (``pipeline.body.device.torch_device``); the rest of the loop stays on the CPU
     """
 
     detector: str = "simulated"
@@ -88,9 +90,16 @@ class EpisodeOptions:
     lidar_only_stage: bool = False
     am_rule: str = "information"
     support: str = "map"
+    torch_device: str = "cpu"
 
     def __post_init__(self):
+        from pipeline.body.device import DeviceError, torch_device
         from pipeline.loop.am_rules import AM_RULES
+
+        try:
+            torch_device(self.torch_device)
+        except DeviceError as e:
+            raise SpecError(f"torch_device: {e}") from None
 
         if self.support not in SUPPORT_MODES:
             raise SpecError(f"support: must be one of {', '.join(SUPPORT_MODES)} (got {self.support!r})")
@@ -119,7 +128,7 @@ def make_estimator(name: str, model, support: str, cache: dict | None = None):
     """The estimator ``name`` for a person on ``support``; a shared one is taken from ``cache``."""
     entry = ESTIMATORS.entry(name)
     if entry.shared and cache is not None:
-        key = ("estimator", name, support)
+        key = ("estimator", name, support, str(getattr(model, "device", "cpu")))
         if key not in cache:
             cache[key] = entry.factory(model=model, support=support)
         return cache[key]
@@ -152,8 +161,11 @@ def set_up_episode(resolved, model, options: EpisodeOptions = EpisodeOptions(), 
     cfg = LoopConfig(num_samples=options.num_samples, num_touches=options.touches, touch_base=options.touch_base,
                      support_hint=support_hint(spec, resolved.placement.furniture, options.support), seed=spec.seed, lidar_only_stage=options.lidar_only_stage,
                      am_rule=options.am_rule)
+    from pipeline.body.device import torch_device
+
     detector = make_detector(options.detector, spec.seed, cache)
-    estimator = make_estimator(options.estimator, model, spec.human.support, cache)
+    compute = model.on(torch_device(options.torch_device))  # the estimator's and fusion's device
+    estimator = make_estimator(options.estimator, compute, spec.human.support, cache)
     path = assist_trajectory(resolved) if spec.assist.enabled else None
-    return EpisodeSetup(ClosedLoop(model, estimator, cfg, progress=progress), detector,
+    return EpisodeSetup(ClosedLoop(model, estimator, cfg, progress=progress, fusion_model=compute), detector,
                         resolved.robot_states[spec.views[0].name], path)
