@@ -11,7 +11,9 @@ the results lie apart:
 4. sensor fusion (``fuse``) of a hand-made distribution (benchmarks/fusion.py's) with K = 10 points,
    and the learned estimator's flow distribution with the same points (the latent path);
 5. with ``--episode``: one closed-loop episode of the standing preset (ray casts, no Cycles), its
-   final all-joint error and wall time on each device.
+   final all-joint error and wall time on each device;
+6. training (``train-estimator --torch-device``): ``--train-steps`` steps of the default flow on the
+   same batches, the time per step and the held-out NLL per dimension after them.
 
 The estimator and fusion take CPU inputs and return CPU results and compute on their body model's
 device (``BodyModel.on(device)``; pipeline/body/device.py). Float rounding differs between devices
@@ -21,7 +23,7 @@ body model differs by more than 0.1 mm or a mode's joints by more than ``--toler
 same comparison CPU against CPU with the device harness on (``device_discipline``: a tensor made
 without naming its device fails), which is what the tests check here.
 
-    .venv/bin/python benchmarks/gpu_check.py [--device cuda|cuda:N|cpu] [--episode] [--tolerance-mm 10]
+    .venv/bin/python benchmarks/gpu_check.py [--device cuda|cuda:N|cpu] [--episode] [--train-steps 5] [--tolerance-mm 10]
 """
 from __future__ import annotations
 
@@ -63,6 +65,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--device", default="cuda", help="the device to check against the CPU (cuda, cuda:N; cpu: a self-check)")
     ap.add_argument("--episode", action="store_true", help="also one closed-loop episode on each device")
+    ap.add_argument("--train-steps", type=int, default=5, help="training steps of the default flow on each device")
     ap.add_argument("--tolerance-mm", type=float, default=10.0, help="largest mean distance of the two devices' modes [mm]")
     args = ap.parse_args(argv)
 
@@ -182,6 +185,34 @@ def main(argv=None) -> int:
         if apart > args.tolerance_mm:
             failures.append(f"{name}: the modes lie {apart:.1f} mm apart (> {args.tolerance_mm:g})")
 
+    # 6 (printed before the episode). training: a few steps of the default flow on the same batches
+    try:
+        import tempfile
+
+        from pipeline.estimation.training import Trainer, TrainingConfig, smoke_metrics
+        from pipeline.estimation.training_data import TrainingDataGenerator
+
+        sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[1]))
+        from studio.train_estimator import default_data_config
+
+        gen = TrainingDataGenerator(default_data_config())
+        steps = args.train_steps
+        batches = [gen.generate(1000 + k) for k in range(steps)] + [gen.generate(99)]
+        cfg = TrainingConfig(steps=steps, checkpoint_every=10 ** 6)
+        held, times = [], []
+        for d, ctx in ((cpu, contextlib.nullcontext), (dev, harness)):
+            with tempfile.TemporaryDirectory() as tmp:
+                tr = Trainer(tmp, cfg, lambda k: batches[k], model=model, log=lambda m: None, device=d)
+                _, t = _timed(lambda: tr.run(), d, ctx)
+                held.append(smoke_metrics(tr.flow.eval(), tr.codec, batches[-1])["nll_per_dim"])
+                times.append(t / steps)
+        row(f"training step (default flow, {steps} steps)", times[0], times[1],
+            f"held-out NLL/dim {held[0]:.4f} / {held[1]:.4f}")
+        if abs(held[0] - held[1]) > 0.05:
+            failures.append(f"training: held-out NLL/dim {held[0]:.4f} vs {held[1]:.4f}")
+    except Exception as e:  # noqa: BLE001
+        failures.append(f"training: {type(e).__name__}: {e}")
+
     # 5. one episode
     if args.episode:
         from pipeline.loop.episode import EpisodeOptions, episode_spec, set_up_episode
@@ -189,13 +220,16 @@ def main(argv=None) -> int:
         from pipeline.scene.sim_world import SimWorld
         from pipeline.scene.spec import load_scene
 
-        spec = episode_spec(load_scene("standing"), 0, 1.0)
-        res = resolve_scene(spec, model)
+        from pipeline.scene.robot_views import attach_robot
+
+        res = resolve_scene(episode_spec(load_scene("standing"), 0, 1.0), model)
+        attach_robot(res, "standing")  # the robot's states per view (no blanket in this preset)
         finals = []
-        for d, ctx in ((cpu, contextlib.nullcontext), (dev, harness)):
+        # (no harness here: the rest of the loop is CPU code outside the device contract)
+        for d, ctx in ((cpu, contextlib.nullcontext), (dev, contextlib.nullcontext)):
             setup = set_up_episode(res, model, EpisodeOptions(torch_device=str(d)))
             ep, t = _timed(lambda: setup.run(SimWorld(res, model)), d, ctx)
-            finals.append((_joints(model, ep.dist.ml), t))
+            finals.append((np.asarray(ep.stages[-1].joints, dtype=np.float64), t))
         apart = _mm(finals[0][0], finals[1][0])
         gtj = res.body.joints[0].double().numpy()
         row("episode (standing, ray casts)", finals[0][1], finals[1][1],

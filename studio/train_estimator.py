@@ -40,6 +40,11 @@ def add_parser(sub) -> None:
     p.add_argument("--keypoint-samples", type=int, default=0,
                    help="flow draws per body that get the 2D/3D keypoint losses besides the mode (the first "
                         "committed model: 2)")
+    p.add_argument("--torch-device", default="cpu", metavar="cpu|cuda[:N]|auto",
+                   help="where the flow trains: cpu (the default; the committed weights), cuda (a CUDA GPU; "
+                        "refused where torch sees none) or auto; the data are drawn on the CPU. A run may resume "
+                        "on another device (checkpoints hold CPU tensors); the same seed gives the same weights "
+                        "on one device")
     p.set_defaults(func=cmd_train_estimator)
 
 
@@ -67,6 +72,12 @@ def cmd_train_estimator(args) -> int:
         grid = parse_mask_grid(args.mask_grid)
     except ValueError as e:
         return _fail(str(e))
+    from pipeline.body.device import DeviceError, torch_device
+
+    try:
+        device = torch_device(getattr(args, "torch_device", "cpu"))
+    except DeviceError as e:
+        return _fail(f"--torch-device: {e}")
     from pipeline.estimation.flow import FlowConfig
 
     cfg = TrainingConfig(seed=args.seed, steps=args.steps, keypoint_samples=args.keypoint_samples,
@@ -92,7 +103,7 @@ def cmd_train_estimator(args) -> int:
         draw = (lambda k: gen.generate(_seed(args.seed, k))) if args.data_workers == 0 else \
             PrefetchedBatches(data_cfg, args.seed, args.data_workers)
         try:
-            trainer = Trainer(out, cfg, draw)
+            trainer = Trainer(out, cfg, draw, device=device)
             res = trainer.run(None if args.hours is None else 3600.0 * args.hours)
         finally:
             if isinstance(draw, PrefetchedBatches):

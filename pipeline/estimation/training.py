@@ -10,6 +10,12 @@ its seed), the weights are initialised from ``seed``, one torch thread; the same
 give the same weights. Resumable: a checkpoint (weights, optimiser, step, log) is written
 atomically every ``checkpoint_every`` steps; a rerun continues from it and ends at the same
 weights as an uninterrupted run.
+
+Devices: ``Trainer(..., device=...)`` trains on a CUDA GPU: the weights are initialised on the CPU
+from ``seed`` and then moved (the same start on every device), the batches are drawn on the CPU and
+moved, the keypoint losses' Anny runs there too (``BodyModel.on``); checkpoints and weights are
+written as CPU tensors, so a run resumes on another device and its weights load anywhere. The same
+seed gives the same weights on one device; another device's rounding differs.
 """
 from __future__ import annotations
 
@@ -95,7 +101,8 @@ def keypoint_losses(model: BodyModel, codec: TargetCodec, y: torch.Tensor, kp_tr
     are posed in their own frame and moved by (R, t) here: no axis-angle on the way."""
     t = codec.decode(y)
     B = y.shape[0]
-    local = BodyParams(t.pose.float(), torch.zeros(B, 3), torch.zeros(B, 3), t.phenotype.float())
+    zero = torch.zeros(B, 3, device=y.device)
+    local = BodyParams(t.pose.float(), zero, zero, t.phenotype.float())
     out = model(local)
     R = t.rotation.float()
     z = t.root_cam[:, 2:3].clamp(*LOSS_DEPTH_RANGE_M)
@@ -118,6 +125,18 @@ def _lr(cfg: TrainingConfig, step: int) -> float:
     return cfg.lr_final + 0.5 * (cfg.lr - cfg.lr_final) * (1 + math.cos(math.pi * p))
 
 
+def _cpu(obj):
+    """``obj`` (a state dict, nested dicts and lists) with its tensors on the CPU (the same tensors
+    where they are there already)."""
+    if isinstance(obj, torch.Tensor):
+        return obj.cpu()
+    if isinstance(obj, dict):
+        return {k: _cpu(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(_cpu(v) for v in obj)
+    return obj
+
+
 def _state_bytes(obj) -> bytes:
     buf = io.BytesIO()
     torch.save(obj, buf)
@@ -129,15 +148,19 @@ class Trainer:
     (a ``TrainingBatch``); everything is written under ``out`` (see the module docstring)."""
 
     def __init__(self, out: str | pathlib.Path, config: TrainingConfig, draw: Callable[[int], object],
-                 model: BodyModel | None = None, log: Callable[[str], None] = print):
+                 model: BodyModel | None = None, log: Callable[[str], None] = print,
+                 device: str | torch.device | None = None):
         self.out = pathlib.Path(out)
         self.config = config
         self.draw = draw
-        self.model = model or BodyModel()
+        self.device = torch.device("cpu") if device is None else torch.device(device)
+        self.model = (model or BodyModel()).on(self.device)
         self.log = log
         self.codec = TargetCodec()
         torch.manual_seed(config.seed)
-        self.flow = ConditionalFlow(config.flow)
+        with torch.device("cpu"):  # initialised on the CPU (the same start on every device), then moved
+            self.flow = ConditionalFlow(config.flow)
+        self.flow.to(self.device)
         self.opt = torch.optim.AdamW(self.flow.parameters(), lr=config.lr, weight_decay=config.weight_decay)
         self.step = 0
         self.history: list[dict] = []
@@ -147,7 +170,7 @@ class Trainer:
         path = self.out / CHECKPOINT
         if not path.exists():
             return
-        state = torch.load(path, weights_only=False)
+        state = torch.load(path, map_location="cpu", weights_only=False)
         if state["config"] != self.config.to_dict():
             raise ValueError(f"{path}: a checkpoint of other settings; use another --out")
         self.flow.load_state_dict(state["flow"])
@@ -158,19 +181,26 @@ class Trainer:
 
     def _checkpoint(self) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
-        state = {"config": self.config.to_dict(), "flow": self.flow.state_dict(),
-                 "optimizer": self.opt.state_dict(), "step": self.step, "history": self.history}
+        flow, opt = self.flow.state_dict(), self.opt.state_dict()
+        if self.device.type != "cpu":  # written as CPU tensors: a run resumes on any device
+            flow, opt = _cpu(flow), _cpu(opt)
+        state = {"config": self.config.to_dict(), "flow": flow, "optimizer": opt, "step": self.step,
+                 "history": self.history}
         atomic_write_bytes(self.out / CHECKPOINT, _state_bytes(state))
         atomic_write_text(self.out / LOG, "".join(json.dumps(h) + "\n" for h in self.history))
 
     def train_step(self, batch) -> dict:
         cfg = self.config
         tb = batch_tensors(batch, self.codec, mask=cfg.flow.mask_grid is not None)
+        if self.device.type != "cpu":
+            tb = {k: v.to(self.device) for k, v in tb.items()}
         for g in self.opt.param_groups:
             g["lr"] = _lr(cfg, self.step)
         nll = -self.flow.log_prob(tb["y"], tb["features"]).mean() / tb["y"].shape[1]
         loss = nll
         rec = {"step": self.step, "nll_per_dim": nll.item(), "lr": self.opt.param_groups[0]["lr"]}
+        if self.device.type != "cpu":
+            rec["device"] = str(self.device)  # where this step ran (a run may resume on another device)
         if cfg.keypoint_bodies > 0 and (cfg.weight_2d > 0 or cfg.weight_3d > 0):
             k = min(cfg.keypoint_bodies, tb["y"].shape[0])
             f = tb["features"][:k]
@@ -229,14 +259,14 @@ class Trainer:
 
 def save_weights(path: pathlib.Path, flow: ConditionalFlow, cfg: TrainingConfig) -> None:
     """The flow's weights (float16 where that loses nothing measurable) and its config."""
-    state = {k: v.half() if v.is_floating_point() else v for k, v in flow.state_dict().items()}
+    state = {k: (v.half() if v.is_floating_point() else v).cpu() for k, v in flow.state_dict().items()}
     atomic_write_bytes(path, _state_bytes({"flow_config": dataclasses.asdict(cfg.flow), "state": state,
                                            "training": cfg.to_dict()}))
 
 
 def load_weights(path: str | pathlib.Path) -> ConditionalFlow:
     """A trained :class:`ConditionalFlow` (eval mode, float32) from ``save_weights``'s file."""
-    d = torch.load(path, weights_only=False)
+    d = torch.load(path, map_location="cpu", weights_only=False)
     fc = d["flow_config"]
     flow = ConditionalFlow(FlowConfig(**{**fc, "hidden": tuple(fc["hidden"])}))
     flow.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in d["state"].items()})
@@ -247,6 +277,8 @@ def smoke_metrics(flow: ConditionalFlow, codec: TargetCodec, batch, num_samples:
     """Quick held-out numbers on one batch: NLL per dim, and the mode's and the best-of-S root
     depth and pose errors (radians, mean over joints) — for the training log, not the suites."""
     tb = batch_tensors(batch, codec, mask=flow.config.mask_grid is not None)
+    dev = next(flow.parameters()).device
+    tb = {k: v.to(dev) for k, v in tb.items()}
     with torch.no_grad():
         nll = float(-flow.log_prob(tb["y"], tb["features"]).mean() / tb["y"].shape[1])
         mode = codec.decode(flow.mode(tb["features"]), clamp_root=True)  # held-out metrics: no inf from a far draw

@@ -139,3 +139,48 @@ def test_an_episode_refuses_an_unknown_torch_device():
     assert EpisodeOptions(torch_device="cpu").torch_device == "cpu"
     with pytest.raises(SpecError, match="torch_device: torch device 'tpu'"):
         EpisodeOptions(torch_device="tpu")
+
+
+def test_training_computes_on_its_device_and_writes_cpu_tensors(tmp_path, body_model):
+    from pipeline.estimation.flow import FlowConfig
+    from pipeline.estimation.training import CHECKPOINT, WEIGHTS, Trainer, TrainingConfig, load_weights, smoke_metrics
+    from pipeline.estimation.training_data import TrainingDataConfig, TrainingDataGenerator
+
+    gen = TrainingDataGenerator(TrainingDataConfig(bodies_per_batch=2, views_per_body=4))
+    cfg = TrainingConfig(steps=3, keypoint_bodies=2, keypoint_samples=1, checkpoint_every=2, warmup=1,
+                         flow=FlowConfig(transforms=2, hidden=(16,), context=8, context_hidden=16))
+
+    batches = [gen.generate(50 + k) for k in range(3)] + [gen.generate(7)]  # the data are CPU-side: drawn outside
+
+    def train(out):
+        tr = Trainer(out, cfg, lambda k: batches[k], model=body_model, log=lambda m: None, device="cpu")
+        tr.run()
+        return tr
+
+    a = train(tmp_path / "a")
+    with device_discipline():
+        b = train(tmp_path / "b")
+        held = smoke_metrics(b.flow, b.codec, batches[3])
+    assert held == smoke_metrics(a.flow, a.codec, batches[3])
+    for k, v in a.flow.state_dict().items():
+        assert torch.equal(v, b.flow.state_dict()[k]), k
+    assert (tmp_path / "a" / WEIGHTS).read_bytes() == (tmp_path / "b" / WEIGHTS).read_bytes()
+    ca, cb = (torch.load(tmp_path / d / CHECKPOINT, weights_only=False) for d in "ab")  # (its log holds timings)
+    for k, v in ca["flow"].items():
+        assert torch.equal(v, cb["flow"][k]) and cb["flow"][k].device == CPU, k
+    for i, st in ca["optimizer"]["state"].items():
+        assert all(torch.equal(v, cb["optimizer"]["state"][i][n]) for n, v in st.items()), i
+    assert next(load_weights(tmp_path / "b" / WEIGHTS).parameters()).device == CPU
+
+
+@no_cuda
+def test_the_commands_refuse_cuda_without_a_gpu_and_write_nothing(tmp_path, capsys):
+    from studio.cli import main
+
+    for argv in (["demo", "--out", str(tmp_path / "d")],
+                 ["evaluate", "occlusion", "--quick", "--out", str(tmp_path / "e")],
+                 ["train-estimator", "--out", str(tmp_path / "t"), "--steps", "1"]):
+        assert main(argv + ["--torch-device", "cuda"]) == 2, argv
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "--torch-device: torch device 'cuda'" in err[0] and "no CUDA GPU" in err[0], err
+    assert list(tmp_path.iterdir()) == []
