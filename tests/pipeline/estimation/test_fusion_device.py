@@ -131,17 +131,14 @@ def test_no_measurements_under_the_discipline(body_model):
     assert mine.ml_source == "ml"
 
 
-def test_closest_sample_posterior_after_and_a_second_update_under_the_discipline(body_model, truth):
-    dist = _full_distribution(S)
-    meas = _leg_measurements(body_model, truth, K=6)
-    more = _leg_measurements(body_model, truth, K=8)
-    cfg = FusionConfig(iters=3)
-
+def _chain_is_identical(body_model, dist, meas, more, cfg, **fuse_kw):
+    """closest_sample, fuse, posterior_after and a second fuse on ``more``: identical under the
+    discipline, every result on the CPU. Returns (plain, disciplined) outputs."""
     def run():
         best, i = closest_sample(body_model, dist, meas, return_index=True)
-        res = fuse(body_model, dist, meas, cfg)
+        res = fuse(body_model, dist, meas, cfg, **fuse_kw)
         post = posterior_after(dist, res)
-        res2 = fuse(body_model, post, more, cfg)
+        res2 = fuse(body_model, post, more, cfg, **fuse_kw)
         return best, i, res, post, res2
 
     plain = run()
@@ -151,6 +148,14 @@ def test_closest_sample_posterior_after_and_a_second_update_under_the_discipline
     _assert_same_result(plain[2], mine[2])
     _assert_identical_on_cpu(plain[3], mine[3])
     _assert_same_result(plain[4], mine[4])
+    return plain, mine
+
+
+def test_closest_sample_posterior_after_and_a_second_update_under_the_discipline(body_model, truth):
+    dist = _full_distribution(S)
+    meas = _leg_measurements(body_model, truth, K=6)
+    more = _leg_measurements(body_model, truth, K=8)
+    plain, mine = _chain_is_identical(body_model, dist, meas, more, FusionConfig(iters=3))
     assert torch.equal(mine[3].diagnostics["fusion_state"]["anchor"], plain[3].diagnostics["fusion_state"]["anchor"])
 
 
@@ -214,19 +219,5 @@ def test_latent_fusion_under_the_discipline_is_the_plain_one(body_model, flow_ca
 
 def test_latent_closest_sample_and_posterior_after_under_the_discipline(body_model, flow_case):
     dist, meas = flow_case
-    cfg = FusionConfig(iters=3, latent_polish=2, latent_polish_iters=3)
-
-    def run():
-        best, i = closest_sample(body_model, dist, meas, return_index=True)
-        res = fuse(body_model, dist, meas, cfg, seed=0)
-        post = posterior_after(dist, res)
-        res2 = fuse(body_model, post, meas, cfg, seed=0)
-        return best, i, res, post, res2
-
-    plain = run()
-    mine = _disciplined(run)
-    _assert_identical_on_cpu(plain[0], mine[0])
-    assert plain[1] == mine[1]
-    _assert_same_result(plain[2], mine[2])
-    _assert_identical_on_cpu(plain[3], mine[3])
-    _assert_same_result(plain[4], mine[4])
+    _chain_is_identical(body_model, dist, meas, meas, FusionConfig(iters=3, latent_polish=2, latent_polish_iters=3),
+                        seed=0)
