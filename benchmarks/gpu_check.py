@@ -200,12 +200,14 @@ def main(argv=None) -> int:
         batches = [gen.generate(1000 + k) for k in range(steps)] + [gen.generate(99)]
         cfg = TrainingConfig(steps=steps, checkpoint_every=10 ** 6)
         held, times = [], []
+        threads = torch.get_num_threads()  # Trainer.run sets one thread: restored after
         for d, ctx in ((cpu, contextlib.nullcontext), (dev, harness)):
             with tempfile.TemporaryDirectory() as tmp:
                 tr = Trainer(tmp, cfg, lambda k: batches[k], model=model, log=lambda m: None, device=d)
                 _, t = _timed(lambda: tr.run(), d, ctx)
                 held.append(smoke_metrics(tr.flow.eval(), tr.codec, batches[-1])["nll_per_dim"])
                 times.append(t / steps)
+        torch.set_num_threads(threads)
         row(f"training step (default flow, {steps} steps)", times[0], times[1],
             f"held-out NLL/dim {held[0]:.4f} / {held[1]:.4f}")
         if abs(held[0] - held[1]) > 0.05:

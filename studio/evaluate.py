@@ -67,6 +67,8 @@ class RunConfig:
         d = dataclasses.asdict(self)
         d["detectors"] = list(self.detectors)
         d["compare_rules"] = list(self.compare_rules)
+        if d["torch_device"] == "cpu":  # the default, left out: a CPU run's run.json is what it was before the key
+            del d["torch_device"]
         d["format"] = RUN_FORMAT
         return d
 
@@ -248,6 +250,7 @@ def _arm_in_view(world, resolved, view: str, rng: np.random.Generator, tries: in
 
 
 def _run_occlusion(case, resolved, world, detector_name: str, cfg: RunConfig) -> dict:
+    from pipeline.body.device import to_cpu
     from pipeline.evaluation import occlusion
     from pipeline.evaluation.episodes import params_record
     from pipeline.loop.episode import make_estimator, support_hint
@@ -265,8 +268,8 @@ def _run_occlusion(case, resolved, world, detector_name: str, cfg: RunConfig) ->
     estimator = make_estimator(cfg.estimator, _compute_model(cfg), resolved.spec.human.support, _CACHE)
     t = time.perf_counter()
     hint = support_hint(resolved.spec, resolved.placement.furniture, cfg.support)
-    dist = estimator.fit(ev, support_hint=hint, num_samples=cfg.num_samples,
-                         seed=case.spec.seed)
+    dist = to_cpu(estimator.fit(ev, support_hint=hint, num_samples=cfg.num_samples,
+                                seed=case.spec.seed))  # CPU data back, whatever device it computed on
     fit_s = time.perf_counter() - t
     res = occlusion.evaluate_case(_model(), dist, resolved.human_vertices, resolved.body.joints[0].double().numpy(),
                                   seed=case.spec.seed, am_rule=cfg.am_rule, person_found=bool(det.person_found),
@@ -444,9 +447,10 @@ def _run_check(out: pathlib.Path, cfg: RunConfig):
         new = cfg.to_dict()
         for k in sorted(set(old) | set(new), key=str):
             was = old.get(k, _ADDED_LATER.get(k))  # a run made before the key existed had its default
-            if k not in _SELECTS_CASES and was != new.get(k):  # --limit/--cases only select cases: a run may grow
+            now = new.get(k, _ADDED_LATER.get(k))  # (and a default the record leaves out, e.g. torch_device cpu)
+            if k not in _SELECTS_CASES and was != now:  # --limit/--cases only select cases: a run may grow
                 raise RunError(f"--out: {out} holds a run with other settings: {k} was {was!r}, now "
-                               f"{new.get(k)!r}; use another --out (got {str(out)!r})")
+                               f"{now!r}; use another --out (got {str(out)!r})")
     return check
 
 

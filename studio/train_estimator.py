@@ -44,7 +44,7 @@ def add_parser(sub) -> None:
                    help="where the flow trains: cpu (the default; the committed weights), cuda (a CUDA GPU; "
                         "refused where torch sees none) or auto; the data are drawn on the CPU. A run may resume "
                         "on another device (checkpoints hold CPU tensors); the same seed gives the same weights "
-                        "on one device")
+                        "on the CPU (on a GPU, within rounding)")
     p.set_defaults(func=cmd_train_estimator)
 
 

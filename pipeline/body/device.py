@@ -36,7 +36,7 @@ def torch_device(name: str | torch.device | None) -> torch.device:
         name = str(name)
     text = str(name).strip().lower()
     if text == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+        text = "cuda" if torch.cuda.is_available() else "cpu"
     try:
         dev = torch.device(text)
     except RuntimeError:
@@ -50,7 +50,8 @@ def torch_device(name: str | torch.device | None) -> torch.device:
                           f"(a CPU build of torch, or no driver); use cpu or auto")
     if dev.index is not None and dev.index >= torch.cuda.device_count():
         raise DeviceError(f"torch device {name!r}: only {torch.cuda.device_count()} CUDA device(s) here")
-    return dev
+    # with its index ("cuda" == "cuda:0" is False in torch: one name per GPU, so one copy of each model)
+    return dev if dev.index is not None else torch.device("cuda", torch.cuda.current_device())
 
 
 _MODULES_ON: "weakref.WeakKeyDictionary[torch.nn.Module, dict]" = weakref.WeakKeyDictionary()

@@ -262,7 +262,7 @@ def change_of_variables_error(flow: ConditionalFlow, feats: torch.Tensor) -> flo
     """Diagnostics: mean |log p(y) - (log N(z) - log|det d y / d z|)| for y = inverse(z) over a few
     draws z: the density and the sampler agree (~0 up to float rounding)."""
     dist = flow.distribution(feats)
-    z = torch.randn(4, feats.shape[0], TARGET_DIM)
+    z = torch.randn(4, feats.shape[0], TARGET_DIM, device="cpu").to(feats.device)
     y, ladj = dist.transform.inv.call_and_ladj(z)
     base = -0.5 * (z ** 2).sum(-1) - 0.5 * TARGET_DIM * math.log(2 * math.pi)
     return float((dist.log_prob(y) - (base - ladj)).abs().mean())

@@ -15,7 +15,8 @@ Devices: ``Trainer(..., device=...)`` trains on a CUDA GPU: the weights are init
 from ``seed`` and then moved (the same start on every device), the batches are drawn on the CPU and
 moved, the keypoint losses' Anny runs there too (``BodyModel.on``); checkpoints and weights are
 written as CPU tensors, so a run resumes on another device and its weights load anywhere. The same
-seed gives the same weights on one device; another device's rounding differs.
+seed gives the same weights on the CPU; on CUDA the backward passes' atomic adds (Anny's warp skinning,
+indexing) make two runs differ in the last bits (docs/conventions.md "Devices").
 """
 from __future__ import annotations
 

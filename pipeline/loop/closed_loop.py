@@ -37,6 +37,7 @@ import numpy as np
 import torch
 
 from pipeline.body import skeleton
+from pipeline.body.device import to_cpu
 from pipeline.body.model import BodyModel, BodyParams
 from pipeline.body.surface import vertex_normals
 from pipeline.estimation import fusion
@@ -399,8 +400,9 @@ class ClosedLoop:
 
     def _fit(self, evidence, init=None, seed_offset=0, support=None):
         cfg = self.config
-        return self.estimator.fit(evidence, init=init, support_hint=cfg.support_hint if support is None else support,
-                                  num_samples=cfg.num_samples, seed=cfg.seed * 1000 + seed_offset)
+        # CPU data back whatever the estimator computed on (a plug-in's too; the same object where it is)
+        return to_cpu(self.estimator.fit(evidence, init=init, support_hint=cfg.support_hint if support is None else support,
+                                         num_samples=cfg.num_samples, seed=cfg.seed * 1000 + seed_offset))
 
     def _timed_fit(self, ep: _EpisodeState, evidence, init=None, seed_offset=0) -> PoseDistribution:
         tf = time.perf_counter()

@@ -184,3 +184,22 @@ def test_the_commands_refuse_cuda_without_a_gpu_and_write_nothing(tmp_path, caps
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "--torch-device: torch device 'cuda'" in err[0] and "no CUDA GPU" in err[0], err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_runs_record_names_its_device_only_off_the_cpu(tmp_path):
+    import json
+
+    from studio.evaluate import RunConfig, RunError, _run_check
+
+    cpu = RunConfig("occlusion", quick=True)
+    assert "torch_device" not in cpu.to_dict()  # a CPU run's run.json is what it was before the key
+    assert RunConfig.from_dict(cpu.to_dict()) == cpu
+    gpu = dataclasses.replace(cpu, torch_device="cuda:0")
+    assert gpu.to_dict()["torch_device"] == "cuda:0" and RunConfig.from_dict(gpu.to_dict()) == gpu
+    p = tmp_path / "run.json"
+    p.write_text(json.dumps(gpu.to_dict()))
+    _run_check(tmp_path, gpu)(p)  # the same device resumes
+    with pytest.raises(RunError, match="torch_device was 'cuda:0', now 'cpu'"):
+        _run_check(tmp_path, cpu)(p)
+    p.write_text(json.dumps(cpu.to_dict()))
+    _run_check(tmp_path, cpu)(p)
