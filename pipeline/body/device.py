@@ -103,6 +103,17 @@ def to_cpu(obj):
     return to_device(obj, torch.device("cpu"))
 
 
+def default_device(device: torch.device):
+    """A context in which factory calls without a device make tensors on ``device`` (for code we do
+    not own, e.g. Anny's, roma's and zuko's internals), or a no-op where that is the default already:
+    ``torch.device(...)`` as a context routes every torch call through a Python function mode, which
+    costs ~10-20 % of an Anny forward on the CPU, so the common case (the CPU, default device CPU)
+    skips it."""
+    if torch.get_default_device() == device:
+        return contextlib.nullcontext()
+    return torch.device(device)
+
+
 @contextlib.contextmanager
 def device_discipline():
     """Within: a tensor made without naming a device is made on the "meta" device (no data), so

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from pipeline.body import skeleton
+from pipeline.body.device import default_device
 from pipeline.rotations import axis_angle_to_matrix, euler_xyz_to_matrix
 
 PHENOTYPE_NAMES: list[str] = ["gender", "age", "muscle", "weight", "height", "proportions"]
@@ -243,7 +244,7 @@ class BodyModel(torch.nn.Module):
         deltas = torch.cat(
             [torch.cat([rot, deltas[:, :, :3, 3:]], -1), deltas[:, :, 3:, :]], -2
         )
-        with torch.device(dev):  # what Anny and roma create inside lives on the model's device too
+        with default_device(dev):  # what Anny and roma create inside lives on the model's device too
             out = self._anny(
                 pose_parameters=deltas,
                 phenotype_kwargs=params.phenotype.to(dtype=dtype, device=dev),

@@ -35,6 +35,7 @@ import numpy as np
 import torch
 
 from pipeline.body import skeleton
+from pipeline.body.device import default_device
 from pipeline.body.joint_limits import default_joint_limits
 
 NUM_KEYPOINTS = len(skeleton.COCO_KEYPOINT_NAMES)
@@ -233,7 +234,7 @@ class ConditionalFlow(torch.nn.Module):
 
     def distribution(self, feats: torch.Tensor):
         """The flow's distribution given (B, 71) features (zuko ``NormalizingFlow``)."""
-        with torch.device(feats.device):  # what zuko makes inside lives on the features' device too
+        with default_device(feats.device):  # what zuko makes inside lives on the features' device too
             return self.flow(self.embed(feats))
 
     def log_prob(self, y: torch.Tensor, feats: torch.Tensor) -> torch.Tensor:

@@ -72,7 +72,7 @@ import numpy as np
 import torch
 
 from pipeline.body import skeleton
-from pipeline.body.device import to_cpu, to_device
+from pipeline.body.device import default_device, to_cpu, to_device
 from pipeline.body.model import BodyModel, BodyParams, stack_params
 from pipeline.sensing.measurements import FreeSpaceCapsule, SurfacePoints
 from pipeline.estimation.distribution import (PARAM_DIM, SLICES, PoseDistribution, PoseDistributionBase,
@@ -178,7 +178,7 @@ class SurfaceForward:
         a = self._anny
         dt, dev = a.template_vertices.dtype, self.device
         S = phenotype.shape[0]
-        with torch.device(dev):  # what Anny creates inside lives on the device too (as in BodyModel)
+        with default_device(dev):  # what Anny creates inside lives on the device too (as in BodyModel)
             _, ph, lc, fa = a.get_tensor_inputs(None, phenotype.to(dtype=dt, device=dev), None, None)
             coeffs = a._get_phenotype_blendshape_coefficients(ph, lc, fa)  # (S, C)
         n = self._tmpl.shape[0]
@@ -190,12 +190,12 @@ class SurfaceForward:
             M = a.bone_template_orientation_matrices[None] + torch.einsum(
                 "sa,akij->skij", coeffs, a.bone_orientation_blendshapes
             )
-            with torch.device(dev):
+            with default_device(dev):
                 R = roma.special_procrustes(M)
             if a.root_identity_orientation:
                 R = torch.cat([torch.eye(3, dtype=dt, device=dev).expand(S, 1, 3, 3), R[:, 1:]], 1)
         else:  # other rig variants: Anny's own rest model (slower, same result)
-            with torch.device(dev):
+            with default_device(dev):
                 rm = a.get_rest_model(coeffs)
             R, h = rm["rest_bone_poses"][..., :3, :3], rm["rest_bone_poses"][..., :3, 3]
         U = a.reference_bone_orientations.to(dt)  # (nb, 3, 3), constant
