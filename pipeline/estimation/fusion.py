@@ -73,7 +73,7 @@ import torch
 
 from pipeline.body import skeleton
 from pipeline.body.device import default_device, to_cpu, to_device
-from pipeline.body.model import BodyModel, BodyParams, stack_params
+from pipeline.body.model import BodyModel, BodyParams
 from pipeline.sensing.measurements import FreeSpaceCapsule, SurfacePoints
 from pipeline.estimation.distribution import (PARAM_DIM, SLICES, PoseDistribution, PoseDistributionBase,
                                               params_to_vector, vector_to_params)
