@@ -149,30 +149,29 @@ def main(argv=None) -> int:
     rng = np.random.default_rng(0)
     idx = rng.choice(truth.vertices.shape[1], size=10, replace=False)
     pts = SurfacePoints(truth.vertices[0, idx].double().numpy(), np.full(10, "touch"), np.full(10, 0.01))
-    cases = [("fuse, hand-made Gaussian", distribution(64, 0, 0.1), _joints(model, true_params()))]
+    # the standing preset's ground-truth surface: the points fused into the estimators' distributions
+    import dataclasses
+
+    from pipeline.scene.resolve import resolve_scene
+    from pipeline.scene.spec import load_scene
+
+    spec = load_scene("standing")
+    hv = np.asarray(resolve_scene(dataclasses.replace(spec, robot=dataclasses.replace(spec.robot, enabled=False)),
+                                  model).human_vertices)
+    scene_pts = SurfacePoints(hv[np.random.default_rng(1).choice(len(hv), size=10, replace=False)],
+                              np.full(10, "touch"), np.full(10, 0.01))
+    cases = [("fuse, hand-made Gaussian", distribution(64, 0, 0.1), _joints(model, true_params()), pts)]
     learned = fits.get(f"{DEFAULT_ESTIMATOR}, front view")
     if learned is not None:
-        cases.append((f"fuse, {DEFAULT_ESTIMATOR}'s distribution", learned[0], gt))
+        cases.append((f"fuse, {DEFAULT_ESTIMATOR}'s distribution", learned[0], gt, scene_pts))
     try:  # the flow's own distribution (no refinement): fusion in its latent space
         from pipeline.estimation.learned import LearnedEstimator
 
         flow_dist = LearnedEstimator(model, refine_views=None).fit(evs[0], num_samples=64, seed=0)
-        cases.append(("fuse, the flow's distribution (latent)", flow_dist, gt))
+        cases.append(("fuse, the flow's distribution (latent)", flow_dist, gt, scene_pts))
     except Exception as e:  # noqa: BLE001
         failures.append(f"the flow's distribution: {type(e).__name__}: {e}")
-    for name, dist, ref in cases:
-        if name != "fuse, hand-made Gaussian":
-            # the front view's points: the ground-truth surface of the standing preset
-            from pipeline.scene.resolve import resolve_scene
-            from pipeline.scene.spec import load_scene
-            import dataclasses
-
-            if "hv" not in locals():
-                spec = load_scene("standing")
-                r = resolve_scene(dataclasses.replace(spec, robot=dataclasses.replace(spec.robot, enabled=False)), model)
-                hv = np.asarray(r.human_vertices)
-                pick = np.random.default_rng(1).choice(len(hv), size=10, replace=False)
-            pts = SurfacePoints(hv[pick], np.full(10, "touch"), np.full(10, 0.01))
+    for name, dist, ref, pts in cases:
         try:
             r0, t0 = _timed(lambda: posterior_after(dist, fuse(model, dist, pts)), cpu)
             r1, t1 = _timed(lambda: posterior_after(dist, fuse(model_dev, dist, pts)), dev, harness)

@@ -6,7 +6,7 @@ from pipeline import exports_of, lazy_exports
 
 __getattr__, __dir__, __all__ = lazy_exports(__name__, exports_of({
     "model": "BodyModel BodyParams BodyOutput PHENOTYPE_NAMES stack_params",
-    "device": "torch_device to_device to_cpu device_discipline DeviceError TORCH_DEVICES",
+    "device": "torch_device to_device to_cpu device_discipline DeviceError",
     "skeleton": "EVAL_JOINT_NAMES COCO_KEYPOINT_NAMES POSE_JOINTS joints_by_name part_of_bone",
     "joint_limits": "JointLimits load_joint_limits default_joint_limits",
     "pose_library": "PoseEntry PoseNotFoundError load_pose_library pose_names get_pose GROUPS",

@@ -20,9 +20,6 @@ import weakref
 
 import torch
 
-TORCH_DEVICES = ("cpu", "cuda", "auto")
-
-
 class DeviceError(ValueError):
     """A torch device that cannot be used here (one line naming it)."""
 

@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from pipeline.body import skeleton
-from pipeline.body.device import default_device
+from pipeline.body.device import default_device, module_on
 from pipeline.rotations import axis_angle_to_matrix, euler_xyz_to_matrix
 
 PHENOTYPE_NAMES: list[str] = ["gender", "age", "muscle", "weight", "height", "proportions"]
@@ -127,14 +127,6 @@ def _load_anny():
     return model, coco
 
 
-@functools.lru_cache(maxsize=None)
-def _anny_on(device: torch.device):
-    """Anny's model with its data on ``device`` (a copy, once per process and device)."""
-    import copy
-
-    return copy.deepcopy(_load_anny()[0]).to(device)
-
-
 def _cache_skinning_kernel() -> None:
     """Anny's warp skinning builds its ``@wp.kernel`` anew in every forward
     (``anny.skinning.warp_skinning.get_kernel``), and warp then re-hashes the kernel's source: about
@@ -159,8 +151,7 @@ class BodyModel(torch.nn.Module):
         super().__init__()
         self.device = torch.device("cpu" if device is None else device)
         anny_model, coco = _load_anny()
-        if self.device.type != "cpu":
-            anny_model = _anny_on(self.device)
+        anny_model = module_on(anny_model, self.device)  # itself on the CPU; else a copy, once per device
         self._anny = anny_model
         self._coco_weights = coco.regression_weights.to(dtype=dtype, device=self.device)  # (17, V)
         self.dtype = dtype
